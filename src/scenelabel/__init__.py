@@ -1,0 +1,25 @@
+"""scenelabel: label every point of a 3D indoor scene and recognise 3D objects with learned features.
+
+The package follows one data flow: ``io`` (files) -> ``geometry`` (normals, voxels, planes,
+segments) -> ``features`` (HMP3D, bag-of-words, histograms) -> ``learn`` (classifiers) ->
+``scene`` (pipeline, MRF) -> ``cli``.  ``synth`` makes training data from CAD models,
+``eval`` turns predictions into tables and plots, ``parallel`` maps work over joblib or Dask.
+"""
+
+from scenelabel.errors import FormatError, ModelFileError, ScenelabelError, InvalidInputError
+from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, RGBDFrame, VoxelGrid
+
+__version__ = "0.1.0"
+
+__all__ = [
+    "CameraIntrinsics",
+    "FormatError",
+    "InvalidInputError",
+    "LabelSet",
+    "ModelFileError",
+    "PointCloud",
+    "RGBDFrame",
+    "ScenelabelError",
+    "VoxelGrid",
+    "__version__",
+]

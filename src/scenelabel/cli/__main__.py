@@ -1,0 +1,5 @@
+import sys
+
+from scenelabel.cli import main
+
+sys.exit(main())

@@ -1,0 +1,1 @@
+"""Evaluation: metrics, protocols, reports (arrays in, tables and plots out)."""

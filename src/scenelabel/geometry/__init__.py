@@ -1,0 +1,1 @@
+"""Geometry on point clouds and voxels: normals, voxelisation, planes, segments, windows."""

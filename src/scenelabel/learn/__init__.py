@@ -1,0 +1,1 @@
+"""Classifiers on features: linear and RBF SVMs, chi-squared kNN, probability calibration."""

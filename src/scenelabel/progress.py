@@ -1,0 +1,28 @@
+"""Progress bars for long loops: on for an interactive terminal, off with ``--quiet`` or in pipes."""
+
+from __future__ import annotations
+
+import sys
+from typing import Iterable, TypeVar
+
+from tqdm.auto import tqdm
+
+T = TypeVar("T")
+
+_quiet = False
+
+
+def set_quiet(quiet: bool) -> None:
+    """Turn every progress bar of this process off (``True``) or back to automatic."""
+    global _quiet
+    _quiet = bool(quiet)
+
+
+def is_quiet() -> bool:
+    """Whether progress output is suppressed (``--quiet`` given, or stderr is not a terminal)."""
+    return _quiet or not sys.stderr.isatty()
+
+
+def progress(iterable: Iterable[T], *, total: int | None = None, desc: str | None = None) -> Iterable[T]:
+    """Wrap ``iterable`` in a progress bar on stderr unless progress is quiet."""
+    return tqdm(iterable, total=total, desc=desc, disable=is_quiet(), leave=False, file=sys.stderr)

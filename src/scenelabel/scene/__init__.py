@@ -1,0 +1,1 @@
+"""Scene labeling: the pipeline over a cloud, the voxel MRF, 2D detectors."""

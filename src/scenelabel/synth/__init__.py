@@ -1,0 +1,1 @@
+"""Synthetic training data: CAD and procedural models, virtual scenes, ray-cast capture, windows."""

@@ -1,0 +1,18 @@
+import pytest
+
+from scenelabel.parallel import parallel_map
+
+
+def _square(x):
+    return x * x
+
+
+@pytest.mark.parametrize("n_jobs", [1, 2])
+def test_parallel_map_keeps_order(n_jobs):
+    assert parallel_map(_square, range(7), n_jobs=n_jobs) == [x * x for x in range(7)]
+
+
+def test_parallel_map_on_a_local_dask_cluster():
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+        assert parallel_map(_square, range(5), scheduler=cluster.scheduler_address) == [0, 1, 4, 9, 16]

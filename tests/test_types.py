@@ -1,0 +1,35 @@
+import numpy as np
+import pytest
+
+from scenelabel import InvalidInputError, LabelSet, PointCloud, VoxelGrid
+
+
+def test_pointcloud_validates_shapes_and_selects():
+    cloud = PointCloud(np.zeros((4, 3)), rgb=np.full((4, 3), 7), fields={"label": np.arange(4)})
+    assert cloud.rgb.dtype == np.uint8
+    sub = cloud.select(np.array([True, False, True, False]))
+    assert len(sub) == 2 and list(sub.fields["label"]) == [0, 2]
+    with pytest.raises(InvalidInputError):
+        PointCloud(np.zeros((4, 2)))
+    with pytest.raises(InvalidInputError):
+        PointCloud(np.zeros((4, 3)), fields={"label": np.arange(3)})
+    with pytest.raises(InvalidInputError):
+        PointCloud(np.zeros((4, 3)), width=3, height=2)
+
+
+def test_labelset_round_trip_and_colours():
+    labels = LabelSet.from_names(["bowl", "cap"])
+    assert labels.names == ("background", "bowl", "cap") and labels.background == 0
+    assert LabelSet.from_dict(labels.to_dict()) == labels
+    assert LabelSet.from_dict({**labels.to_dict(), "background": 1}) != labels
+    colours = labels.colors_of(np.array([1, 2, 99]))
+    assert (colours[0] == labels.colors[1]).all() and (colours[2] == 128).all()
+    with pytest.raises(InvalidInputError):
+        labels.id_of("sofa")
+
+
+def test_voxelgrid_dense_matches_sparse():
+    grid = VoxelGrid(np.zeros(3), 0.1, (2, 3, 4), np.array([[0, 0, 0], [1, 2, 3]]), {"count": np.array([2.0, 5.0])})
+    dense = grid.dense("count")
+    assert dense.shape == (2, 3, 4, 1) and dense[1, 2, 3, 0] == 5 and dense.sum() == 7
+    np.testing.assert_allclose(grid.centers()[1], [0.15, 0.25, 0.35])
