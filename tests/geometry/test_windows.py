@@ -1,0 +1,82 @@
+import numpy as np
+import pytest
+
+from scenelabel import InvalidInputError, PointCloud
+from scenelabel.geometry.windows import Box, crop, voxelize_window, window_shape
+
+
+def _rotz(yaw):
+    c, s = np.cos(yaw), np.sin(yaw)
+    return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]])
+
+
+def test_local_frame_follows_yaw():
+    box = Box(center=[1.0, 2.0, 0.5], size=[0.4, 0.2, 1.0], yaw=np.pi / 2)
+    # The box x axis points along world +y after a quarter turn.
+    np.testing.assert_allclose(box.to_local([[1.0, 2.1, 0.5]]), [[0.1, 0.0, 0.0]], atol=1e-12)
+    pts = np.random.default_rng(0).normal(size=(20, 3))
+    np.testing.assert_allclose(box.to_world(box.to_local(pts)), pts, atol=1e-12)
+
+
+def test_contains_and_crop_after_yaw():
+    box = Box(center=[0, 0, 0], size=[2.0, 0.5, 1.0], yaw=np.deg2rad(30))
+    axis_x = _rotz(np.deg2rad(30))[:, 0]
+    axis_y = _rotz(np.deg2rad(30))[:, 1]
+    xyz = np.array([0.99 * axis_x, 1.01 * axis_x, 0.24 * axis_y, 0.26 * axis_y, [0, 0, 0.5], [np.nan, 0, 0]])
+    assert box.contains(xyz).tolist() == [True, False, True, False, True, False]
+    cloud = PointCloud(xyz, fields={"label": np.arange(6)})
+    assert crop(cloud, box).fields["label"].tolist() == [0, 2, 4]
+    corners = box.corners()
+    assert box.contains(corners).all()
+    np.testing.assert_allclose(np.sort(np.linalg.norm(corners, axis=1)), np.full(8, np.linalg.norm([1, 0.25, 0.5])))
+
+
+def test_window_shape_is_fixed_by_box_size():
+    voxel_size, shape = window_shape(Box([0, 0, 0], [0.3, 0.2, 0.1]), 30)
+    assert voxel_size == pytest.approx(0.01)
+    assert shape == (30, 20, 10)
+    # Non-multiples round up.
+    assert window_shape(Box([5, 5, 5], [1.0, 0.55, 0.25]), 10)[1] == (10, 6, 3)
+
+
+def test_point_lands_in_expected_voxel_after_yaw():
+    yaw = np.deg2rad(40)
+    box = Box(center=[3.0, -1.0, 0.7], size=[0.8, 0.4, 0.2], yaw=yaw)
+    local = np.array([[0.0, 0.0, 0.0], [-0.39, -0.19, -0.09], [0.4, 0.2, 0.1], [0.123, -0.047, 0.031], [0.5, 0, 0]])
+    world = box.to_world(local)
+    normals = np.tile(_rotz(yaw)[:, 0], (5, 1))  # the box's own x axis
+    rgb = np.array([[255, 0, 0]] * 5)
+    grid = voxelize_window(PointCloud(world, rgb=rgb, normals=normals), box, resolution=80)
+    assert grid.voxel_size == pytest.approx(0.01)
+    assert grid.shape == (80, 40, 20)
+    np.testing.assert_allclose(grid.origin, [-0.4, -0.2, -0.1])
+    expected = [[40, 20, 10], [1, 1, 1], [79, 39, 19], [52, 15, 13]]
+    assert grid.point_voxel[4] == -1
+    got = grid.coords[grid.point_voxel[:4]].tolist()
+    assert got == expected
+    np.testing.assert_allclose(grid.attributes["normal"], np.tile([1, 0, 0], (4, 1)), atol=1e-6)
+    np.testing.assert_allclose(grid.attributes["rgb"][:, 0], 1.0)
+
+
+def test_same_class_windows_share_shape_and_empty_windows_work():
+    rng = np.random.default_rng(1)
+    size = [0.162, 0.168, 0.144]  # the paper's coffee-mug window
+    shapes = set()
+    for _ in range(3):
+        box = Box(rng.uniform(-2, 2, 3), size, yaw=rng.uniform(0, 2 * np.pi))
+        pts = box.to_world(rng.uniform(-0.07, 0.07, (200, 3)))
+        grid = voxelize_window(PointCloud(pts), box)
+        shapes.add(grid.shape)
+        assert (grid.point_voxel >= 0).all()
+    assert shapes == {(78, 80, 69)}
+    empty = voxelize_window(PointCloud(np.full((3, 3), 100.0)), Box([0, 0, 0], size))
+    assert len(empty) == 0 and empty.shape == (78, 80, 69) and empty.attributes["occupancy"].shape == (0, 1)
+
+
+def test_bad_boxes_are_refused():
+    with pytest.raises(InvalidInputError):
+        Box([0, 0, 0], [1, 0, 1])
+    with pytest.raises(InvalidInputError):
+        Box([0, 0], [1, 1, 1])
+    with pytest.raises(InvalidInputError):
+        window_shape(Box([0, 0, 0], [1, 1, 1]), 0)
