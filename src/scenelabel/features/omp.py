@@ -1,0 +1,545 @@
+"""Batch orthogonal matching pursuit: sparse codes of many signals over one dictionary.
+
+Batch OMP (Rubinstein, Zibulevsky and Elad, "Efficient implementation of the K-SVD
+algorithm using Batch Orthogonal Matching Pursuit", CS Technion report, 2008) precomputes
+the Gram matrix ``G = D D^T`` once and the correlations ``alpha0 = X D^T`` of a whole chunk
+of signals in one float32 matrix product; after that, each signal's greedy steps touch only
+``G`` and ``alpha0`` (never the signal itself) and solve the growing least-squares system
+with a progressive Cholesky factorisation. The steps run in a numba kernel, parallel over
+signals, or in a vectorised numpy fallback when numba is absent.
+
+Conventions follow scikit-learn's ``components_``: signals and atoms are ROWS.
+"""
+
+from __future__ import annotations
+
+from typing import Callable, NamedTuple
+
+import numpy as np
+from sklearn.base import BaseEstimator, TransformerMixin
+from sklearn.utils.validation import check_is_fitted
+
+from scenelabel.errors import InvalidInputError
+
+try:
+    from sklearn.utils.validation import validate_data
+except ImportError:  # scikit-learn < 1.6 has the method form only
+
+    def validate_data(estimator, X, **kwargs):
+        return estimator._validate_data(X, **kwargs)
+
+
+try:
+    import numba
+except ImportError:  # the numpy backend still works
+    numba = None
+
+__all__ = ["BACKENDS", "OMPCoder", "SparseCodes", "batch_omp", "batch_omp_sparse"]
+
+# Steps stop when the best remaining correlation is at float32 round-off level relative to
+# the signal (scikit-learn's test ``alpha**2 < eps`` made scale-free), or when the new atom
+# is linearly dependent on the chosen ones (``Lkk <= eps * G[k, k]``).
+_EPS = float(np.finfo(np.float32).eps)
+
+# Signals per numba work block: one set of work buffers is allocated per block, so the
+# allocation cost is spread over many signals while blocks still balance over threads.
+_BLOCK = 64
+
+
+class SparseCodes(NamedTuple):
+    """Sparse OMP codes in a padded row format.
+
+    Attributes
+    ----------
+    indices : ndarray of shape (n_signals, width), int32
+        Atom indices of each signal's code in selection order; ``-1`` pads unused slots.
+    values : ndarray of shape (n_signals, width), float32
+        The matching coefficients; ``0`` in padded slots.
+    n_nonzero : ndarray of shape (n_signals,), int32
+        Number of atoms used by each signal.
+    residuals : ndarray of shape (n_signals,), float32
+        Squared residual norm ``||x - code @ D||^2`` of each signal.
+    n_atoms : int
+        Dictionary size (the width of the dense codes).
+    """
+
+    indices: np.ndarray
+    values: np.ndarray
+    n_nonzero: np.ndarray
+    residuals: np.ndarray
+    n_atoms: int
+
+    def toarray(self) -> np.ndarray:
+        """Dense codes, shape (n_signals, n_atoms), float32."""
+        out = np.zeros((self.indices.shape[0], self.n_atoms), dtype=np.float32)
+        _scatter(out, self.indices, self.values)
+        return out
+
+
+def _scatter(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> None:
+    """Write padded sparse rows into the zeroed dense block ``out``."""
+    rows, slots = np.nonzero(indices >= 0)
+    out[rows, indices[rows, slots]] = values[rows, slots]
+
+
+# --------------------------------------------------------------------------------------------
+# numpy backend: the OMP steps vectorised over the signals of a chunk that are still active.
+# --------------------------------------------------------------------------------------------
+
+
+def _omp_steps_numpy(alpha0, sqnorm, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals):
+    """Batch OMP steps for one chunk; fills ``indices, values, counts, residuals`` in place.
+
+    ``alpha0`` (n, K) float32 correlations, ``sqnorm`` (n,) float64 squared signal norms,
+    ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions, ``max_atoms`` the largest
+    support, ``tol`` the squared-residual target (used when ``use_tol``).
+    """
+    n, n_atoms = alpha0.shape
+    residuals[:] = sqnorm
+    counts[:] = 0
+    rows = np.arange(n)
+    if use_tol:
+        rows = rows[sqnorm > tol]
+    alpha = np.abs(alpha0[rows])
+    cap = min(max_atoms, 8)
+    chol = np.zeros((rows.size, cap, cap))
+    sel = np.zeros((rows.size, max_atoms), dtype=np.int64)
+    a0 = np.zeros((rows.size, max_atoms))
+    diag = np.diag(gram64)
+    for k in range(max_atoms):
+        if rows.size == 0:
+            break
+        lam = np.argmax(alpha, axis=1)
+        best = alpha[np.arange(rows.size), lam].astype(np.float64)
+        ok = (best * best > _EPS * sqnorm[rows]) & ~(sel[:, :k] == lam[:, None]).any(axis=1)
+        w = np.empty((rows.size, k))
+        if k:
+            if k >= cap:  # grow the Cholesky factors (tolerance mode with many atoms)
+                cap = min(max_atoms, 2 * cap)
+                grown = np.zeros((rows.size, cap, cap))
+                grown[:, :k, :k] = chol[:, :k, :k]
+                chol = grown
+            rhs = gram64[sel[:, :k], lam[:, None]]
+            for r in range(k):
+                w[:, r] = (rhs[:, r] - np.einsum("nc,nc->n", chol[:, r, :r], w[:, :r])) / chol[:, r, r]
+        lkk = diag[lam] - np.einsum("nc,nc->n", w, w)
+        ok &= lkk > _EPS * diag[lam]
+        keep = np.nonzero(ok)[0]
+        rows, lam, w, lkk = rows[keep], lam[keep], w[keep], lkk[keep]
+        chol, sel, a0 = chol[keep], sel[keep], a0[keep]
+        chol[:, k, :k] = w
+        chol[:, k, k] = np.sqrt(lkk)
+        sel[:, k] = lam
+        a0[:, k] = alpha0[rows, lam]
+        m = k + 1
+        # L L^T gamma = alpha0[support]: forward then backward substitution.
+        y = np.empty((rows.size, m))
+        for r in range(m):
+            y[:, r] = (a0[:, r] - np.einsum("nc,nc->n", chol[:, r, :r], y[:, :r])) / chol[:, r, r]
+        gamma = np.empty((rows.size, m))
+        for r in range(m - 1, -1, -1):
+            gamma[:, r] = (y[:, r] - np.einsum("nc,nc->n", chol[:, r + 1 : m, r], gamma[:, r + 1 :])) / chol[:, r, r]
+        # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
+        res = sqnorm[rows] - np.einsum("nc,nc->n", gamma, a0[:, :m])
+        indices[rows, :m] = sel[:, :m]
+        values[rows, :m] = gamma
+        counts[rows] = m
+        residuals[rows] = np.maximum(res, 0.0)
+        go = np.ones(rows.size, dtype=bool) if m < max_atoms else np.zeros(rows.size, dtype=bool)
+        if use_tol:
+            go &= res > tol
+        keep = np.nonzero(go)[0]
+        rows, sel, a0, chol, gamma = rows[keep], sel[keep], a0[keep], chol[keep], gamma[keep]
+        alpha = alpha0[rows].copy()
+        for r in range(m):
+            alpha -= gamma[:, r, None].astype(np.float32) * gram32[sel[:, r]]
+        alpha = np.abs(alpha)
+
+
+# --------------------------------------------------------------------------------------------
+# numba backend: one signal per iteration, parallel over blocks of signals.
+# --------------------------------------------------------------------------------------------
+
+if numba is not None:
+
+    @numba.njit(cache=True, fastmath=False, boundscheck=False)
+    def _omp_one(a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, alpha, sel, a0, y, gamma, idx, val):
+        """OMP steps of one signal; returns (n_atoms used, squared residual norm).
+
+        ``chol`` holds the Cholesky factor packed by rows (row r starts at r (r + 1) / 2).
+        """
+        n_atoms = a0row.shape[0]
+        res = x2
+        m = 0
+        if use_tol and x2 <= tol:
+            return 0, res
+        for j in range(n_atoms):
+            alpha[j] = a0row[j]
+        thresh = _EPS * x2
+        while True:
+            lam = 0
+            best = np.float32(-1.0)
+            for j in range(n_atoms):
+                a = abs(alpha[j])
+                if a > best:
+                    best = a
+                    lam = j
+            if np.float64(best) * np.float64(best) <= thresh:
+                break
+            dup = False
+            for r in range(m):
+                if sel[r] == lam:
+                    dup = True
+            if dup:
+                break
+            # New Cholesky row: solve L w = G[support, lam] (w goes straight into row m).
+            base = m * (m + 1) // 2
+            ww = 0.0
+            for r in range(m):
+                rb = r * (r + 1) // 2
+                s = gram64[sel[r], lam]
+                for c in range(r):
+                    s -= chol[rb + c] * chol[base + c]
+                s /= chol[rb + r]
+                chol[base + r] = s
+                ww += s * s
+            lkk = gram64[lam, lam] - ww
+            if lkk <= _EPS * gram64[lam, lam]:
+                break
+            chol[base + m] = np.sqrt(lkk)
+            sel[m] = lam
+            a0[m] = a0row[lam]
+            m += 1
+            # L L^T gamma = alpha0[support]: forward then backward substitution.
+            for r in range(m):
+                rb = r * (r + 1) // 2
+                s = a0[r]
+                for c in range(r):
+                    s -= chol[rb + c] * y[c]
+                y[r] = s / chol[rb + r]
+            for r in range(m - 1, -1, -1):
+                s = y[r]
+                for c in range(r + 1, m):
+                    s -= chol[c * (c + 1) // 2 + r] * gamma[c]
+                gamma[r] = s / chol[r * (r + 1) // 2 + r]
+            # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
+            res = x2
+            for r in range(m):
+                res -= gamma[r] * a0[r]
+            if m == max_atoms or (use_tol and res <= tol):
+                break
+            for j in range(n_atoms):
+                alpha[j] = a0row[j]
+            for r in range(m):
+                g = np.float32(gamma[r])
+                row = gram32[sel[r]]
+                for j in range(n_atoms):
+                    alpha[j] -= g * row[j]
+        for r in range(m):
+            idx[r] = sel[r]
+            val[r] = gamma[r]
+        return m, max(res, 0.0)
+
+    @numba.njit(parallel=True, cache=True, fastmath=False, boundscheck=False)
+    def _omp_steps_numba(alpha0, sqnorm, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals):
+        """Batch OMP steps for one chunk (same contract as :func:`_omp_steps_numpy`)."""
+        n, n_atoms = alpha0.shape
+        n_blocks = (n + _BLOCK - 1) // _BLOCK
+        for b in numba.prange(n_blocks):
+            chol = np.empty(max_atoms * (max_atoms + 1) // 2)
+            alpha = np.empty(n_atoms, dtype=np.float32)
+            sel = np.empty(max_atoms, dtype=np.int64)
+            a0 = np.empty(max_atoms)
+            y = np.empty(max_atoms)
+            gamma = np.empty(max_atoms)
+            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+                m, res = _omp_one(
+                    alpha0[i], sqnorm[i], gram64, gram32, max_atoms, tol, use_tol,
+                    chol, alpha, sel, a0, y, gamma, indices[i], values[i],
+                )
+                counts[i] = m
+                residuals[i] = res
+
+
+BACKENDS: dict[str, Callable] = {"numpy": _omp_steps_numpy}
+if numba is not None:
+    BACKENDS["numba"] = _omp_steps_numba
+
+
+# --------------------------------------------------------------------------------------------
+# Front door.
+# --------------------------------------------------------------------------------------------
+
+
+def _check_matrix(name: str, a, ndim: int = 2) -> np.ndarray:
+    a = np.asarray(a)
+    if a.ndim != ndim:
+        raise InvalidInputError(f"{name} must be a {ndim}-D array, got shape {a.shape}")
+    if not np.issubdtype(a.dtype, np.number) or np.issubdtype(a.dtype, np.complexfloating):
+        raise InvalidInputError(f"{name} must hold real numbers, got dtype {a.dtype}")
+    return a
+
+
+def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
+    """Validate the arguments; returns (X, D32, G64, G32, max_atoms, tol, use_tol, kernel)."""
+    X = _check_matrix("X", X)
+    D = _check_matrix("dictionary", dictionary)
+    n_atoms, n_features = D.shape
+    if n_atoms == 0 or n_features == 0:
+        raise InvalidInputError(f"dictionary must have at least one atom and one feature, got shape {D.shape}")
+    if X.shape[1] != n_features:
+        raise InvalidInputError(
+            f"X has {X.shape[1]} features per signal but the dictionary's atoms have {n_features}"
+        )
+    D32 = np.ascontiguousarray(D, dtype=np.float32)
+    if not np.isfinite(D32).all():
+        raise InvalidInputError("dictionary contains NaN or infinite values")
+    if gram is None:
+        G64 = D32.astype(np.float64) @ D32.T.astype(np.float64)
+    else:
+        G64 = np.ascontiguousarray(_check_matrix("gram", gram), dtype=np.float64)
+        if G64.shape != (n_atoms, n_atoms):
+            raise InvalidInputError(f"gram must have shape ({n_atoms}, {n_atoms}), got {G64.shape}")
+        if not np.isfinite(G64).all():
+            raise InvalidInputError("gram contains NaN or infinite values")
+    if np.any(np.diag(G64) <= 0):
+        raise InvalidInputError("dictionary has an all-zero atom (atoms must be unit-norm rows)")
+    if tol is not None:
+        tol = float(tol)
+        if not np.isfinite(tol) or tol < 0:
+            raise InvalidInputError(f"tol must be a finite squared norm >= 0, got {tol}")
+    if n_nonzero_coefs is None:
+        # tol alone: at most min(n_atoms, n_features) atoms are linearly independent.
+        max_atoms = min(n_atoms, n_features) if tol is not None else max(int(0.1 * n_atoms), 1)
+    else:
+        if isinstance(n_nonzero_coefs, bool) or int(n_nonzero_coefs) != n_nonzero_coefs or n_nonzero_coefs < 1:
+            raise InvalidInputError(f"n_nonzero_coefs must be a positive integer, got {n_nonzero_coefs!r}")
+        if n_nonzero_coefs > n_atoms:
+            raise InvalidInputError(
+                f"n_nonzero_coefs={n_nonzero_coefs} exceeds the number of atoms ({n_atoms})"
+            )
+        max_atoms = int(n_nonzero_coefs)
+    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
+        raise InvalidInputError(f"chunk_size must be a positive integer, got {chunk_size!r}")
+    if backend == "auto":
+        backend = "numba" if "numba" in BACKENDS else "numpy"
+    if backend not in BACKENDS:
+        raise InvalidInputError(f"unknown or unavailable OMP backend {backend!r}; available: {sorted(BACKENDS)}")
+    return X, D32, G64, G64.astype(np.float32), max_atoms, (0.0 if tol is None else tol), tol is not None, BACKENDS[backend]
+
+
+def _chunks(X, D32, G64, G32, max_atoms, tol, use_tol, kernel, chunk_size):
+    """Yield (start, indices, values, counts, residuals) per chunk of signals."""
+    n = X.shape[0]
+    n_atoms = D32.shape[0]
+    DT = D32.T
+    alpha0 = np.empty((min(chunk_size, n), n_atoms), dtype=np.float32)
+    for start in range(0, n, chunk_size):
+        Xc = np.asarray(X[start : start + chunk_size], dtype=np.float32)
+        a0 = np.matmul(Xc, DT, out=alpha0[: Xc.shape[0]])
+        # Non-finite input always reaches the correlations (NaN * 0 is NaN), which are
+        # K wide instead of n_features wide: a cheaper place to check.
+        if not np.isfinite(a0).all():
+            bad = start + int(np.nonzero(~np.isfinite(a0).all(axis=1))[0][0])
+            raise InvalidInputError(f"X row {bad} contains NaN or infinite values (or overflows float32)")
+        sqnorm = np.einsum("ij,ij->i", Xc, Xc, dtype=np.float64)
+        m = Xc.shape[0]
+        indices = np.full((m, max_atoms), -1, dtype=np.int32)
+        values = np.zeros((m, max_atoms), dtype=np.float32)
+        counts = np.zeros(m, dtype=np.int32)
+        residuals = np.zeros(m, dtype=np.float32)
+        kernel(a0, sqnorm, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals)
+        yield start, indices, values, counts, residuals
+
+
+def batch_omp(
+    X,
+    dictionary,
+    *,
+    n_nonzero_coefs: int | None = None,
+    tol: float | None = None,
+    gram=None,
+    chunk_size: int = 4096,
+    backend: str = "auto",
+) -> np.ndarray:
+    """Sparse codes of many signals by batch orthogonal matching pursuit.
+
+    Parameters
+    ----------
+    X : array-like of shape (n_signals, n_features)
+        Signals in rows; converted to float32 one chunk at a time.
+    dictionary : array-like of shape (n_atoms, n_features)
+        Unit-norm atoms in rows (scikit-learn's ``components_`` convention).
+    n_nonzero_coefs : int, optional
+        Sparsity target T: the most atoms per code. Default: ``max(int(0.1 * n_atoms), 1)``
+        when ``tol`` is also None (scikit-learn's default), else no limit beyond
+        ``min(n_atoms, n_features)``.
+    tol : float, optional
+        Error target: stop a signal once its squared residual norm ``||x - code @ D||^2``
+        is at most ``tol`` (scikit-learn's ``orthogonal_mp_gram(tol=...)``).
+    gram : array-like of shape (n_atoms, n_atoms), optional
+        Precomputed ``dictionary @ dictionary.T``; computed in float64 when omitted.
+    chunk_size : int, default 4096
+        Signals per chunk: memory stays at ``chunk_size * (n_features + 2 * n_atoms)``
+        floats besides the output.
+    backend : {"auto", "numba", "numpy"}, default "auto"
+        Kernel for the OMP steps; "auto" is numba when it is importable.
+
+    Returns
+    -------
+    codes : ndarray of shape (n_signals, n_atoms), float32
+        Dense codes; ``X ~= codes @ dictionary``. All-zero signals get all-zero codes.
+
+    Raises
+    ------
+    InvalidInputError
+        On mismatched shapes, NaN or infinite values, or bad parameters.
+
+    Notes
+    -----
+    The codes match :func:`sklearn.linear_model.orthogonal_mp_gram` (same supports,
+    coefficients to float32 precision), with three deliberate differences:
+
+    - a signal whose squared norm is already at most ``tol`` gets no atom at all
+      (scikit-learn always takes a first atom);
+    - given both ``n_nonzero_coefs`` and ``tol``, a signal stops at whichever comes first
+      (scikit-learn ignores ``n_nonzero_coefs`` then);
+    - the "correlation too small" stop is relative to the signal's energy
+      (``alpha**2 <= eps32 * ||x||^2``) rather than absolute, so codes do not depend on the
+      scale of the data.
+
+    The correlations and the residual updates are float32 (the products that dominate the
+    cost), the Cholesky factor and coefficients float64.
+    """
+    args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
+    X, D32 = args[0], args[1]
+    codes = np.zeros((X.shape[0], D32.shape[0]), dtype=np.float32)
+    for start, indices, values, _, _ in _chunks(*args, chunk_size):
+        _scatter(codes[start : start + indices.shape[0]], indices, values)
+    return codes
+
+
+def batch_omp_sparse(
+    X,
+    dictionary,
+    *,
+    n_nonzero_coefs: int | None = None,
+    tol: float | None = None,
+    gram=None,
+    chunk_size: int = 4096,
+    backend: str = "auto",
+) -> SparseCodes:
+    """Batch OMP returning the codes in a padded sparse row format.
+
+    Same parameters and codes as :func:`batch_omp`, without materialising the dense
+    (n_signals, n_atoms) matrix: useful for pooling (max over the codes of many patches) and
+    for K-SVD, which also needs each signal's residual.
+
+    Returns
+    -------
+    SparseCodes
+        ``indices`` / ``values`` of shape (n_signals, width), width = the largest support
+        actually used (at most ``n_nonzero_coefs``), ``-1`` / ``0`` padded; ``n_nonzero``,
+        ``residuals`` (squared residual norms) of shape (n_signals,); ``n_atoms``.
+    """
+    args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
+    X, D32 = args[0], args[1]
+    n = X.shape[0]
+    # Trim each chunk to its own widest code at once: in tolerance mode ``max_atoms`` can be
+    # as wide as the dictionary.
+    parts = [
+        (start, idx[:, : cnt.max()], val[:, : cnt.max()], cnt, res)
+        for start, idx, val, cnt, res in _chunks(*args, chunk_size)
+    ]
+    width = max([p[1].shape[1] for p in parts], default=0)
+    if len(parts) == 1:
+        _, indices, values, counts, residuals = parts[0]
+        return SparseCodes(indices, values, counts, residuals, D32.shape[0])
+    indices = np.full((n, width), -1, dtype=np.int32)
+    values = np.zeros((n, width), dtype=np.float32)
+    counts = np.zeros(n, dtype=np.int32)
+    residuals = np.zeros(n, dtype=np.float32)
+    for start, idx, val, cnt, res in parts:
+        stop = start + cnt.size
+        indices[start:stop, : idx.shape[1]] = idx
+        values[start:stop, : val.shape[1]] = val
+        counts[start:stop] = cnt
+        residuals[start:stop] = res
+    return SparseCodes(indices, values, counts, residuals, D32.shape[0])
+
+
+# --------------------------------------------------------------------------------------------
+# Estimator.
+# --------------------------------------------------------------------------------------------
+
+# Atoms an OMPCoder without a dictionary takes from its training samples.
+_MAX_SAMPLE_ATOMS = 256
+
+
+def _unit_rows(X: np.ndarray) -> np.ndarray:
+    """The non-zero rows of ``X`` scaled to unit norm (float32)."""
+    X = np.asarray(X, dtype=np.float64)
+    norms = np.linalg.norm(X, axis=1)
+    keep = norms > 0
+    return (X[keep] / norms[keep, None]).astype(np.float32)
+
+
+class OMPCoder(TransformerMixin, BaseEstimator):
+    """Transformer mapping signals to batch-OMP codes over a fixed dictionary.
+
+    Parameters
+    ----------
+    dictionary : array-like of shape (n_atoms, n_features), optional
+        Unit-norm atoms in rows. When None, :meth:`fit` takes the first 256 non-zero
+        training samples, scaled to unit norm, as atoms (a nearest-exemplar code).
+    n_nonzero_coefs : int, optional
+        Sparsity target T (see :func:`batch_omp`).
+    tol : float, optional
+        Squared-residual target (see :func:`batch_omp`).
+    backend : {"auto", "numba", "numpy"}, default "auto"
+        OMP kernel.
+
+    Attributes
+    ----------
+    components_ : ndarray of shape (n_atoms, n_features), float32
+        The dictionary used by :meth:`transform`.
+    n_features_in_ : int
+        Features seen by :meth:`fit`.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> D = np.eye(4, dtype=np.float32)
+    >>> OMPCoder(dictionary=D, n_nonzero_coefs=1).fit_transform(np.array([[0, 3, 1, 0.]]))
+    array([[0., 3., 0., 0.]], dtype=float32)
+    """
+
+    def __init__(self, *, dictionary=None, n_nonzero_coefs: int | None = None, tol: float | None = None, backend: str = "auto"):
+        self.dictionary = dictionary
+        self.n_nonzero_coefs = n_nonzero_coefs
+        self.tol = tol
+        self.backend = backend
+
+    def fit(self, X, y=None) -> "OMPCoder":
+        """Check the dictionary against ``X`` (or build one from ``X``); returns self."""
+        X = validate_data(self, X, dtype=[np.float32, np.float64])
+        if self.dictionary is None:
+            atoms = _unit_rows(X[: 4 * _MAX_SAMPLE_ATOMS])[:_MAX_SAMPLE_ATOMS]
+            if atoms.shape[0] == 0:
+                raise InvalidInputError("OMPCoder without a dictionary needs a non-zero training sample")
+        else:
+            atoms = np.array(self.dictionary, dtype=np.float32)
+        _resolve(X[:1], atoms, self.n_nonzero_coefs, self.tol, None, 1, self.backend)
+        self.components_ = atoms
+        return self
+
+    def transform(self, X) -> np.ndarray:
+        """Codes of ``X``, shape (n_samples, n_atoms), float32."""
+        check_is_fitted(self)
+        X = validate_data(self, X, dtype=np.float32, reset=False)
+        return batch_omp(X, self.components_, n_nonzero_coefs=self.n_nonzero_coefs, tol=self.tol, backend=self.backend)
+
+    def __sklearn_tags__(self):
+        tags = super().__sklearn_tags__()
+        tags.transformer_tags.preserves_dtype = ["float32"]
+        return tags
