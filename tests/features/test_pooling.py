@@ -101,3 +101,11 @@ def test_l2_normalize():
     assert not l2_normalize(np.zeros(5)).any()
     rows = l2_normalize(np.array([[1.0, 0.0], [0.0, 2.0]]), eps=0.0)
     np.testing.assert_allclose(np.linalg.norm(rows, axis=1), 1.0, rtol=1e-6)
+
+
+def test_pyramid_finer_than_the_grid_keeps_its_length():
+    coords = np.array([[0, 0, 0], [1, 1, 0]])
+    codes = np.array([[1.0], [2.0]], dtype=np.float32)
+    vector = pyramid_max_pool(coords, codes, (2, 2, 1), levels=(1, 3))
+    assert vector.shape == (1 + 27,)
+    assert vector[0] == 2 and vector[1:].max() == 2 and vector[1:].min() == 0

@@ -98,7 +98,8 @@ class GridMaxPool:
 
 def _floor_uncovered(maxima: np.ndarray, counts: np.ndarray, volume: np.ndarray) -> np.ndarray:
     # A cell with any uncoded position also holds a zero code, so its max is at least 0.
-    uncovered = counts < volume
+    # A cell with no position at all (a pyramid finer than the grid) pools to zero too.
+    uncovered = (counts < volume) | (counts == 0)
     out = maxima.copy()
     out[uncovered] = np.maximum(out[uncovered], 0.0)
     return out
@@ -161,8 +162,9 @@ class PyramidMaxPool:
         for li in range(len(self.levels)):
             level_max, level_counts, level_volume = maxima, counts, self._fine.volume
             for axis, keys in enumerate(self._fine_to_level):
-                groups = [np.flatnonzero(keys[:, li] == c) for c in range(int(keys[:, li].max()) + 1)]
-                level_max = np.stack([level_max.take(g, axis=axis).max(axis=axis) for g in groups], axis=axis)
+                # Every level has level^3 cells, even along an axis shorter than the level.
+                groups = [np.flatnonzero(keys[:, li] == c) for c in range(self.levels[li])]
+                level_max = np.stack([level_max.take(g, axis=axis).max(axis=axis, initial=-np.inf) for g in groups], axis=axis)
                 level_counts = np.stack([level_counts.take(g, axis=axis).sum(axis=axis) for g in groups], axis=axis)
                 level_volume = np.stack([level_volume.take(g, axis=axis).sum(axis=axis) for g in groups], axis=axis)
             parts.append(_floor_uncovered(level_max, level_counts, level_volume).reshape(-1))
