@@ -1,0 +1,385 @@
+"""The voxel MRF of HMP3D (paper 000, section II, equations 1-3), minimised by graph cuts.
+
+One node per occupied voxel, edges between 26-neighbours. The energy (eq. 1) is
+
+    E(y) = sum_v psi_v(y_v) + sum_{i,j} phi_ij(y_i, y_j),
+
+with the data term psi (eq. 2, :func:`data_term`) and the Potts-type pairwise term
+phi_ij = w_ij [y_i != y_j] (eq. 3, :func:`pairwise_weights`). It is minimised by multi-label
+alpha-expansion (Boykov, Veksler and Zabih), each expansion move one s-t min cut solved
+with PyMaxflow (the Boykov-Kolmogorov max-flow library).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import maxflow
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.geometry.segment import neighbour_pairs as _grid_neighbour_pairs
+
+# Paper defaults (section V.A): "The MRF parameters were alpha = 1/6, epsilon = 1/4, and lambda = 50".
+ALPHA = 1.0 / 6.0
+EPSILON = 0.25
+LAMBDA = 50.0
+# Normals closer than this (chord length between unit vectors; 0.05 is about 2.9 degrees, the
+# scatter of voxel-averaged Kinect normals on a flat surface) count as equally smooth, so the
+# weight lambda / d stays finite: at most lambda (1 + epsilon) / 0.05 = 1250 with the defaults.
+MIN_NORMAL_DISTANCE = 0.05
+# Probabilities are floored here before the logarithm so that p = 0 costs a finite amount.
+_LOG_FLOOR = np.log(1e-10)
+
+
+@dataclass
+class MRFResult:
+    """Outcome of :func:`solve_mrf`.
+
+    Attributes
+    ----------
+    labels : ndarray, shape (V,), int64
+        Label per voxel.
+    energy_initial, energy_final : float
+        Energy (eq. 1) of the initial labelling and of ``labels``.
+    n_cycles : int
+        Expansion cycles run (a cycle tries every label once).
+    seconds : float
+        Wall time of the minimisation.
+    """
+
+    labels: np.ndarray
+    energy_initial: float
+    energy_final: float
+    n_cycles: int
+    seconds: float
+
+
+def neighbour_pairs(coords: np.ndarray) -> np.ndarray:
+    """Each unordered pair of 26-neighbouring occupied voxels once, shape (E, 2), int64.
+
+    ``coords`` (V, 3) are integer voxel indices; row ``(i, j)`` has ``coords[j] - coords[i]``
+    one of the 13 offsets whose first non-zero component is positive.
+    """
+    return _grid_neighbour_pairs(coords, connectivity=26)
+
+
+def convexity(coords: np.ndarray, normals: np.ndarray, pairs: np.ndarray) -> np.ndarray:
+    """The indicator I(n_i, n_j) = [(n_i - n_j) . (i - j) > 0] per pair, shape (E,), bool.
+
+    True where the surface between voxels i and j is convex (normals open away from each
+    other), the test of the paper's ref. [24]; i, j are the voxel positions.
+    """
+    i, j = pairs[:, 0], pairs[:, 1]
+    delta_n = normals[i].astype(np.float64) - normals[j]
+    delta_x = coords[i].astype(np.float64) - coords[j]
+    return np.einsum("ij,ij->i", delta_n, delta_x) > 0
+
+
+def pairwise_weights(
+    coords: np.ndarray,
+    normals: np.ndarray,
+    pairs: np.ndarray,
+    *,
+    lam: float = LAMBDA,
+    epsilon: float = EPSILON,
+    min_distance: float = MIN_NORMAL_DISTANCE,
+) -> np.ndarray:
+    """Eq. 3: the cost w_ij = lam / d(n_i, n_j) * (I(n_i, n_j) + epsilon) of cutting pair (i, j).
+
+    Parameters
+    ----------
+    coords : ndarray, shape (V, 3), int
+        Voxel indices.
+    normals : ndarray, shape (V, 3)
+        Unit voxel normals, oriented consistently (toward the sensor); NaN rows count as zero.
+    pairs : ndarray, shape (E, 2), int
+        From :func:`neighbour_pairs`.
+    lam, epsilon : float
+        The paper's lambda = 50 and epsilon = 1/4.
+    min_distance : float, default 0.05
+        Guard on d: ``d = max(||n_i - n_j||, min_distance)``.
+
+    Returns
+    -------
+    ndarray, shape (E,), float64
+        Non-negative weights; convex pairs cost ``(1 + epsilon) / epsilon`` times more to cut
+        than concave ones with the same normal distance.
+    """
+    coords, normals, pairs = _check_graph(coords, normals, pairs)
+    if not (lam >= 0 and epsilon >= 0 and min_distance > 0):
+        raise InvalidInputError(f"need lam >= 0, epsilon >= 0, min_distance > 0; got {lam}, {epsilon}, {min_distance}")
+    normals = np.nan_to_num(normals.astype(np.float64))
+    distance = np.linalg.norm(normals[pairs[:, 0]] - normals[pairs[:, 1]], axis=1)
+    distance = np.maximum(distance, min_distance)
+    return lam / distance * (convexity(coords, normals, pairs) + epsilon)
+
+
+def _check_graph(coords, normals, pairs):
+    coords, normals, pairs = np.asarray(coords), np.asarray(normals), np.asarray(pairs)
+    if coords.ndim != 2 or coords.shape[1] != 3 or normals.shape != coords.shape:
+        raise InvalidInputError(f"need coords and normals of shape (V, 3), got {coords.shape} and {normals.shape}")
+    if pairs.ndim != 2 or pairs.shape[1] != 2:
+        raise InvalidInputError(f"pairs must have shape (E, 2), got {pairs.shape}")
+    if len(pairs) and (pairs.min() < 0 or pairs.max() >= len(coords)):
+        raise InvalidInputError(f"pairs refer to voxels outside 0..{len(coords) - 1}")
+    return coords, normals, pairs.astype(np.int64, copy=False)
+
+
+def data_term(
+    point_voxel: np.ndarray,
+    n_voxels: int,
+    log_p_vox: np.ndarray,
+    log_p_im: np.ndarray | None = None,
+    *,
+    alpha: float = ALPHA,
+) -> np.ndarray:
+    """Eq. 2: psi_v(y) = -mean over the voxel's points of alpha ln p_vox + (1 - alpha) ln p_im.
+
+    Parameters
+    ----------
+    point_voxel : ndarray, shape (N,), int
+        Voxel of each point (``VoxelGrid.point_voxel``); -1 points are ignored.
+    n_voxels : int
+        V.
+    log_p_vox : ndarray, shape (N, L)
+        Natural log of the voxel classifiers' probabilities per point.
+    log_p_im : ndarray, shape (N, L), optional
+        Natural log of the image detectors' probabilities per point.
+    alpha : float, default 1/6
+        The paper's trade-off between the two.
+
+    Returns
+    -------
+    ndarray, shape (V, L), float64
+        The unary costs; zero (no preference) for voxels without points.
+
+    Notes
+    -----
+    Without ``log_p_im`` the image term is absent and alpha is taken as 1, so the cost is
+    -mean ln p_vox. (With a uniform p_im the alpha-weighted form would only scale the voxel
+    term by alpha and add a constant, i.e. the same as a 6-times-larger lambda.) Log
+    probabilities below ln 1e-10 are raised to it, so that a zero probability costs 23, not
+    infinity.
+    """
+    point_voxel = np.asarray(point_voxel).reshape(-1)
+    log_p_vox = np.asarray(log_p_vox, dtype=np.float64)
+    if log_p_vox.ndim != 2 or len(log_p_vox) != len(point_voxel):
+        raise InvalidInputError(f"log_p_vox must have shape ({len(point_voxel)}, L), got {log_p_vox.shape}")
+    if np.isnan(log_p_vox).any():
+        raise InvalidInputError("voxel-classifier log probabilities contain NaN")
+    log_p = np.maximum(log_p_vox, _LOG_FLOOR)
+    if log_p_im is not None:
+        log_p_im = np.asarray(log_p_im, dtype=np.float64)
+        if log_p_im.shape != log_p_vox.shape:
+            raise InvalidInputError(f"log_p_im must have shape {log_p_vox.shape}, got {log_p_im.shape}")
+        if np.isnan(log_p_im).any():
+            raise InvalidInputError("image-detector log probabilities contain NaN")
+        if not 0 <= alpha <= 1:
+            raise InvalidInputError(f"alpha must be in [0, 1], got {alpha}")
+        log_p = alpha * log_p + (1 - alpha) * np.maximum(log_p_im, _LOG_FLOOR)
+    if len(point_voxel) and point_voxel.max() >= n_voxels:
+        raise InvalidInputError(f"point_voxel refers to voxel {point_voxel.max()} of {n_voxels}")
+    inside = point_voxel >= 0
+    voxel = point_voxel[inside]
+    counts = np.bincount(voxel, minlength=n_voxels).astype(np.float64)
+    sums = np.stack([np.bincount(voxel, weights=column, minlength=n_voxels) for column in log_p[inside].T], axis=1)
+    return -np.divide(sums, counts[:, None], out=np.zeros((n_voxels, log_p.shape[1])), where=counts[:, None] > 0)
+
+
+def mrf_energy(unary: np.ndarray, pairs: np.ndarray, weights: np.ndarray, labels: np.ndarray) -> float:
+    """Eq. 1 for a labelling: sum of unary costs plus the weights of pairs with differing labels."""
+    labels = np.asarray(labels)
+    data = unary[np.arange(len(labels)), labels].sum()
+    return float(data + weights[labels[pairs[:, 0]] != labels[pairs[:, 1]]].sum())
+
+
+def _expansion_move(
+    unary: np.ndarray,
+    i: np.ndarray,
+    j: np.ndarray,
+    weights: np.ndarray,
+    labels: np.ndarray,
+    alpha: int,
+    movable: np.ndarray,
+) -> np.ndarray:
+    """One alpha-expansion: the voxels (of ``movable``) that should switch to ``alpha``.
+
+    Each movable voxel not yet labelled alpha gets a binary variable x (1: take alpha,
+    the sink side of the cut). Potts pairs between two variables are graph edges (both
+    directions w when their labels agree; i->j w plus a -w on x_j when they differ, the
+    standard reparametrisation of E(0,0) = E(0,1) = E(1,0) = w, E(1,1) = 0); pairs with a
+    fixed end fold into the other end's terminal weights.
+    """
+    active = movable & (labels != alpha)
+    nodes = np.flatnonzero(active)
+    if len(nodes) == 0:
+        return nodes
+    local = np.full(len(labels), -1, dtype=np.int64)
+    local[nodes] = np.arange(len(nodes))
+    # Terminal costs: cost_keep (x = 0) and cost_take (x = 1) per variable.
+    cost_keep = unary[nodes, labels[nodes]].copy()
+    cost_take = unary[nodes, alpha].copy()
+    label_i, label_j = labels[i], labels[j]
+    active_i, active_j = active[i], active[j]
+
+    def add(costs: np.ndarray, where: np.ndarray, ends: np.ndarray, values: np.ndarray) -> None:
+        costs += np.bincount(local[ends[where]], weights=values, minlength=len(nodes))
+
+    # A pair with one fixed end: pay w [y_i != y_j] to keep, w [alpha != fixed label] to take.
+    fixed_j = active_i & ~active_j
+    differ = label_i != label_j
+    add(cost_keep, fixed_j, i, weights[fixed_j] * differ[fixed_j])
+    add(cost_take, fixed_j, i, weights[fixed_j] * (label_j[fixed_j] != alpha))
+    fixed_i = active_j & ~active_i
+    add(cost_keep, fixed_i, j, weights[fixed_i] * differ[fixed_i])
+    add(cost_take, fixed_i, j, weights[fixed_i] * (label_i[fixed_i] != alpha))
+
+    both = np.flatnonzero(active_i & active_j)
+    w = weights[both]
+    differ = differ[both]
+    add(cost_take, both[differ], j, -w[differ])
+    graph = maxflow.Graph[float](len(nodes), len(both))
+    graph.add_nodes(len(nodes))
+    graph.add_edges(local[i[both]], local[j[both]], w, np.where(differ, 0.0, w))
+    floor = np.minimum(cost_keep, cost_take)
+    graph.add_grid_tedges(np.arange(len(nodes)), cost_take - floor, cost_keep - floor)
+    graph.maxflow()
+    return nodes[graph.get_grid_segments(np.arange(len(nodes)))]
+
+
+def solve_mrf(
+    unary: np.ndarray,
+    pairs: np.ndarray,
+    weights: np.ndarray,
+    *,
+    init: np.ndarray | None = None,
+    max_cycles: int = 5,
+    labels_to_try: Sequence[int] | None = None,
+    candidates: int | None = None,
+) -> MRFResult:
+    """Minimise eq. 1 by multi-label alpha-expansion.
+
+    Parameters
+    ----------
+    unary : ndarray, shape (V, L)
+        Data costs psi_v(l).
+    pairs : ndarray, shape (E, 2), int
+        Neighbouring voxels.
+    weights : ndarray, shape (E,)
+        Non-negative cost of giving pair e two different labels.
+    init : ndarray, shape (V,), int, optional
+        Starting labels; the per-voxel argmin of ``unary`` by default.
+    max_cycles : int, default 5
+        Most cycles over the labels; it stops earlier when a whole cycle changes nothing.
+    labels_to_try : sequence of int, optional
+        Labels to expand, in order; all labels by default.
+    candidates : int, optional
+        When given, the expansion on label l moves only voxels that rank l among their
+        ``candidates`` cheapest unary costs (a restricted move: faster, still never raising the
+        energy, no longer the full expansion neighbourhood). All voxels by default.
+
+    Returns
+    -------
+    MRFResult
+
+    Notes
+    -----
+    A move is kept only when it lowers the energy, so the energy never increases. A label is
+    skipped when no move changed anything since it was last expanded (its move would change
+    nothing either); the run ends when every label is skipped or after ``max_cycles``.
+    """
+    started = time.perf_counter()
+    unary = np.asarray(unary, dtype=np.float64)
+    if unary.ndim != 2 or unary.shape[1] < 1 or not np.isfinite(unary).all():
+        raise InvalidInputError(f"unary must be a finite (V, L) array, got shape {unary.shape}")
+    n, n_labels = unary.shape
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+    if len(weights) != len(pairs) or (len(pairs) and (pairs.min() < 0 or pairs.max() >= n)):
+        raise InvalidInputError(f"need one weight per pair and pairs within 0..{n - 1}")
+    if not (np.isfinite(weights).all() and (weights >= 0).all()):
+        raise InvalidInputError("pairwise weights must be finite and non-negative")
+    labels = np.argmin(unary, axis=1) if init is None else np.asarray(init, dtype=np.int64).copy()
+    if labels.shape != (n,) or (n and (labels.min() < 0 or labels.max() >= n_labels)):
+        raise InvalidInputError(f"init must hold {n} labels in 0..{n_labels - 1}")
+    order = list(range(n_labels)) if labels_to_try is None else [int(l) for l in labels_to_try]
+    if any(not 0 <= l < n_labels for l in order):
+        raise InvalidInputError(f"labels_to_try must be in 0..{n_labels - 1}, got {list(labels_to_try)}")
+    if candidates is None or candidates >= n_labels:
+        movable = {l: np.ones(n, dtype=bool) for l in order}
+    else:
+        if candidates < 1:
+            raise InvalidInputError(f"candidates must be at least 1, got {candidates}")
+        best = np.argpartition(unary, candidates - 1, axis=1)[:, :candidates]
+        movable = {l: (best == l).any(axis=1) for l in order}
+
+    i, j = pairs[:, 0], pairs[:, 1]
+    energy = energy_initial = mrf_energy(unary, pairs, weights, labels)
+    changes = 0  # successful moves so far
+    last_tried = {l: -1 for l in order}  # value of `changes` when each label was last expanded
+    cycles = 0
+    while cycles < max_cycles:
+        cycles += 1
+        moved = False
+        for alpha in order:
+            if last_tried[alpha] == changes:
+                continue
+            last_tried[alpha] = changes
+            switch = _expansion_move(unary, i, j, weights, labels, alpha, movable[alpha])
+            if len(switch) == 0:
+                continue
+            proposal = labels.copy()
+            proposal[switch] = alpha
+            new_energy = mrf_energy(unary, pairs, weights, proposal)
+            if new_energy < energy:
+                labels, energy = proposal, new_energy
+                changes += 1
+                last_tried[alpha] = changes
+                moved = True
+        if not moved:
+            break
+    return MRFResult(labels, energy_initial, energy, cycles, time.perf_counter() - started)
+
+
+def label_voxels_mrf(
+    coords: np.ndarray,
+    normals: np.ndarray,
+    unary: np.ndarray,
+    *,
+    lam: float = LAMBDA,
+    epsilon: float = EPSILON,
+    min_distance: float = MIN_NORMAL_DISTANCE,
+    **kwargs,
+) -> MRFResult:
+    """Build the 26-neighbour MRF of eq. 1-3 over occupied voxels and solve it.
+
+    Parameters
+    ----------
+    coords : ndarray, shape (V, 3), int
+        Occupied voxel indices (``VoxelGrid.coords``).
+    normals : ndarray, shape (V, 3)
+        Voxel normals (``VoxelGrid.attributes["normal"]``).
+    unary : ndarray, shape (V, L)
+        Data costs, e.g. from :func:`data_term`.
+    lam, epsilon, min_distance : float
+        As in :func:`pairwise_weights`.
+    **kwargs
+        Passed to :func:`solve_mrf` (``init``, ``max_cycles``, ``labels_to_try``, ``candidates``).
+
+    Returns
+    -------
+    MRFResult
+        ``seconds`` covers building the graph and solving it.
+    """
+    started = time.perf_counter()
+    unary = np.asarray(unary)
+    if unary.ndim != 2 or len(unary) != len(coords):
+        raise InvalidInputError(f"unary must have shape ({len(coords)}, L), got {unary.shape}")
+    pairs = neighbour_pairs(coords)
+    weights = pairwise_weights(coords, normals, pairs, lam=lam, epsilon=epsilon, min_distance=min_distance)
+    result = solve_mrf(unary, pairs, weights, **kwargs)
+    result.seconds = time.perf_counter() - started
+    return result
