@@ -1,0 +1,177 @@
+"""PLY point clouds (ascii, binary little and big endian) through ``plyfile``.
+
+Vertex properties map onto :class:`~scenelabel.types.PointCloud` as MeshLab and CloudCompare
+write them: ``x y z`` -> ``xyz``; ``red green blue`` -> ``rgb`` (``alpha`` -> ``fields["alpha"]``);
+``nx ny nz`` (or ``normal_x ...``) -> ``normals``; every other scalar property (``label``,
+``segment``, ``scalar_intensity`` ...) -> ``fields[name]`` with its dtype. Faces and other
+elements are ignored: meshes are read by :mod:`scenelabel.io.mesh`.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+import plyfile
+
+from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io.atomic import atomic_path
+from scenelabel.types import LabelSet, PointCloud
+
+_RGB = ("red", "green", "blue")
+_SCAN_RGB = ("scan_red", "scan_green", "scan_blue")
+_NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
+# PLY has no 64-bit integers: those fields are narrowed to 32 bits when their values fit.
+_NARROW = {np.dtype(np.int64): np.dtype(np.int32), np.dtype(np.uint64): np.dtype(np.uint32)}
+
+
+def _colour_to_uint8(values: np.ndarray) -> np.ndarray:
+    """Colour channels of any PLY type as uint8: floats are taken in [0, 1], 16-bit ints shifted down."""
+    if values.dtype == np.uint8:
+        return values
+    if values.dtype.kind == "f":
+        return np.clip(np.rint(values * 255.0), 0, 255).astype(np.uint8)
+    if values.dtype.itemsize >= 2 and values.max(initial=0) > 255:
+        return (values.astype(np.int64) >> 8 * (values.dtype.itemsize - 1)).clip(0, 255).astype(np.uint8)
+    return values.clip(0, 255).astype(np.uint8)
+
+
+def read_ply(path: str | os.PathLike) -> PointCloud:
+    """Read the vertices of a PLY file as a point cloud.
+
+    Parameters
+    ----------
+    path : path-like
+        ascii, binary_little_endian or binary_big_endian PLY with a ``vertex`` element.
+
+    Returns
+    -------
+    PointCloud
+        Coordinates with the file's float type. In a labelled PLY written by :func:`write_ply`
+        (``scan_red scan_green scan_blue`` present) the scan colours become ``rgb`` and the class
+        colours are dropped, since they follow from ``label``.
+
+    Raises
+    ------
+    FormatError
+        Missing file or directory, malformed header, truncated data, no vertices, no ``x y z``,
+        or NaN/inf coordinates.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a PLY file")
+    if not path.is_file():
+        raise FormatError(path, "no such file")
+    try:
+        data = plyfile.PlyData.read(str(path), mmap="c")  # memory-mapped binary: 1000x faster than a stream
+    except (plyfile.PlyParseError, ValueError, TypeError, EOFError, IndexError, UnicodeDecodeError, MemoryError) as exc:
+        problem = " ".join(str(exc).split()) or type(exc).__name__
+        raise FormatError(path, f"malformed PLY: {problem[:200]}") from None
+    if "vertex" not in data:
+        raise FormatError(path, "PLY file has no vertex element")
+    vertices = data["vertex"].data
+    if len(vertices) == 0:
+        raise FormatError(path, "empty cloud: the PLY file holds no vertices")
+    names = [n for n in vertices.dtype.names if vertices.dtype[n].kind != "O"]  # lists per vertex are skipped
+    if not all(a in names for a in "xyz"):
+        raise FormatError(path, "PLY vertices have no x y z properties")
+    xyz = np.stack([vertices[a] for a in "xyz"], axis=1)
+    if not np.isfinite(xyz).all():
+        bad = int((~np.isfinite(xyz)).any(axis=1).sum())
+        raise FormatError(path, f"{bad} vertices have NaN or infinite coordinates")
+    used = set("xyz")
+    rgb = None
+    colour_names = _SCAN_RGB if all(c in names for c in _SCAN_RGB) else _RGB
+    if all(c in names for c in colour_names):
+        rgb = np.stack([_colour_to_uint8(vertices[c]) for c in colour_names], axis=1)
+        used.update(_RGB + _SCAN_RGB)
+    normals = None
+    for triple in _NORMAL_NAMES:
+        if all(a in names for a in triple):
+            normals = np.stack([vertices[a] for a in triple], axis=1)
+            used.update(triple)
+            break
+    fields = {n: np.array(vertices[n]).astype(vertices.dtype[n].newbyteorder("=")) for n in names if n not in used}
+    return PointCloud(xyz=np.ascontiguousarray(xyz.astype(xyz.dtype.newbyteorder("="))), rgb=rgb, normals=normals, fields=fields)
+
+
+def _vertex_columns(cloud: PointCloud, labels: LabelSet | None) -> list[tuple[str, np.ndarray]]:
+    n = len(cloud)
+    columns: list[tuple[str, np.ndarray]] = [(a, cloud.xyz[:, i]) for i, a in enumerate("xyz")]
+    if cloud.normals is not None:
+        columns += [(a, cloud.normals[:, i]) for i, a in enumerate(("nx", "ny", "nz"))]
+    label = cloud.fields.get("label")
+    if labels is not None and label is not None:
+        class_rgb = labels.colors_of(np.asarray(label).astype(np.int64).reshape(n))
+        columns += [(c, class_rgb[:, i]) for i, c in enumerate(_RGB)]
+        if cloud.rgb is not None:
+            columns += [(c, cloud.rgb[:, i]) for i, c in enumerate(_SCAN_RGB)]
+    elif cloud.rgb is not None:
+        columns += [(c, cloud.rgb[:, i]) for i, c in enumerate(_RGB)]
+    taken = {name for name, _ in columns}
+    for name, values in cloud.fields.items():
+        values = np.asarray(values)
+        if name in taken or not name or any(ch.isspace() for ch in name):
+            raise InvalidInputError(f"field name {name!r} cannot be written as a PLY vertex property")
+        if name == "label" and values.dtype.kind in "iub":
+            values = values.astype(np.int32)
+        if values.ndim == 2 and values.shape[1] == 1:
+            values = values[:, 0]
+        if values.ndim == 1:
+            columns.append((name, _ply_compatible(name, values)))
+        elif values.ndim == 2:  # one property per component: name_0, name_1, ...
+            columns += [(f"{name}_{k}", _ply_compatible(name, values[:, k])) for k in range(values.shape[1])]
+        else:
+            raise InvalidInputError(f"field {name!r} has shape {values.shape}; PLY properties are (N,) or (N, k)")
+    return columns
+
+
+def _ply_compatible(name: str, values: np.ndarray) -> np.ndarray:
+    if values.dtype == np.bool_:
+        return values.astype(np.uint8)
+    if values.dtype == np.float16:
+        return values.astype(np.float32)
+    if values.dtype in _NARROW:
+        narrow = _NARROW[values.dtype]
+        info = np.iinfo(narrow)
+        if len(values) and (values.min() < info.min or values.max() > info.max):
+            raise InvalidInputError(f"field {name!r} holds values beyond 32 bits, which PLY cannot store")
+        return values.astype(narrow)
+    if values.dtype.kind not in "iuf":
+        raise InvalidInputError(f"field {name!r} has dtype {values.dtype}, which PLY cannot store")
+    return values
+
+
+def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | None = None, binary: bool = True) -> None:
+    """Write a cloud as PLY vertices, atomically.
+
+    Parameters
+    ----------
+    path : path-like
+    cloud : PointCloud
+    labels : LabelSet, optional
+        With ``cloud.fields["label"]`` present, ``red green blue`` carry the class colours (so
+        MeshLab and CloudCompare show the labelling) and the scan's own colours are kept as
+        ``scan_red scan_green scan_blue``.
+    binary : bool, default True
+        binary_little_endian, or ascii when False.
+
+    Notes
+    -----
+    Every field becomes a vertex property (``label`` as int32; an (N, k) field as ``name_0`` ...
+    ``name_{k-1}``). PLY has no 64-bit integers, so int64/uint64 fields are written as 32 bits
+    when their values fit and refused otherwise.
+    """
+    n = len(cloud)
+    if n == 0:
+        raise InvalidInputError("cannot write an empty cloud")
+    columns = _vertex_columns(cloud, labels)
+    record = np.empty(n, dtype=[(name, values.dtype.newbyteorder("<") if values.dtype.itemsize > 1 else values.dtype) for name, values in columns])
+    for name, values in columns:
+        record[name] = values
+    element = plyfile.PlyElement.describe(record, "vertex")
+    document = plyfile.PlyData([element], text=not binary, byte_order="<", comments=["written by scenelabel"])
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as stream:
+            document.write(stream)
