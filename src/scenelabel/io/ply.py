@@ -143,6 +143,15 @@ def _ply_compatible(name: str, values: np.ndarray) -> np.ndarray:
     return values
 
 
+def _require_finite(cloud: PointCloud, kind: str) -> None:
+    bad = int((~cloud.finite_mask()).sum())
+    if bad:
+        raise InvalidInputError(
+            f"{bad} points have NaN or infinite coordinates, which {kind} files cannot hold; "
+            "drop them first (read_cloud(..., keep_nan=False), or convert --drop-nan)"
+        )
+
+
 def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | None = None, binary: bool = True) -> None:
     """Write a cloud as PLY vertices, atomically.
 
@@ -166,6 +175,7 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | 
     n = len(cloud)
     if n == 0:
         raise InvalidInputError("cannot write an empty cloud")
+    _require_finite(cloud, "PLY")
     columns = _vertex_columns(cloud, labels)
     record = np.empty(n, dtype=[(name, values.dtype.newbyteorder("<") if values.dtype.itemsize > 1 else values.dtype) for name, values in columns])
     for name, values in columns:

@@ -1,0 +1,129 @@
+"""One front door for point-cloud files: the reader or writer is chosen by the file suffix.
+
+``.pcd`` (:mod:`scenelabel.io.pcd`), ``.ply`` (:mod:`scenelabel.io.ply`) and plain text
+``.xyz`` / ``.txt`` / ``.pts``: whitespace-separated columns ``x y z``, ``x y z intensity``,
+``x y z r g b`` or ``x y z intensity r g b`` (colours 0-255); a first line holding just the point
+count (the Leica ``.pts`` form) is skipped.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io.atomic import write_text_atomic
+from scenelabel.io.pcd import read_pcd, write_pcd
+from scenelabel.io.ply import _require_finite, read_ply, write_ply
+from scenelabel.types import PointCloud
+
+_TEXT_SUFFIXES = (".xyz", ".txt", ".pts")
+
+
+def _read_text(path: Path) -> PointCloud:
+    try:
+        text = path.read_text(encoding="ascii")
+    except UnicodeDecodeError:
+        raise FormatError(path, "not a text point file: it holds non-text bytes") from None
+    lines = [line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    if lines and len(lines[0].split()) == 1 and lines[0].strip().isdigit():
+        lines = lines[1:]  # Leica .pts: the first line is the point count
+    if not lines:
+        raise FormatError(path, "empty cloud: the file holds no points")
+    width = len(lines[0].split())
+    if width not in (3, 4, 6, 7):
+        raise FormatError(path, f"rows hold {width} values; expected x y z [intensity] [r g b] (3, 4, 6 or 7)")
+    try:
+        values = np.array(" ".join(lines).split(), dtype=np.float64)
+    except ValueError:
+        raise FormatError(path, "a value is not a number") from None
+    if values.size != len(lines) * width:
+        raise FormatError(path, f"rows do not all hold {width} values")
+    table = values.reshape(len(lines), width)
+    xyz = table[:, :3]
+    if not np.isfinite(xyz).all():
+        raise FormatError(path, f"{int((~np.isfinite(xyz)).any(axis=1).sum())} points have NaN or infinite coordinates")
+    fields = {"intensity": table[:, 3].astype(np.float32)} if width in (4, 7) else {}
+    rgb = None
+    if width >= 6:
+        rgb = table[:, -3:]
+        if not ((rgb >= 0) & (rgb <= 255)).all():
+            raise FormatError(path, "colours must lie in 0..255")
+    return PointCloud(xyz=xyz, rgb=rgb, fields=fields)
+
+
+def _write_text(path: Path, cloud: PointCloud) -> None:
+    if len(cloud) == 0:
+        raise InvalidInputError("cannot write an empty cloud")
+    _require_finite(cloud, "text point")
+    precision = "%.9g" if cloud.xyz.dtype == np.float32 else "%.17g"
+    columns, formats = [cloud.xyz.astype(np.float64)], [precision] * 3
+    if cloud.rgb is not None:
+        columns.append(cloud.rgb.astype(np.float64))
+        formats += ["%d"] * 3
+    buffer = io.StringIO()
+    np.savetxt(buffer, np.concatenate(columns, axis=1), fmt=formats)
+    write_text_atomic(path, buffer.getvalue())
+
+
+_READERS: dict[str, Callable[..., PointCloud]] = {".pcd": read_pcd, ".ply": read_ply}
+_WRITERS: dict[str, Callable[..., None]] = {".pcd": write_pcd, ".ply": write_ply}
+for _suffix in _TEXT_SUFFIXES:
+    _READERS[_suffix] = _read_text
+    _WRITERS[_suffix] = _write_text
+
+SUFFIXES = tuple(_READERS)
+
+
+def _suffix(path: Path) -> str:
+    suffix = path.suffix.lower()
+    if suffix not in _READERS:
+        raise FormatError(path, f"unknown point-cloud suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES)}")
+    return suffix
+
+
+def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> PointCloud:
+    """Read a point cloud, choosing the reader by suffix (.pcd, .ply, .xyz, .txt, .pts).
+
+    Parameters
+    ----------
+    path : path-like
+    keep_nan : bool, default True
+        Keep points with NaN coordinates (only PCD files may hold them).
+    **kw
+        Passed to the format's reader.
+
+    Raises
+    ------
+    FormatError
+        Unknown suffix, missing file, a directory, an empty cloud, or a malformed file.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a point-cloud file")
+    suffix = _suffix(path)
+    if not path.is_file():
+        raise FormatError(path, "no such file")
+    if suffix == ".pcd":
+        return read_pcd(path, keep_nan=keep_nan, **kw)
+    return _READERS[suffix](path, **kw)
+
+
+def write_cloud(path: str | os.PathLike, cloud: PointCloud, **kw) -> None:
+    """Write a point cloud atomically, choosing the writer by suffix.
+
+    Parameters
+    ----------
+    path : path-like
+    cloud : PointCloud
+    **kw
+        Passed to the writer: ``data=`` for PCD, ``labels=`` / ``binary=`` for PLY.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a file name to write")
+    _WRITERS[_suffix(path)](path, cloud, **kw)
