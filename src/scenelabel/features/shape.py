@@ -97,15 +97,15 @@ def eigenvalue_features(points: np.ndarray, *, convention: str = "paper") -> np.
 
 
 def _hull_points(points: np.ndarray) -> np.ndarray:
-    """The convex-hull vertices (the box depends on nothing else); all points if degenerate."""
-    if len(points) < 5:
+    """The convex-hull vertices (a box depends on nothing else), in 2D or 3D; all points if degenerate."""
+    if len(points) <= points.shape[1] + 1:
         return points
     from scipy.spatial import ConvexHull, QhullError
 
     try:
         return points[ConvexHull(points).vertices]
     except (QhullError, ValueError):
-        return points  # flat or collinear: too few points off a plane for a 3D hull
+        return points  # flat or collinear: no full-dimensional hull
 
 
 def _best_rotation(u: np.ndarray, v: np.ndarray, angles: np.ndarray) -> tuple[float, float]:
@@ -154,8 +154,8 @@ def minimum_bounding_box(points: np.ndarray, *, step_deg: float = 1.0, sweeps: i
     dimensions is minimized". We start from the principal axes (which makes the result
     independent of how the segment was oriented) and then, about each box axis in turn, search
     rotation angles in [0, 90) degrees for the one minimising the sum of the other two extents,
-    sweeping until no rotation helps. Only the convex-hull vertices are rotated, which gives the
-    same box at a fraction of the cost.
+    sweeping until no rotation helps. Each search rotates only the 2D convex hull of the points'
+    projection, which gives the same box at a fraction of the cost.
     """
     points = _check_points(points)
     centroid = points.mean(axis=0)
@@ -164,21 +164,22 @@ def minimum_bounding_box(points: np.ndarray, *, step_deg: float = 1.0, sweeps: i
     rotation = vectors[:, ::-1].copy()  # largest spread first
     if np.linalg.det(rotation) < 0:
         rotation[:, 2] *= -1
-    hull = _hull_points(centred) @ rotation
+    turned = centred @ rotation
     coarse = np.deg2rad(np.arange(0.0, 90.0, step_deg))
     fine_offsets = np.deg2rad(np.linspace(-step_deg, step_deg, 41))
-    best_cost = float(np.ptp(hull, axis=0).sum())
+    best_cost = float(np.ptp(turned, axis=0).sum())
     for _ in range(max(1, sweeps)):
         improved = False
         for axis in range(3):
             i, j = [k for k in range(3) if k != axis]
-            angle, _ = _best_rotation(hull[:, i], hull[:, j], coarse)
-            angle, _ = _best_rotation(hull[:, i], hull[:, j], angle + fine_offsets)
+            outline = _hull_points(turned[:, [i, j]])  # the rotation about `axis` sees only this
+            angle, _ = _best_rotation(outline[:, 0], outline[:, 1], coarse)
+            angle, _ = _best_rotation(outline[:, 0], outline[:, 1], angle + fine_offsets)
             turn = _axis_rotation(axis, angle)
-            candidate = hull @ turn
+            candidate = turned @ turn
             cost = float(np.ptp(candidate, axis=0).sum())
             if cost < best_cost - 1e-12 * max(1.0, best_cost):
-                hull, rotation, best_cost, improved = candidate, rotation @ turn, cost, True
+                turned, rotation, best_cost, improved = candidate, rotation @ turn, cost, True
         if not improved:
             break
     local = centred @ rotation
