@@ -9,6 +9,9 @@ offline from a single file.
 
 from __future__ import annotations
 
+import base64
+import html
+import json
 import math
 import os
 from pathlib import Path
@@ -151,6 +154,117 @@ def render_views(
     return Path(path)
 
 
+def write_html_view(
+    cloud: PointCloud,
+    labels: np.ndarray,
+    label_set: LabelSet,
+    path: str | os.PathLike,
+    *,
+    summary: Mapping | None = None,
+    max_points: int = 200_000,
+    title: str | None = None,
+    scan_colors: bool = True,
+    up: Sequence[float] = (0.0, 0.0, 1.0),
+    random_state: int = 0,
+) -> Path:
+    """Write one self-contained HTML page with an interactive 3D view of the labelled points.
+
+    The page needs no network: the points are embedded as base64 arrays and drawn by a small
+    WebGL viewer written into the page (a 2D-canvas z-buffer renderer takes over where WebGL
+    is unavailable). Drag orbits, shift- or right-drag pans, the wheel zooms, a double click
+    resets the view; clicking a class in the legend hides or shows it, and the colours switch
+    between classes and the scan's own colours. The legend lists the points per class and the
+    summary is shown as a table. The page's script reports what it drew in
+    ``window.__sceneView`` (``renderer``, ``pointsDrawn``, ``frames``, ``error``); the page
+    address ending ``#renderer=canvas2d`` forces the 2D renderer.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        Points in metres; rows with a non-finite coordinate are left out.
+    labels : ndarray, shape (N,), int
+        Class id per point; ids outside ``label_set`` are shown as "unlabelled".
+    label_set : LabelSet
+        Names and colours of the classes.
+    path : path-like
+        Output ``.html`` file, written atomically.
+    summary : dict, optional
+        JSON-ready summary (points per class, time per stage, ...) shown as nested tables.
+    max_points : int, default 200000
+        Uniform random subsample (seeded by ``random_state``) embedded for the browser; the
+        legend's counts are over all finite points.
+    title : str, optional
+        Page title and heading.
+    scan_colors : bool, default True
+        Embed the scan's own colours (when the cloud has them) so the view can switch to them.
+    up : (3,) float, default (0, 0, 1)
+        World direction kept upright while orbiting.
+    random_state : int, default 0
+
+    Returns
+    -------
+    Path
+        ``path``.
+
+    Notes
+    -----
+    Positions are quantised to 16 bits per axis over the drawn points' bounding box (1/65535
+    of the box, under 0.2 mm for a 10 m room), halving the page against float32.
+    """
+    labels = np.asarray(labels)
+    if labels.shape != (len(cloud),):
+        raise InvalidInputError(f"labels must have shape ({len(cloud)},), got {labels.shape}")
+    keep = _finite_subsample(cloud, max_points, random_state)
+    finite = cloud.finite_mask()
+    counts, unknown = _class_counts(label_set, labels[finite])
+    drawn_counts, drawn_unknown = _class_counts(label_set, labels[keep])
+    legend = class_legend(label_set, labels[finite])
+    ids = [label_set.names.index(name) for name in legend if name != _UNLABELLED]
+    entries = [
+        {"name": name, "color": list(color),
+         "count": int(counts[i]) if i is not None else unknown,
+         "drawn": int(drawn_counts[i]) if i is not None else drawn_unknown}
+        for (name, color), i in zip(legend.items(), ids + [None])
+    ]
+    # Entry index per class id; ids outside the label set go to the last ("unlabelled") entry.
+    lookup = np.full(len(label_set) + 1, len(entries) - 1, dtype=np.int64)
+    lookup[ids] = np.arange(len(ids))
+    drawn_labels = labels[keep].astype(np.int64)
+    inside = (drawn_labels >= 0) & (drawn_labels < len(label_set))
+    entry = lookup[np.where(inside, drawn_labels, len(label_set))]
+
+    xyz = np.asarray(cloud.xyz[keep], dtype=np.float64)
+    lo, hi = xyz.min(axis=0), xyz.max(axis=0)
+    span = np.where(hi > lo, hi - lo, 1.0)
+    quantised = np.rint((xyz - lo) / span * 65535).astype("<u2")
+    rgb = cloud.rgb[keep] if scan_colors and cloud.rgb is not None else None
+    n_drawn = len(keep)
+    data = {
+        "count": n_drawn,
+        "total": int(np.count_nonzero(finite)),
+        "lo": lo.tolist(),
+        "hi": (lo + span).tolist(),
+        "basis": _up_basis(up).tolist(),
+        "positions": _b64(quantised),
+        "classBytes": 1 if len(entries) <= 256 else 2,
+        "classIndex": _b64(entry.astype("u1" if len(entries) <= 256 else "<u2")),
+        "rgb": None if rgb is None else _b64(np.ascontiguousarray(rgb, dtype=np.uint8)),
+        "classes": entries,
+    }
+    title = title or f"Labelled scene, {data['total']} points"
+    page = (_HTML_PAGE
+            .replace("__TITLE__", html.escape(title))
+            .replace("__NOTE__", f"{n_drawn} of {data['total']} points are drawn"
+                                 + (" (a uniform random sample)" if n_drawn < data["total"] else ""))
+            .replace("__LEGEND__", _legend_rows(entries, data["total"]))
+            .replace("__SUMMARY__", _summary_section(summary))
+            .replace("__SCRIPT__", _VIEWER_JS)
+            .replace("__DATA__", _script_json(data)))
+    with atomic_path(path) as tmp:
+        tmp.write_text(page, encoding="utf-8")
+    return Path(path)
+
+
 def _class_counts(label_set: LabelSet, labels: np.ndarray) -> tuple[np.ndarray, int]:
     """Points per class id, shape (K,), and the number of ids outside the label set."""
     labels = np.asarray(labels).ravel()
@@ -159,6 +273,67 @@ def _class_counts(label_set: LabelSet, labels: np.ndarray) -> tuple[np.ndarray, 
     inside = (labels >= 0) & (labels < len(label_set))
     counts = np.bincount(labels[inside].astype(np.int64), minlength=len(label_set))
     return counts, int(np.count_nonzero(~inside))
+
+
+def _b64(array: np.ndarray) -> str:
+    """The bytes of ``array`` (C order, its own dtype) in base64."""
+    return base64.b64encode(np.ascontiguousarray(array).tobytes()).decode("ascii")
+
+
+def _script_json(value) -> str:
+    """JSON safe to place inside a ``<script>`` element (no ``<``, ``>`` or ``&`` left raw)."""
+    text = json.dumps(value, separators=(",", ":"), allow_nan=False)
+    return text.replace("<", "\\u003c").replace(">", "\\u003e").replace("&", "\\u0026")
+
+
+def _legend_rows(entries: list[dict], total: int) -> str:
+    """Table rows of the legend: swatch, class name, points and share of all points."""
+    rows = []
+    for k, e in enumerate(entries):
+        share = 100.0 * e["count"] / max(total, 1)
+        rows.append(
+            f'<tr data-index="{k}" title="click to hide or show"><td><span class="sw" style="background:'
+            f'rgb({e["color"][0]},{e["color"][1]},{e["color"][2]})"></span></td><td>{html.escape(e["name"])}</td>'
+            f'<td class="num">{e["count"]}</td><td class="num">{share:.1f}</td></tr>'
+        )
+    return "\n".join(rows)
+
+
+def _summary_section(summary: Mapping | None) -> str:
+    """The summary as nested HTML tables, with the raw JSON below."""
+    if not summary:
+        return ""
+    raw = html.escape(json.dumps(summary, indent=2, default=str))
+    return (f'<h2>Summary</h2>{_summary_html(summary)}'
+            f'<details><summary>JSON</summary><pre id="summary-json">{raw}</pre></details>')
+
+
+def _summary_html(value) -> str:
+    """A JSON-like value as HTML: dicts and lists of dicts become tables, scalars text."""
+    if isinstance(value, Mapping):
+        rows = "".join(f"<tr><th>{html.escape(str(k))}</th>{_summary_cell(v)}</tr>" for k, v in value.items())
+        return f'<table class="summary">{rows}</table>'
+    if isinstance(value, (list, tuple)) and value and all(isinstance(v, Mapping) for v in value):
+        columns = list(dict.fromkeys(k for row in value for k in row))
+        head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
+        body = "".join("<tr>" + "".join(_summary_cell(row.get(c, "")) for c in columns) + "</tr>" for row in value)
+        return f'<table class="summary"><tr>{head}</tr>{body}</table>'
+    if isinstance(value, (list, tuple)):
+        return html.escape(", ".join(_format_scalar(v) for v in value))
+    return html.escape(_format_scalar(value))
+
+
+def _summary_cell(value) -> str:
+    numeric = isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+    return f'<td class="num">{_summary_html(value)}</td>' if numeric else f"<td>{_summary_html(value)}</td>"
+
+
+def _format_scalar(value) -> str:
+    """Numbers to 4 significant digits (whole numbers in full); anything else as text."""
+    if isinstance(value, (float, np.floating)):
+        value = float(value)
+        return f"{value:.0f}" if abs(value) >= 1e4 and math.isfinite(value) else f"{value:.4g}"
+    return str(value)
 
 
 def _finite_subsample(cloud: PointCloud, max_points: int, random_state: int) -> np.ndarray:
@@ -364,3 +539,329 @@ def _draw_legend(draw: ImageDraw.ImageDraw, rows: list[list[tuple[str, tuple, in
             draw.rectangle((x, y, x + swatch, y + swatch), fill=color, outline=_INK)
             draw.text((x + swatch + 6, y - 1), name, fill=_INK, font=font)
         y += int(font.size * 1.8)
+
+
+_HTML_PAGE = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<meta name="viewport" content="width=device-width, initial-scale=1">
+<title>__TITLE__</title>
+<style>
+html, body { margin: 0; height: 100%; font: 14px/1.4 system-ui, sans-serif; color: #222; background: #fff; }
+#app { display: flex; height: 100vh; }
+#view { flex: 1; position: relative; min-width: 0; }
+#canvas { width: 100%; height: 100%; display: block; cursor: grab; touch-action: none; }
+#status { position: absolute; left: 8px; bottom: 6px; color: #555; font-size: 12px; pointer-events: none; }
+#side { width: 360px; overflow: auto; border-left: 1px solid #ddd; padding: 10px 14px; box-sizing: border-box; }
+h1 { font-size: 17px; margin: 4px 0 8px; }
+h2 { font-size: 14px; margin: 16px 0 6px; }
+table { border-collapse: collapse; width: 100%; }
+td, th { padding: 2px 6px; border-bottom: 1px solid #eee; text-align: left; vertical-align: top; }
+th { font-weight: 600; }
+.num { text-align: right; font-variant-numeric: tabular-nums; }
+#legend tr { cursor: pointer; }
+#legend tr.off { opacity: 0.35; }
+.sw { display: inline-block; width: 12px; height: 12px; border: 1px solid #333; vertical-align: middle; }
+.help, .note { color: #666; font-size: 12px; }
+pre { font-size: 11px; overflow: auto; }
+</style>
+</head>
+<body>
+<div id="app">
+<div id="view"><canvas id="canvas"></canvas><div id="status">loading points...</div></div>
+<div id="side">
+<h1>__TITLE__</h1>
+<div>colours:
+<label><input type="radio" name="mode" value="class" checked> class</label>
+<label><input type="radio" name="mode" value="scan" id="mode-scan"> scan</label></div>
+<div>point size <input type="range" id="size" min="1" max="8" step="1" value="2">
+<button id="reset" type="button">reset view</button></div>
+<p class="help">drag: orbit &middot; shift-drag or right-drag: pan &middot; wheel: zoom &middot;
+double-click: reset &middot; click a class to hide or show it</p>
+<h2>Classes</h2>
+<table><thead><tr><th></th><th>class</th><th class="num">points</th><th class="num">%</th></tr></thead>
+<tbody id="legend">
+__LEGEND__
+</tbody></table>
+<p class="note">__NOTE__</p>
+__SUMMARY__
+</div>
+</div>
+<script type="application/json" id="scene-data">__DATA__</script>
+<script>
+__SCRIPT__
+</script>
+</body>
+</html>
+"""
+
+# The viewer: decode the embedded arrays, keep an orbit camera about the scene's up axis, and draw
+# with WebGL point sprites, or with a z-buffer into 2D-canvas pixels where WebGL is missing.
+_VIEWER_JS = r"""
+(function () {
+"use strict";
+var state = window.__sceneView = {ready: false, renderer: null, pointsDrawn: 0, pointsOnScreen: null,
+                                  frames: 0, error: null};
+try {
+  main();
+} catch (err) {
+  fail(err);
+}
+
+function fail(err) {
+  state.error = String(err && err.stack || err);
+  console.error("scene view failed:", err);
+  document.getElementById("status").textContent = "cannot draw the points: " + err;
+}
+
+function main() {
+  var data = JSON.parse(document.getElementById("scene-data").textContent);
+  var n = data.count, i, k;
+  // The arrays were written little-endian, as every browser platform stores typed arrays.
+  var q = new Uint16Array(bytes(data.positions).buffer);
+  var cls = data.classBytes === 2 ? new Uint16Array(bytes(data.classIndex).buffer) : bytes(data.classIndex);
+  var rgb = data.rgb ? bytes(data.rgb) : null;
+  var classes = data.classes, visible = classes.map(function () { return true; });
+  var lo = data.lo, hi = data.hi, basis = data.basis, centre = [0, 0, 0], diag2 = 0;
+  for (k = 0; k < 3; k++) { centre[k] = (lo[k] + hi[k]) / 2; diag2 += (hi[k] - lo[k]) * (hi[k] - lo[k]); }
+  var radius = Math.max(Math.sqrt(diag2) / 2, 1e-6);
+  var pos = new Float32Array(3 * n);  // metres about the box centre, so float32 stays precise
+  for (i = 0; i < n; i++) {
+    for (k = 0; k < 3; k++) pos[3 * i + k] = lo[k] + q[3 * i + k] * (hi[k] - lo[k]) / 65535 - centre[k];
+  }
+
+  var canvas = document.getElementById("canvas"), statusLine = document.getElementById("status");
+  var forced = /renderer=canvas2d/.test(location.hash);
+  var renderer = (!forced && makeWebGL(canvas)) || makeCanvas2D(canvas);
+  state.renderer = renderer.name;
+
+  var FOV = 45 * Math.PI / 180;
+  var cam = {};
+  function resetCamera() {
+    cam.az = 45 * Math.PI / 180; cam.el = 35 * Math.PI / 180; cam.target = [0, 0, 0];
+    cam.dist = 1.05 * radius / Math.sin(FOV / 2);
+  }
+  resetCamera();
+
+  var mode = "class", pointSize = 2, drawCount = 0, pending = false;
+  function rebuild() {
+    var m = 0, j = 0;
+    for (i = 0; i < n; i++) if (visible[cls[i]]) m++;
+    var p = new Float32Array(3 * m), c = new Uint8Array(3 * m), scan = mode === "scan" && rgb;
+    for (i = 0; i < n; i++) {
+      var e = cls[i];
+      if (!visible[e]) continue;
+      var col = scan ? [rgb[3 * i], rgb[3 * i + 1], rgb[3 * i + 2]] : classes[e].color;
+      for (k = 0; k < 3; k++) { p[3 * j + k] = pos[3 * i + k]; c[3 * j + k] = col[k]; }
+      j++;
+    }
+    renderer.upload(p, c, m);
+    drawCount = m;
+    state.pointsDrawn = m;
+    requestDraw();
+  }
+
+  function axes() {  // camera position, right and screen-up vectors
+    var ce = Math.cos(cam.el), d = [], eye = [];
+    for (k = 0; k < 3; k++) {
+      d[k] = ce * Math.cos(cam.az) * basis[0][k] + ce * Math.sin(cam.az) * basis[1][k] + Math.sin(cam.el) * basis[2][k];
+      eye[k] = cam.target[k] + cam.dist * d[k];
+    }
+    var f = [-d[0], -d[1], -d[2]], s = norm(cross(f, basis[2])), u = cross(s, f);
+    return {eye: eye, f: f, s: s, u: u};
+  }
+  function mvp(aspect) {
+    var a = axes(), e = a.eye, s = a.s, u = a.u, f = a.f;
+    var view = [s[0], u[0], -f[0], 0, s[1], u[1], -f[1], 0, s[2], u[2], -f[2], 0,
+                -dot(s, e), -dot(u, e), dot(f, e), 1];
+    var near = Math.max(cam.dist - 2 * radius, cam.dist * 0.01), far = cam.dist + 2 * radius;
+    var t = 1 / Math.tan(FOV / 2);
+    var proj = [t / aspect, 0, 0, 0, 0, t, 0, 0, 0, 0, (far + near) / (near - far), -1,
+                0, 0, 2 * far * near / (near - far), 0];
+    return mul(proj, view);
+  }
+
+  function requestDraw() {
+    if (!pending) { pending = true; requestAnimationFrame(frame); }
+  }
+  function frame() {
+    try {
+      draw();
+    } catch (err) {
+      fail(err);
+    }
+  }
+  function draw() {
+    pending = false;
+    var dpr = window.devicePixelRatio || 1;
+    var w = Math.max(1, Math.round(canvas.clientWidth * dpr)), h = Math.max(1, Math.round(canvas.clientHeight * dpr));
+    if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    var onScreen = renderer.draw(mvp(w / h), Math.max(1, Math.round(pointSize * dpr)), w, h);
+    if (onScreen !== null) state.pointsOnScreen = onScreen;
+    state.frames++;
+    state.ready = true;
+    statusLine.textContent = drawCount + " of " + data.total + " points drawn with " + renderer.name;
+  }
+
+  // Mouse: drag orbits, shift-drag or right-drag pans, the wheel zooms, a double click resets.
+  var drag = null;
+  canvas.addEventListener("contextmenu", function (ev) { ev.preventDefault(); });
+  canvas.addEventListener("pointerdown", function (ev) {
+    drag = {x: ev.clientX, y: ev.clientY, pan: ev.shiftKey || ev.button === 2};
+    canvas.setPointerCapture(ev.pointerId);
+    canvas.style.cursor = "grabbing";
+  });
+  canvas.addEventListener("pointermove", function (ev) {
+    if (!drag) return;
+    var dx = ev.clientX - drag.x, dy = ev.clientY - drag.y;
+    drag.x = ev.clientX; drag.y = ev.clientY;
+    if (drag.pan) {
+      var a = axes(), scale = 2 * cam.dist * Math.tan(FOV / 2) / Math.max(canvas.clientHeight, 1);
+      for (k = 0; k < 3; k++) cam.target[k] += (-dx * a.s[k] + dy * a.u[k]) * scale;
+    } else {
+      cam.az -= dx * 0.008;
+      cam.el = Math.max(-1.55, Math.min(1.55, cam.el + dy * 0.008));
+    }
+    requestDraw();
+  });
+  function endDrag() { drag = null; canvas.style.cursor = "grab"; }
+  canvas.addEventListener("pointerup", endDrag);
+  canvas.addEventListener("pointercancel", endDrag);
+  canvas.addEventListener("wheel", function (ev) {
+    ev.preventDefault();
+    cam.dist = Math.max(radius * 1e-3, Math.min(radius * 100, cam.dist * Math.exp(ev.deltaY * 0.001)));
+    requestDraw();
+  }, {passive: false});
+  canvas.addEventListener("dblclick", function () { resetCamera(); requestDraw(); });
+  window.addEventListener("resize", requestDraw);
+
+  document.getElementById("reset").addEventListener("click", function () { resetCamera(); requestDraw(); });
+  document.getElementById("size").addEventListener("input", function (ev) {
+    pointSize = Number(ev.target.value); requestDraw();
+  });
+  var scanRadio = document.getElementById("mode-scan");
+  if (!rgb) { scanRadio.disabled = true; scanRadio.parentNode.title = "the scan has no colours"; }
+  document.querySelectorAll("input[name=mode]").forEach(function (el) {
+    el.addEventListener("change", function () { mode = el.value; rebuild(); });
+  });
+  document.querySelectorAll("#legend tr").forEach(function (row) {
+    row.addEventListener("click", function () {
+      var e = Number(row.getAttribute("data-index"));
+      visible[e] = !visible[e];
+      row.classList.toggle("off", !visible[e]);
+      rebuild();
+    });
+  });
+  rebuild();
+}
+
+function makeWebGL(canvas) {
+  var opts = {antialias: false, preserveDrawingBuffer: true};
+  var gl = canvas.getContext("webgl2", opts) || canvas.getContext("webgl", opts);
+  if (!gl) { console.warn("WebGL is unavailable; drawing with the 2D canvas"); return null; }
+  var vs = "attribute vec3 position; attribute vec3 color; uniform mat4 mvp; uniform float size;" +
+           "varying vec3 vColor; void main() { gl_Position = mvp * vec4(position, 1.0);" +
+           "gl_PointSize = size; vColor = color; }";
+  var fs = "precision mediump float; varying vec3 vColor; void main() { gl_FragColor = vec4(vColor, 1.0); }";
+  var prog = gl.createProgram();
+  [[gl.VERTEX_SHADER, vs], [gl.FRAGMENT_SHADER, fs]].forEach(function (pair) {
+    var sh = gl.createShader(pair[0]);
+    gl.shaderSource(sh, pair[1]);
+    gl.compileShader(sh);
+    gl.attachShader(prog, sh);
+  });
+  gl.linkProgram(prog);
+  if (!gl.getProgramParameter(prog, gl.LINK_STATUS)) {
+    console.warn("WebGL shaders failed (" + gl.getProgramInfoLog(prog) + "); drawing with the 2D canvas");
+    return null;
+  }
+  var posLoc = gl.getAttribLocation(prog, "position"), colLoc = gl.getAttribLocation(prog, "color");
+  var mvpLoc = gl.getUniformLocation(prog, "mvp"), sizeLoc = gl.getUniformLocation(prog, "size");
+  var posBuf = gl.createBuffer(), colBuf = gl.createBuffer(), count = 0;
+  var sizeRange = gl.getParameter(gl.ALIASED_POINT_SIZE_RANGE);
+  return {
+    name: typeof WebGL2RenderingContext !== "undefined" && gl instanceof WebGL2RenderingContext ? "webgl2" : "webgl",
+    upload: function (p, c, m) {
+      gl.bindBuffer(gl.ARRAY_BUFFER, posBuf); gl.bufferData(gl.ARRAY_BUFFER, p, gl.STATIC_DRAW);
+      gl.bindBuffer(gl.ARRAY_BUFFER, colBuf); gl.bufferData(gl.ARRAY_BUFFER, c, gl.STATIC_DRAW);
+      count = m;
+    },
+    draw: function (matrix, size, w, h) {
+      gl.viewport(0, 0, w, h);
+      gl.clearColor(1, 1, 1, 1);
+      gl.clear(gl.COLOR_BUFFER_BIT | gl.DEPTH_BUFFER_BIT);
+      gl.enable(gl.DEPTH_TEST);
+      gl.useProgram(prog);
+      gl.bindBuffer(gl.ARRAY_BUFFER, posBuf);
+      gl.enableVertexAttribArray(posLoc); gl.vertexAttribPointer(posLoc, 3, gl.FLOAT, false, 0, 0);
+      gl.bindBuffer(gl.ARRAY_BUFFER, colBuf);
+      gl.enableVertexAttribArray(colLoc); gl.vertexAttribPointer(colLoc, 3, gl.UNSIGNED_BYTE, true, 0, 0);
+      gl.uniformMatrix4fv(mvpLoc, false, new Float32Array(matrix));
+      gl.uniform1f(sizeLoc, Math.min(size, sizeRange[1]));
+      if (count) gl.drawArrays(gl.POINTS, 0, count);
+      var err = gl.getError();
+      if (err !== gl.NO_ERROR) throw new Error("WebGL error " + err);
+      return null;  // the GPU does the clipping; it does not say how many points landed on screen
+    }
+  };
+}
+
+function makeCanvas2D(canvas) {
+  var ctx = canvas.getContext("2d"), P = null, C = null, M = 0, img = null, pix = null, zbuf = null;
+  return {
+    name: "canvas2d",
+    upload: function (p, c, m) { P = p; C = c; M = m; },
+    draw: function (m, size, w, h) {
+      if (!img || img.width !== w || img.height !== h) {
+        img = ctx.createImageData(w, h); pix = new Uint32Array(img.data.buffer); zbuf = new Float32Array(w * h);
+      }
+      pix.fill(0xffffffff);
+      zbuf.fill(Infinity);
+      var half = size / 2, onScreen = 0;
+      for (var i = 0; i < M; i++) {
+        var x = P[3 * i], y = P[3 * i + 1], z = P[3 * i + 2];
+        var cw = m[3] * x + m[7] * y + m[11] * z + m[15];
+        if (cw <= 0) continue;
+        var cz = (m[2] * x + m[6] * y + m[10] * z + m[14]) / cw;
+        if (cz < -1 || cz > 1) continue;
+        var px = Math.floor(((m[0] * x + m[4] * y + m[8] * z + m[12]) / cw + 1) * 0.5 * w - half + 0.5);
+        var py = Math.floor((1 - (m[1] * x + m[5] * y + m[9] * z + m[13]) / cw) * 0.5 * h - half + 0.5);
+        if (px >= w || py >= h || px + size <= 0 || py + size <= 0) continue;
+        onScreen++;
+        var col = (0xff000000 | (C[3 * i + 2] << 16) | (C[3 * i + 1] << 8) | C[3 * i]) >>> 0;  // RGBA bytes
+        for (var dy = Math.max(0, -py); dy < size && py + dy < h; dy++) {
+          var row = (py + dy) * w;
+          for (var dx = Math.max(0, -px); dx < size && px + dx < w; dx++) {
+            var at = row + px + dx;
+            if (cz < zbuf[at]) { zbuf[at] = cz; pix[at] = col; }
+          }
+        }
+      }
+      ctx.putImageData(img, 0, 0);
+      return onScreen;
+    }
+  };
+}
+
+function bytes(b64) {
+  var s = atob(b64), out = new Uint8Array(s.length);
+  for (var i = 0; i < s.length; i++) out[i] = s.charCodeAt(i);
+  return out;
+}
+function dot(a, b) { return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]; }
+function cross(a, b) { return [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]; }
+function norm(a) { var l = Math.sqrt(dot(a, a)) || 1; return [a[0] / l, a[1] / l, a[2] / l]; }
+function mul(a, b) {  // column-major 4 x 4 product a * b
+  var out = new Array(16);
+  for (var c = 0; c < 4; c++) {
+    for (var r = 0; r < 4; r++) {
+      var v = 0;
+      for (var k = 0; k < 4; k++) v += a[k * 4 + r] * b[c * 4 + k];
+      out[c * 4 + r] = v;
+    }
+  }
+  return out;
+}
+})();
+"""
