@@ -633,7 +633,13 @@ function main() {
 
   var canvas = document.getElementById("canvas"), statusLine = document.getElementById("status");
   var forced = /renderer=canvas2d/.test(location.hash);
-  var renderer = (!forced && makeWebGL(canvas)) || makeCanvas2D(canvas);
+  var renderer = forced ? null : makeWebGL(canvas);
+  if (!renderer) {
+    var fresh = canvas.cloneNode(false);  // a canvas that holds a WebGL context cannot give a 2D one
+    canvas.parentNode.replaceChild(fresh, canvas);
+    canvas = fresh;
+    renderer = makeCanvas2D(canvas);
+  }
   state.renderer = renderer.name;
 
   var FOV = 45 * Math.PI / 180;
@@ -809,6 +815,7 @@ function makeWebGL(canvas) {
 
 function makeCanvas2D(canvas) {
   var ctx = canvas.getContext("2d"), P = null, C = null, M = 0, img = null, pix = null, zbuf = null;
+  if (!ctx) throw new Error("the browser gives neither a WebGL nor a 2D canvas context");
   return {
     name: "canvas2d",
     upload: function (p, c, m) { P = p; C = c; M = m; },
