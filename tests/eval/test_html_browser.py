@@ -150,7 +150,7 @@ def test_drag_orbits_legend_hides_and_scan_colours_show(browser, scene_page, fra
     frames = view.state()["frames"]
     view.page.mouse.move(x, y)
     view.page.mouse.down()
-    view.page.mouse.move(x + 120, y - 60, steps=4)
+    view.page.mouse.move(x + 120, y + 40, steps=4)  # round and higher up
     view.page.mouse.up()
     view.wait_frames(frames)
     after = view.pixels()
