@@ -2,7 +2,8 @@ import numpy as np
 import pytest
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.context import context_features, scene_bounds
+from scenelabel.features.context import context_features
+from scenelabel.io.segments import scene_bounds
 
 
 def test_relative_size_and_position():

@@ -7,26 +7,6 @@ import numpy as np
 from scenelabel.errors import InvalidInputError
 
 
-def scene_bounds(xyz: np.ndarray) -> np.ndarray:
-    """The axis-aligned bounds of a scene's finite points.
-
-    Parameters
-    ----------
-    xyz : ndarray, shape (N, 3)
-        Scene points in metres (NaN rows are ignored).
-
-    Returns
-    -------
-    ndarray, shape (2, 3), float64
-        Minimum corner, then maximum corner.
-    """
-    xyz = np.asarray(xyz, dtype=np.float64)
-    finite = np.isfinite(xyz).all(axis=1)
-    if not finite.any():
-        raise InvalidInputError("a scene needs at least one finite point for its bounds")
-    return np.stack([xyz[finite].min(axis=0), xyz[finite].max(axis=0)])
-
-
 def context_features(points: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     """Size and position of a segment relative to its scene.
 
@@ -35,7 +15,8 @@ def context_features(points: np.ndarray, bounds: np.ndarray) -> np.ndarray:
     points : ndarray, shape (N, 3)
         The segment's points, in the scene's frame (metres).
     bounds : ndarray, shape (2, 3)
-        The scene's axis-aligned bounds (:func:`scene_bounds`).
+        The scene's axis-aligned bounds: minimum corner, then maximum corner
+        (:func:`scenelabel.io.segments.scene_bounds`).
 
     Returns
     -------
