@@ -13,11 +13,13 @@ Conventions follow scikit-learn's ``components_``: signals and atoms are ROWS.
 
 from __future__ import annotations
 
+import functools
 from typing import Callable, NamedTuple
 
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted
+from threadpoolctl import ThreadpoolController
 
 from scenelabel.errors import InvalidInputError
 
@@ -41,9 +43,9 @@ __all__ = ["BACKENDS", "OMPCoder", "SparseCodes", "batch_omp", "batch_omp_sparse
 # is linearly dependent on the chosen ones (``Lkk <= eps * G[k, k]``).
 _EPS = float(np.finfo(np.float32).eps)
 
-# Signals per numba work block: one set of work buffers is allocated per block, so the
-# allocation cost is spread over many signals while blocks still balance over threads.
-_BLOCK = 64
+# Fewest signals per numba work block: each block allocates its work buffers once and runs
+# one GEMM, so blocks should not be tiny.
+_MIN_BLOCK = 64
 
 
 class SparseCodes(NamedTuple):
@@ -87,19 +89,25 @@ def _scatter(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _omp_steps_numpy(alpha0, sqnorm, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals):
-    """Batch OMP steps for one chunk; fills ``indices, values, counts, residuals`` in place.
+def _omp_chunk_numpy(Xc, DT, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    """Batch OMP of one chunk of signals, filling the output arrays in place.
 
-    ``alpha0`` (n, K) float32 correlations, ``sqnorm`` (n,) float64 squared signal norms,
-    ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions, ``max_atoms`` the largest
-    support, ``tol`` the squared-residual target (used when ``use_tol``).
+    ``Xc`` (n, d) float32 signals, ``DT`` (d, K) float32 the transposed dictionary;
+    ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions;
+    ``max_atoms`` the largest support; ``tol`` the squared-residual target (used when
+    ``use_tol``). Outputs: ``indices``/``values`` (n, max_atoms) padded codes, ``counts`` (n,)
+    atoms used (-1 for a row with non-finite correlations), ``residuals`` (n,) squared
+    residual norms, and ``dense`` (n, K) zeroed codes to scatter into (or 0 rows to skip).
     """
-    n, n_atoms = alpha0.shape
+    alpha0 = Xc @ DT
+    sqnorm = np.einsum("ij,ij->i", Xc, Xc, dtype=np.float64)
     residuals[:] = sqnorm
     counts[:] = 0
-    rows = np.arange(n)
+    finite = np.isfinite(alpha0).all(axis=1)
+    counts[~finite] = -1
+    rows = np.nonzero(finite)[0]
     if use_tol:
-        rows = rows[sqnorm > tol]
+        rows = rows[sqnorm[rows] > tol]
     alpha = np.abs(alpha0[rows])
     cap = min(max_atoms, 8)
     chol = np.zeros((rows.size, cap, cap))
@@ -154,45 +162,70 @@ def _omp_steps_numpy(alpha0, sqnorm, gram64, gram32, max_atoms, tol, use_tol, in
         for r in range(m):
             alpha -= gamma[:, r, None].astype(np.float32) * gram32[sel[:, r]]
         alpha = np.abs(alpha)
+    if dense.shape[0]:
+        _scatter(dense, indices, values)
 
 
 # --------------------------------------------------------------------------------------------
 # numba backend: one signal per iteration, parallel over blocks of signals.
 # --------------------------------------------------------------------------------------------
 
+# float32 bit patterns: with the sign bit cleared, the int32 order is the order of |x|, and
+# anything at or above the infinity pattern is inf or NaN. Integer max/min reductions
+# vectorise without fast-math, so the argmax over |alpha| runs in SIMD.
+_ABS_MASK = np.int32(0x7FFFFFFF)
+_INF_BITS = np.int32(0x7F800000)
+
 if numba is not None:
 
-    @numba.njit(cache=True, fastmath=False, boundscheck=False)
-    def _omp_one(a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, alpha, sel, a0, y, gamma, idx, val):
-        """OMP steps of one signal; returns (n_atoms used, squared residual norm).
+    # Reassociating a sum of squares changes only its rounding; it lets the loop vectorise.
+    @numba.njit(cache=True, fastmath={"reassoc"})
+    def _sqnorm(row):
+        s = 0.0
+        for j in range(row.shape[0]):
+            v = np.float64(row[j])
+            s += v * v
+        return s
 
-        ``chol`` holds the Cholesky factor packed by rows (row r starts at r (r + 1) / 2).
+    @numba.njit(cache=True, fastmath=False)
+    def _argmax_abs(bits):
+        """(index, abs-bit-pattern) of the largest |x| of a float32 array seen as int32."""
+        n = bits.shape[0]
+        top = np.int32(0)
+        for j in range(n):
+            top = max(top, bits[j] & _ABS_MASK)
+        lam = np.int32(n)
+        for j in range(n):
+            lam = min(lam, np.int32(j) if (bits[j] & _ABS_MASK) == top else np.int32(n))
+        return lam, top
+
+    @numba.njit(cache=True, fastmath=False)
+    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, alpha, bits, sel, a0, y, gamma):
+        """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
+
+        ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
+        non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
+        starts at r (r + 1) / 2).
         """
         n_atoms = a0row.shape[0]
+        lam, top = _argmax_abs(bits0)
+        if top >= _INF_BITS:
+            return -1, 0.0
         res = x2
         m = 0
         if use_tol and x2 <= tol:
             return 0, res
-        for j in range(n_atoms):
-            alpha[j] = a0row[j]
         thresh = _EPS * x2
         while True:
-            lam = 0
-            best = np.float32(-1.0)
-            for j in range(n_atoms):
-                a = abs(alpha[j])
-                if a > best:
-                    best = a
-                    lam = j
-            if np.float64(best) * np.float64(best) <= thresh:
+            best = np.float64(abs(a0row[lam])) if m == 0 else np.float64(abs(alpha[lam]))
+            if best * best <= thresh:
                 break
             dup = False
             for r in range(m):
-                if sel[r] == lam:
-                    dup = True
+                dup |= sel[r] == lam
             if dup:
                 break
-            # New Cholesky row: solve L w = G[support, lam] (w goes straight into row m).
+            # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
             base = m * (m + 1) // 2
             ww = 0.0
             for r in range(m):
@@ -228,42 +261,68 @@ if numba is not None:
                 res -= gamma[r] * a0[r]
             if m == max_atoms or (use_tol and res <= tol):
                 break
+            # alpha = alpha0 - G[support].T gamma, one contiguous Gram row at a time.
+            g = np.float32(gamma[0])
+            row = gram32[sel[0]]
             for j in range(n_atoms):
-                alpha[j] = a0row[j]
-            for r in range(m):
+                alpha[j] = a0row[j] - g * row[j]
+            for r in range(1, m):
                 g = np.float32(gamma[r])
                 row = gram32[sel[r]]
                 for j in range(n_atoms):
                     alpha[j] -= g * row[j]
-        for r in range(m):
-            idx[r] = sel[r]
-            val[r] = gamma[r]
+            lam, top = _argmax_abs(bits)
         return m, max(res, 0.0)
 
-    @numba.njit(parallel=True, cache=True, fastmath=False, boundscheck=False)
-    def _omp_steps_numba(alpha0, sqnorm, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals):
-        """Batch OMP steps for one chunk (same contract as :func:`_omp_steps_numpy`)."""
-        n, n_atoms = alpha0.shape
-        n_blocks = (n + _BLOCK - 1) // _BLOCK
+    @numba.njit(parallel=True, cache=True, fastmath=False)
+    def _omp_chunk_kernel(n_blocks, Xc, DT, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+        n = Xc.shape[0]
+        n_atoms = DT.shape[1]
+        block = (n + n_blocks - 1) // n_blocks
         for b in numba.prange(n_blocks):
+            start = b * block
+            stop = min(n, start + block)
+            alpha0 = np.empty((stop - start, n_atoms), dtype=np.float32)
+            np.dot(Xc[start:stop], DT, alpha0)
+            bits0 = alpha0.view(np.int32)
             chol = np.empty(max_atoms * (max_atoms + 1) // 2)
             alpha = np.empty(n_atoms, dtype=np.float32)
+            bits = alpha.view(np.int32)
             sel = np.empty(max_atoms, dtype=np.int64)
             a0 = np.empty(max_atoms)
             y = np.empty(max_atoms)
             gamma = np.empty(max_atoms)
-            for i in range(b * _BLOCK, min(n, (b + 1) * _BLOCK)):
+            for i in range(start, stop):
                 m, res = _omp_one(
-                    alpha0[i], sqnorm[i], gram64, gram32, max_atoms, tol, use_tol,
-                    chol, alpha, sel, a0, y, gamma, indices[i], values[i],
+                    bits0[i - start], alpha0[i - start], _sqnorm(Xc[i]), gram64, gram32, max_atoms, tol, use_tol,
+                    chol, alpha, bits, sel, a0, y, gamma,
                 )
                 counts[i] = m
                 residuals[i] = res
+                for r in range(m):
+                    indices[i, r] = sel[r]
+                    values[i, r] = gamma[r]
+                if dense.shape[0]:
+                    for r in range(m):
+                        dense[i, sel[r]] = gamma[r]
+
+    @functools.cache
+    def _blas_controller() -> ThreadpoolController:
+        return ThreadpoolController()
+
+    def _omp_chunk_numba(Xc, DT, *args):
+        """Batch OMP of one chunk in numba (same contract as :func:`_omp_chunk_numpy`)."""
+        # A few blocks per thread: each computes its own correlations with a single-threaded
+        # GEMM and runs the steps while they are still in cache, so the cores never hand
+        # work back and forth between BLAS threads and the kernel's threads.
+        n_blocks = max(1, min(-(-Xc.shape[0] // _MIN_BLOCK), 4 * numba.get_num_threads()))
+        with _blas_controller().limit(limits=1, user_api="blas"):
+            _omp_chunk_kernel(n_blocks, Xc, DT, *args)
 
 
-BACKENDS: dict[str, Callable] = {"numpy": _omp_steps_numpy}
+BACKENDS: dict[str, Callable] = {"numpy": _omp_chunk_numpy}
 if numba is not None:
-    BACKENDS["numba"] = _omp_steps_numba
+    BACKENDS["numba"] = _omp_chunk_numba
 
 
 # --------------------------------------------------------------------------------------------
@@ -328,27 +387,30 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     return X, D32, G64, G64.astype(np.float32), max_atoms, (0.0 if tol is None else tol), tol is not None, BACKENDS[backend]
 
 
-def _chunks(X, D32, G64, G32, max_atoms, tol, use_tol, kernel, chunk_size):
-    """Yield (start, indices, values, counts, residuals) per chunk of signals."""
+def _chunks(X, D32, G64, G32, max_atoms, tol, use_tol, kernel, chunk_size, dense=None):
+    """Yield (start, indices, values, counts, residuals) per chunk of signals.
+
+    When ``dense`` (n_signals, n_atoms) zeroed float32 is given, the kernel also writes the
+    codes there.
+    """
     n = X.shape[0]
     n_atoms = D32.shape[0]
     DT = D32.T
-    alpha0 = np.empty((min(chunk_size, n), n_atoms), dtype=np.float32)
+    no_dense = np.zeros((0, n_atoms), dtype=np.float32)
     for start in range(0, n, chunk_size):
-        Xc = np.asarray(X[start : start + chunk_size], dtype=np.float32)
-        a0 = np.matmul(Xc, DT, out=alpha0[: Xc.shape[0]])
-        # Non-finite input always reaches the correlations (NaN * 0 is NaN), which are
-        # K wide instead of n_features wide: a cheaper place to check.
-        if not np.isfinite(a0).all():
-            bad = start + int(np.nonzero(~np.isfinite(a0).all(axis=1))[0][0])
-            raise InvalidInputError(f"X row {bad} contains NaN or infinite values (or overflows float32)")
-        sqnorm = np.einsum("ij,ij->i", Xc, Xc, dtype=np.float64)
+        Xc = np.ascontiguousarray(X[start : start + chunk_size], dtype=np.float32)
         m = Xc.shape[0]
         indices = np.full((m, max_atoms), -1, dtype=np.int32)
         values = np.zeros((m, max_atoms), dtype=np.float32)
-        counts = np.zeros(m, dtype=np.int32)
-        residuals = np.zeros(m, dtype=np.float32)
-        kernel(a0, sqnorm, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals)
+        counts = np.empty(m, dtype=np.int32)
+        residuals = np.empty(m, dtype=np.float32)
+        out = no_dense if dense is None else dense[start : start + m]
+        kernel(Xc, DT, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals, out)
+        # Non-finite input always reaches the correlations (NaN * 0 is NaN), which the
+        # kernels check on their first pass.
+        if counts.min(initial=0) < 0:
+            bad = start + int(np.argmin(counts))
+            raise InvalidInputError(f"X row {bad} contains NaN or infinite values (or overflows float32)")
         yield start, indices, values, counts, residuals
 
 
@@ -414,8 +476,8 @@ def batch_omp(
     args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
     X, D32 = args[0], args[1]
     codes = np.zeros((X.shape[0], D32.shape[0]), dtype=np.float32)
-    for start, indices, values, _, _ in _chunks(*args, chunk_size):
-        _scatter(codes[start : start + indices.shape[0]], indices, values)
+    for _ in _chunks(*args, chunk_size, dense=codes):
+        pass
     return codes
 
 
