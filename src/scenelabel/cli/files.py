@@ -1,0 +1,257 @@
+"""``scenelabel info``, ``convert`` and ``voxelize``: look into, convert and voxelise 3D files."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+import plyfile
+
+from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.geometry.voxelize import voxelize
+from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
+from scenelabel.io.mesh import MESH_SUFFIXES, load_mesh
+from scenelabel.io.pcd import DATA_KINDS, read_pcd_header
+from scenelabel.types import PointCloud
+
+_HISTOGRAM_FIELDS = ("label", "segment", "instance")
+_HISTOGRAM_TOP = 20
+_TYPE_CODES = {"i": "I", "u": "U", "f": "F", "b": "U"}
+
+
+def register(commands, group) -> None:
+    p = commands.add_parser(
+        "info",
+        help="describe a point-cloud or mesh file",
+        description="Format, fields and types, point count, organised size, bounds, NaN count and label/segment "
+        f"histograms of a point cloud ({', '.join(SUFFIXES)}); vertices, faces, area and bounds of a mesh "
+        f"({', '.join(MESH_SUFFIXES)}).",
+    )
+    p.add_argument("file", type=Path)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(handler=_info)
+
+    p = commands.add_parser(
+        "convert",
+        help="convert a point cloud between PCD, PLY and text, keeping every field",
+        description="Read IN and write OUT, the formats chosen by suffix; every per-point field is kept.",
+    )
+    p.add_argument("input", type=Path, metavar="IN")
+    p.add_argument("output", type=Path, metavar="OUT")
+    p.add_argument("--data", choices=DATA_KINDS, help="PCD DATA kind of OUT (default binary_compressed)")
+    p.add_argument("--drop-nan", action="store_true", help="drop points with NaN coordinates (needed for PLY and text)")
+    p.set_defaults(handler=_convert)
+
+    p = commands.add_parser(
+        "voxelize",
+        help="voxelise a point cloud and write the occupied voxel centres with their attributes",
+        description="Average the points into a regular grid and write one point per occupied voxel: its centre, "
+        "mean colour and normal, and the fields occupancy, gray, count and ijk (grid index).",
+    )
+    p.add_argument("input", type=Path, metavar="IN")
+    size = p.add_mutually_exclusive_group(required=True)
+    size.add_argument("--voxel-size", type=float, metavar="S", help="voxel edge in metres")
+    size.add_argument("--resolution", type=int, metavar="N", help="voxels along the longest side of the bounding box")
+    p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="output cloud (.pcd, .ply, .xyz ...)")
+    p.set_defaults(handler=_voxelize)
+
+
+# -------------------------------------------------------------------------------------- info
+
+
+def _histogram(values: np.ndarray) -> dict:
+    ids, counts = np.unique(values.reshape(-1), return_counts=True)
+    order = np.argsort(-counts, kind="stable")[:_HISTOGRAM_TOP]
+    return {
+        "distinct": int(len(ids)),
+        "top": [[ids[i].item(), int(counts[i])] for i in order],
+        "more": int(max(0, len(ids) - _HISTOGRAM_TOP)),
+    }
+
+
+def _bounds(xyz: np.ndarray) -> list[list[float]] | None:
+    finite = np.isfinite(xyz).all(axis=1)
+    if not finite.any():
+        return None
+    return [xyz[finite].min(axis=0).astype(float).tolist(), xyz[finite].max(axis=0).astype(float).tolist()]
+
+
+def _file_fields(path: Path, cloud: PointCloud) -> tuple[str, list[dict]]:
+    """The format line and the fields as the file declares them."""
+    suffix = path.suffix.lower()
+    if suffix == ".pcd":
+        header = read_pcd_header(path)
+        fields = [{"name": n, "type": f"{t}{s}", "count": c} for n, t, s, c in zip(header.fields, header.types, header.sizes, header.counts)]
+        return f"PCD (DATA {header.data}, VERSION {header.version})", fields
+    if suffix == ".ply":
+        document = plyfile.PlyData.read(str(path), mmap="c")
+        vertex = document["vertex"].data.dtype
+        fields = [{"name": n, "type": f"{_TYPE_CODES[vertex[n].kind]}{vertex[n].itemsize}", "count": 1} for n in vertex.names if vertex[n].kind != "O"]
+        encoding = "ascii" if document.text else f"binary_{'little' if document.byte_order in '<=' else 'big'}_endian"
+        return f"PLY ({encoding})", fields
+    names = ["x", "y", "z"] + (["intensity"] if "intensity" in cloud.fields else []) + (["r", "g", "b"] if cloud.rgb is not None else [])
+    return "text columns", [{"name": n, "type": "text", "count": 1} for n in names]
+
+
+def cloud_info(path: Path) -> dict:
+    """What ``scenelabel info`` reports for a point-cloud file."""
+    cloud = read_cloud(path)
+    format_name, fields = _file_fields(path, cloud)
+    info = {
+        "file": str(path),
+        "kind": "point cloud",
+        "format": format_name,
+        "points": len(cloud),
+        "organized": [cloud.width, cloud.height] if cloud.is_organized else None,
+        "fields": fields,
+        "nan_points": int((~cloud.finite_mask()).sum()),
+        "bounds": _bounds(cloud.xyz),
+        "histograms": {n: _histogram(cloud.fields[n]) for n in _HISTOGRAM_FIELDS if n in cloud.fields and cloud.fields[n].dtype.kind in "iu"},
+    }
+    if path.suffix.lower() == ".ply" and _ply_face_count(path):
+        info["mesh"] = _mesh_summary(path)
+    return info
+
+
+def _ply_face_count(path: Path) -> int:
+    document = plyfile.PlyData.read(str(path), mmap="c")
+    return document["face"].count if "face" in document else 0
+
+
+def _mesh_summary(path: Path) -> dict:
+    mesh = load_mesh(path)
+    return {
+        "vertices": int(len(mesh.vertices)),
+        "faces": int(len(mesh.faces)),
+        "area": float(mesh.area),
+        "watertight": bool(mesh.is_watertight),
+        "bounds": mesh.bounds.astype(float).tolist(),
+    }
+
+
+def file_info(path: Path) -> dict:
+    """``info`` for any supported file: point clouds by their suffix, meshes by theirs."""
+    suffix = path.suffix.lower()
+    if suffix in SUFFIXES:
+        return cloud_info(path)
+    if suffix in MESH_SUFFIXES:
+        return {"file": str(path), "kind": "mesh", "format": suffix[1:].upper(), **_mesh_summary(path)}
+    raise FormatError(path, f"unknown suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES + MESH_SUFFIXES[:-1])}")
+
+
+def _type_label(field: dict) -> str:
+    return field["type"] + (f"x{field['count']}" if field["count"] > 1 else "")
+
+
+def _format_info(info: dict) -> str:
+    def triple(values) -> str:
+        return "(" + ", ".join(f"{v:.4g}" for v in values) + ")"
+
+    lines = [f"{info['file']}: {info['kind']}, {info['format']}"]
+    if info["kind"] == "mesh" or "mesh" in info:
+        mesh = info.get("mesh", info)
+        lines += [
+            f"  vertices    {mesh['vertices']}",
+            f"  faces       {mesh['faces']}",
+            f"  area        {mesh['area']:.6g}" + ("  (watertight)" if mesh["watertight"] else ""),
+            f"  bounds      {triple(mesh['bounds'][0])} .. {triple(mesh['bounds'][1])}",
+        ]
+        if info["kind"] == "mesh":
+            return "\n".join(lines)
+    organised = info["organized"]
+    lines += [
+        f"  points      {info['points']}",
+        f"  organised   {f'{organised[0]} x {organised[1]}' if organised else 'no'}",
+        f"  fields      {' '.join(f['name'] for f in info['fields'])}",
+        f"  types       {' '.join(_type_label(f) for f in info['fields'])}",
+        f"  NaN points  {info['nan_points']}",
+        f"  bounds      {triple(info['bounds'][0]) + ' .. ' + triple(info['bounds'][1]) if info['bounds'] else 'none (no finite point)'}",
+    ]
+    for name, hist in info["histograms"].items():
+        top = ", ".join(f"{value}: {count}" for value, count in hist["top"])
+        more = f", and {hist['more']} more" if hist["more"] else ""
+        lines.append(f"  {name:<11} {hist['distinct']} distinct: {top}{more}")
+    return "\n".join(lines)
+
+
+def _info(args: argparse.Namespace) -> int:
+    path = args.file
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a point-cloud or mesh file")
+    if not path.exists():
+        raise FormatError(path, "no such file")
+    info = file_info(path)
+    print(json.dumps(info) if args.json else _format_info(info))
+    return 0
+
+
+# ----------------------------------------------------------------------------- convert / voxelize
+
+
+def _write(path: Path, cloud: PointCloud, **kw) -> None:
+    """write_cloud, with the output file named in the message of an in-memory refusal."""
+    try:
+        write_cloud(path, cloud, **kw)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{path}: {exc}") from None
+
+
+def _convert(args: argparse.Namespace) -> int:
+    kw = {}
+    if args.data is not None:
+        if args.output.suffix.lower() != ".pcd":
+            raise InvalidInputError(f"{args.output}: --data applies to PCD output only")
+        kw["data"] = args.data
+    cloud = read_cloud(args.input, keep_nan=not args.drop_nan)
+    _write(args.output, cloud, **kw)
+    print(f"wrote {args.output}: {len(cloud)} points, fields {', '.join(_cloud_parts(cloud))}")
+    return 0
+
+
+def _cloud_parts(cloud: PointCloud) -> list[str]:
+    parts = ["xyz"] + (["rgb"] if cloud.rgb is not None else []) + (["normals"] if cloud.normals is not None else [])
+    return parts + list(cloud.fields)
+
+
+def voxel_cloud(cloud: PointCloud, *, voxel_size: float | None = None, resolution: int | None = None) -> tuple[PointCloud, dict]:
+    """The occupied voxel centres of ``cloud`` as a cloud with the voxel attributes, and a summary."""
+    grid = voxelize(cloud, voxel_size=voxel_size, resolution=resolution)
+    attributes = dict(grid.attributes)
+    rgb = attributes.pop("rgb", None)
+    normals = attributes.pop("normal", None)
+    fields = {name: values[:, 0] if values.shape[1] == 1 else values for name, values in attributes.items()}
+    fields["ijk"] = grid.coords
+    out = PointCloud(
+        xyz=grid.centers(),
+        rgb=None if rgb is None else np.rint(rgb * 255.0),
+        normals=normals,
+        fields=fields,
+    )
+    summary = {
+        "points": len(cloud),
+        "points_used": int((grid.point_voxel >= 0).sum()),
+        "voxels": len(grid),
+        "voxel_size": grid.voxel_size,
+        "shape": list(grid.shape),
+        "origin": grid.origin.tolist(),
+        "attributes": list(grid.attributes),
+    }
+    return out, summary
+
+
+def _voxelize(args: argparse.Namespace) -> int:
+    cloud = read_cloud(args.input)
+    try:
+        out, summary = voxel_cloud(cloud, voxel_size=args.voxel_size, resolution=args.resolution)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{args.input}: {exc}") from None
+    _write(args.output, out)
+    shape = " x ".join(str(s) for s in summary["shape"])
+    print(
+        f"{args.input}: {summary['points_used']} of {summary['points']} points -> {summary['voxels']} occupied voxels "
+        f"of {summary['voxel_size']:.4g} m in a {shape} grid; wrote {args.output} "
+        f"(attributes {', '.join(summary['attributes'])})"
+    )
+    return 0
