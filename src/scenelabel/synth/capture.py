@@ -1,0 +1,351 @@
+"""Multi-view ray-cast capture of virtual scenes with a Kinect-like camera.
+
+HMP3D section IV: "raycasting is used to generate a 3D point cloud of the object aggregated
+from a randomly selected number of viewpoints between three to eight. Gaussian noise is added
+to simulate sensor noise in real data." :func:`capture` casts one ray per pixel (or per
+``stride``-th pixel) from each viewpoint through Embree, colours each hit from the mesh face,
+orients its normal toward the camera and fuses the views into one labelled
+:class:`~scenelabel.types.PointCloud`; optionally it keeps the posed RGB-D frames.
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import trimesh
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.synth.scenes import VirtualScene
+from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, RGBDFrame
+
+# Viewpoints (section IV; Kinect-like): metres from the scene focus, camera heights above the floor.
+DISTANCES = {"tabletop": (1.0, 3.0), "furniture": (2.5, 5.0)}
+HEIGHTS = (1.0, 1.8)
+DEPTH_RANGE = (0.3, 8.0)  # metres; hits nearer or farther are dropped like a Kinect's invalid pixels
+_LOOK_JITTER = 0.05  # metres of random offset of the look-at point
+_CLEARANCE = 0.3  # cameras keep this far (metres) from every object footprint
+
+
+@dataclass
+class Capture:
+    """The fused point cloud of a multi-view capture.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        World coordinates (metres, float32), ``rgb`` from the mesh faces, ``normals`` of the
+        hit faces turned toward the camera that saw them, and fields ``label`` (class id,
+        int32) and ``instance`` (instance id, 0 for the background, int32).
+    frames : list of RGBDFrame
+        One per view when asked for (``return_frames=True``), else empty.
+    view_origins : ndarray, shape (V, 3)
+        Camera centres.
+    poses : ndarray, shape (V, 4, 4)
+        Camera-to-world transforms (camera looks along +z, x right, y down).
+    """
+
+    cloud: PointCloud
+    frames: list[RGBDFrame] = field(default_factory=list)
+    view_origins: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    poses: np.ndarray = field(default_factory=lambda: np.zeros((0, 4, 4)))
+
+
+# --------------------------------------------------------------------------- ray casters
+
+
+def _embree_caster(mesh: trimesh.Trimesh) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+
+    scene = rtcore_scene.EmbreeScene()
+    TriangleMesh(scene=scene, vertices=np.asarray(mesh.vertices, np.float32),
+                 indices=np.asarray(mesh.faces, np.int32))
+
+    def cast(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        hit = scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32),
+                        output=1)
+        return hit["primID"].astype(np.int64), hit["tfar"].astype(np.float64)
+
+    return cast
+
+
+def _trimesh_caster(mesh: trimesh.Trimesh) -> Callable[[np.ndarray, np.ndarray], tuple[np.ndarray, np.ndarray]]:
+    intersector = trimesh.ray.ray_triangle.RayMeshIntersector(mesh)
+
+    def cast(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tri = np.full(len(origins), -1, np.int64)
+        t = np.full(len(origins), np.inf)
+        if len(origins):
+            locations, rays, faces = intersector.intersects_location(origins, directions, multiple_hits=False)
+            d = directions[rays]
+            tri[rays] = faces
+            t[rays] = np.einsum("ij,ij->i", locations - origins[rays], d) / np.einsum("ij,ij->i", d, d)
+        return tri, t
+
+    return cast
+
+
+RAY_CASTERS: dict[str, Callable[[trimesh.Trimesh], Callable]] = {
+    "embree": _embree_caster,
+    "trimesh": _trimesh_caster,
+}
+"""Ray-caster factories: ``factory(mesh)`` returns ``cast(origins, directions) -> (face, t)``."""
+
+
+def embree_available() -> bool:
+    """Whether the Embree ray caster (the ``embreex`` package) can be imported."""
+    try:
+        import embreex.rtcore_scene  # noqa: F401
+    except ImportError:
+        return False
+    return True
+
+
+def make_caster(mesh: trimesh.Trimesh, caster: str | None = None) -> Callable:
+    """A ray caster over ``mesh``: ``cast(origins (N, 3), directions (N, 3)) -> (face (N,), t (N,))``.
+
+    ``face`` is the index of the first face hit (-1 for a miss), ``t`` the hit distance in
+    units of the direction's length. ``caster=None`` picks Embree, or warns and uses trimesh's
+    pure-numpy intersector (about a hundred times slower) when ``embreex`` is missing.
+
+    Notes
+    -----
+    The Embree path calls embreex directly with float32 arrays: trimesh's own Embree wrapper
+    (``mesh.ray.intersects_first``) re-normalises, rescales and converts every batch to
+    float64 and measured about 6 times slower here (benchmarks/capture.py).
+    """
+    if caster is None:
+        caster = "embree"
+        if not embree_available():
+            warnings.warn("embreex is not installed: ray casting falls back to trimesh's slow intersector "
+                          "(pip install embreex)", stacklevel=2)
+            caster = "trimesh"
+    factory = RAY_CASTERS.get(caster)
+    if factory is None:
+        raise InvalidInputError(f"unknown ray caster {caster!r}; casters: {', '.join(RAY_CASTERS)}")
+    return factory(mesh)
+
+
+# --------------------------------------------------------------------------- cameras
+
+
+def look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
+    """Camera-to-world pose, shape (4, 4), of a camera at ``eye`` looking at ``target`` with +z up.
+
+    The camera looks along its +z, x right, y down (the RGB-D convention of :class:`RGBDFrame`).
+    """
+    eye, target = np.asarray(eye, np.float64), np.asarray(target, np.float64)
+    forward = target - eye
+    norm = np.linalg.norm(forward)
+    if norm == 0:
+        raise InvalidInputError("a camera cannot look at its own position")
+    forward /= norm
+    right = np.cross(forward, [0.0, 0.0, 1.0])
+    if np.linalg.norm(right) < 1e-9:  # looking straight down or up
+        right = np.array([1.0, 0.0, 0.0])
+    right /= np.linalg.norm(right)
+    down = np.cross(forward, right)
+    pose = np.eye(4)
+    pose[:3, :3] = np.c_[right, down, forward]
+    pose[:3, 3] = eye
+    return pose
+
+
+def pixel_rays(intrinsics: CameraIntrinsics, stride: int = 1) -> tuple[np.ndarray, CameraIntrinsics]:
+    """Camera-frame ray directions with unit z, shape (h * w, 3), of every ``stride``-th pixel.
+
+    Returns the directions (row-major) and the intrinsics of the strided image.
+    """
+    if int(stride) != stride or stride < 1:
+        raise InvalidInputError(f"stride must be a positive integer, got {stride}")
+    us = np.arange(0, intrinsics.width, stride, dtype=np.float64)
+    vs = np.arange(0, intrinsics.height, stride, dtype=np.float64)
+    u, v = np.meshgrid(us, vs)
+    dirs = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], -1)
+    strided = CameraIntrinsics(len(us), len(vs), intrinsics.fx / stride, intrinsics.fy / stride,
+                               intrinsics.cx / stride, intrinsics.cy / stride)
+    return dirs.reshape(-1, 3), strided
+
+
+def _free(eye: np.ndarray, scene: VirtualScene) -> bool:
+    for obj in scene.objects:
+        lo, hi = obj.footprint().min(axis=0) - _CLEARANCE, obj.footprint().max(axis=0) + _CLEARANCE
+        if (eye[:2] > lo).all() and (eye[:2] < hi).all():
+            return False
+    return True
+
+
+def viewpoints(scene: VirtualScene, n_views: int, rng: np.random.Generator, *, trajectory: str = "random",
+               target: np.ndarray | None = None, distance: tuple[float, float] | None = None) -> np.ndarray:
+    """Camera-to-world poses, shape (n_views, 4, 4), looking at the scene (or ``target``).
+
+    ``"random"`` draws each camera's distance (metres, from ``distance`` or
+    :data:`DISTANCES` of the scene kind), height (:data:`HEIGHTS`) and bearing independently;
+    ``"circle"`` puts them evenly around one circle at one height, like a hand-held sweep
+    around the table. Cameras keep 30 cm from every object footprint.
+    """
+    if trajectory not in ("random", "circle"):
+        raise InvalidInputError(f"trajectory must be 'random' or 'circle', got {trajectory!r}")
+    target = scene.focus if target is None else np.asarray(target, np.float64)
+    lo, hi = DISTANCES.get(scene.kind, DISTANCES["furniture"]) if distance is None else distance
+    start = rng.uniform(0, 2 * np.pi)
+    radius0, height0 = rng.uniform(lo, hi), rng.uniform(*HEIGHTS)
+    poses = []
+    for k in range(n_views):
+        for _ in range(50):
+            if trajectory == "circle":
+                bearing = start + 2 * np.pi * k / n_views + rng.normal(0, 0.05)
+                dist, height = radius0 + rng.normal(0, 0.03), height0 + rng.normal(0, 0.03)
+            else:
+                bearing, dist, height = rng.uniform(0, 2 * np.pi), rng.uniform(lo, hi), rng.uniform(*HEIGHTS)
+            rise = height - target[2]
+            horizontal = np.sqrt(max(dist**2 - rise**2, (0.3 * dist) ** 2))
+            eye = target + np.array([horizontal * np.cos(bearing), horizontal * np.sin(bearing), 0.0])
+            eye[2] = height
+            if _free(eye, scene):
+                break
+        poses.append(look_at(eye, target + rng.normal(0, _LOOK_JITTER, 3)))
+    return np.array(poses)
+
+
+def kinect_axial_sigma(depth: np.ndarray) -> np.ndarray:
+    """Kinect depth noise, metres, at ``depth`` metres: ``0.0012 + 0.0019 (z - 0.4)^2``.
+
+    The axial model of Nguyen, Izadi and Lovell (3DIMPVT 2012).
+    """
+    return 0.0012 + 0.0019 * (np.asarray(depth) - 0.4) ** 2
+
+
+# --------------------------------------------------------------------------- capture
+
+
+def capture(
+    scene: VirtualScene,
+    *,
+    n_views: int | None = None,
+    trajectory: str = "random",
+    intrinsics: CameraIntrinsics | None = None,
+    noise_sigma: float = 0.002,
+    depth_noise: bool = False,
+    stride: int = 1,
+    random_state: int | np.random.Generator | None = None,
+    return_frames: bool = False,
+    target: np.ndarray | None = None,
+    distance: tuple[float, float] | None = None,
+    caster: str | None = None,
+) -> Capture:
+    """Ray-cast a scene from several viewpoints and fuse the views into one labelled cloud.
+
+    Parameters
+    ----------
+    scene : VirtualScene
+    n_views : int, optional
+        Number of viewpoints; random in [3, 8] (section IV) when not given.
+    trajectory : {"random", "circle"}
+        Independent random viewpoints, or a circle around the scene (see :func:`viewpoints`).
+    intrinsics : CameraIntrinsics, optional
+        Default :meth:`CameraIntrinsics.kinect` (640 x 480, fx = fy = 525).
+    noise_sigma : float, default 0.002
+        Standard deviation (metres) of the isotropic Gaussian noise added to every point.
+    depth_noise : bool, default False
+        Instead of isotropic noise, perturb each hit along its ray with the Kinect's
+        depth-dependent sigma (:func:`kinect_axial_sigma`).
+    stride : int, default 1
+        Cast every ``stride``-th pixel of each row and column (the frames then have the
+        strided size and intrinsics).
+    random_state : int or Generator, optional
+    return_frames : bool, default False
+        Also return the RGB-D frames (depth in metres, 0 where nothing was hit).
+    target : ndarray, shape (3,), optional
+        Point the cameras look at; default the scene's focus.
+    distance : (float, float), optional
+        Range of camera distances (metres); default :data:`DISTANCES` of the scene kind.
+    caster : {"embree", "trimesh"}, optional
+        See :func:`make_caster`.
+
+    Returns
+    -------
+    Capture
+
+    Notes
+    -----
+    Colours are the flat face colours (no lighting), and normals the exact face normals, not
+    estimates from the noisy points.
+    """
+    rng = np.random.default_rng(random_state)
+    if n_views is None:
+        n_views = int(rng.integers(3, 9))
+    if n_views < 1:
+        raise InvalidInputError(f"n_views must be at least 1, got {n_views}")
+    if noise_sigma < 0:
+        raise InvalidInputError(f"noise_sigma must be >= 0, got {noise_sigma}")
+    intrinsics = CameraIntrinsics.kinect() if intrinsics is None else intrinsics
+    mesh = scene.mesh()
+    cast = make_caster(mesh, caster)
+    directions, frame_intrinsics = pixel_rays(intrinsics, stride)
+    face_colors = np.asarray(mesh.visual.face_colors)[:, :3]
+    face_normals = np.asarray(mesh.face_normals, np.float32)
+    labels = mesh.face_attributes["label"]
+    instances = mesh.face_attributes["instance"]
+    poses = viewpoints(scene, n_views, rng, trajectory=trajectory, target=target, distance=distance)
+    parts, frames = [], []
+    for pose in poses:
+        world_dirs = directions @ pose[:3, :3].T
+        origin = pose[:3, 3]
+        tri, depth = cast(np.broadcast_to(origin, world_dirs.shape), world_dirs)
+        valid = (tri >= 0) & (depth >= DEPTH_RANGE[0]) & (depth <= DEPTH_RANGE[1])
+        pixels = np.flatnonzero(valid)
+        tri, depth, rays = tri[pixels], depth[pixels], world_dirs[pixels]
+        if depth_noise:
+            depth = depth + rng.normal(0.0, 1.0, len(depth)) * kinect_axial_sigma(depth)
+            xyz = origin + rays * depth[:, None]
+        else:
+            xyz = origin + rays * depth[:, None] + rng.normal(0.0, noise_sigma, (len(depth), 3))
+        normals = face_normals[tri]
+        flip = np.einsum("ij,ij->i", normals, rays) > 0
+        normals[flip] *= -1
+        parts.append(PointCloud(xyz.astype(np.float32), rgb=face_colors[tri], normals=normals,
+                                fields={"label": labels[tri], "instance": instances[tri]}))
+        if return_frames:
+            z = np.zeros(len(directions), np.float32)
+            z[pixels] = (xyz - origin) @ pose[:3, 2]
+            color = np.zeros((len(directions), 3), np.uint8)
+            color[pixels] = face_colors[tri]
+            shape = (frame_intrinsics.height, frame_intrinsics.width)
+            frames.append(RGBDFrame(z.reshape(shape), frame_intrinsics, color.reshape(shape + (3,)), pose))
+    return Capture(PointCloud.concatenate(parts), frames, poses[:, :3, 3].copy(), poses)
+
+
+def write_capture(result: Capture, out_dir, labels: LabelSet) -> Path:
+    """Write a capture to a folder: ``cloud.ply`` and, with frames, the RGB-D sequence.
+
+    Layout: ``cloud.ply`` (binary PLY with ``label`` and ``instance`` fields and class colours)
+    and, when the capture kept its frames, ``color/NNNNNN.png`` (8-bit RGB),
+    ``depth/NNNNNN.png`` (16-bit, millimetres), ``intrinsics.json`` and ``trajectory.log``
+    (camera-to-world poses), in the formats :mod:`scenelabel.io.rgbd` reads. The folder
+    appears complete or not at all.
+
+    Returns
+    -------
+    Path
+        The folder.
+    """
+    from scenelabel.io.atomic import atomic_path
+    from scenelabel.io.ply import write_ply
+
+    out_dir = Path(out_dir)
+    with atomic_path(out_dir, directory=True) as tmp:
+        write_ply(tmp / "cloud.ply", result.cloud, labels=labels)
+        if result.frames:
+            from scenelabel.io.rgbd import write_color, write_depth, write_intrinsics, write_trajectory
+
+            for k, frame in enumerate(result.frames):
+                write_color(tmp / "color" / f"{k:06d}.png", frame.color)
+                write_depth(tmp / "depth" / f"{k:06d}.png", frame.depth)
+            write_intrinsics(tmp / "intrinsics.json", result.frames[0].intrinsics)
+            write_trajectory(tmp / "trajectory.log", [frame.pose for frame in result.frames])
+    return out_dir
