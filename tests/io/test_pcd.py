@@ -128,7 +128,7 @@ _TYPES = [("I", 1), ("I", 2), ("I", 4), ("I", 8), ("U", 1), ("U", 2), ("U", 4), 
 @st.composite
 def clouds(draw):
     n = draw(st.integers(1, 12))
-    organised = n % 3 == 0 and draw(st.booleans())
+    organised = n % 3 == 0 and n >= 6 and draw(st.booleans())  # height 1 is not organised
     xyz_type = draw(st.sampled_from([np.float32, np.float64]))
     rng = np.random.default_rng(draw(st.integers(0, 2**32 - 1)))
     xyz = rng.normal(size=(n, 3)).astype(xyz_type) * 10 ** draw(st.integers(-3, 3))
