@@ -19,7 +19,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
-from scipy.ndimage import maximum_filter
+from scipy.ndimage import minimum_filter
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.io.atomic import atomic_path
@@ -416,63 +416,72 @@ def _render_panel(xyz: np.ndarray, colors: np.ndarray, basis: np.ndarray, azimut
 
 def _point_sizes(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, width: int, height: int,
                  coverage: float = 0.97, cell: int = 8, largest: int = 6) -> np.ndarray:
-    """Per-point square side (px) that closes the visible surface around each point.
+    """Per-point square side (px) that closes the surface each point lies on.
 
-    The screen is cut into ``cell`` px cells; in each, the points within a few cells' depth of
-    the nearest one are the visible layer, and their number gives the density d (points per
-    pixel; the largest of the 3 x 3 neighbouring cells, so a surface's rim counts as its
-    interior). Squares of side s at random places cover 1 - exp(-d s^2) of a surface, so s is
-    the smallest side reaching ``coverage``.
+    The screen is cut into ``cell`` px cells and depth into slabs ``1.5 cell`` px thick; the
+    points sharing a point's cell and slab are its surface there, and their number gives the
+    density d (points per pixel; the larger of two half-shifted slab grids, so a surface on a
+    slab boundary is not split). Squares of side s at random places cover 1 - exp(-d s^2) of a
+    surface, so s is the smallest side reaching ``coverage``. A stray point in front of a
+    surface thus gets a large square of its own without thinning the surface behind it; cells
+    a surface only partly covers (its rim) read sparser, so rims get up to about twice the side.
     """
-    gw, gh = width // cell + 1, height // cell + 1
-    cx = np.clip(np.floor(sx / cell).astype(np.int64), -1, gw)
-    cy = np.clip(np.floor(sy / cell).astype(np.int64), -1, gh)
-    on = (cx >= 0) & (cx < gw) & (cy >= 0) & (cy < gh)
-    cid = np.where(on, cy * gw + cx, 0)
-    nearest = np.full(gw * gh, np.inf)
-    np.minimum.at(nearest, cid[on], depth[on])
-    front = on & (depth <= nearest[cid] + 1.5 * cell)
-    density = np.bincount(cid[front], minlength=gw * gh).reshape(gh, gw) / float(cell * cell)
-    density = maximum_filter(density, size=3, mode="constant")
-    with np.errstate(divide="ignore"):
-        side = np.ceil(np.sqrt(-math.log1p(-coverage) / density.ravel()[cid]))
-    return np.where(on, np.clip(side, 1, largest), 1).astype(np.int64)
+    gw = width // cell + 2
+    cx = np.clip(np.floor(sx / cell).astype(np.int64) + 1, 0, gw - 1)
+    cy = np.clip(np.floor(sy / cell).astype(np.int64) + 1, 0, height // cell + 1)
+    cid = cy * gw + cx
+    slab_depth = depth / (1.5 * cell)
+    density = np.zeros(len(sx))
+    for shift in (0.0, 0.5):
+        slab = np.floor(slab_depth + shift).astype(np.int64)
+        _, inverse, counts = np.unique(cid * (1 << 32) + (slab - slab.min()), return_inverse=True, return_counts=True)
+        density = np.maximum(density, counts[inverse] / float(cell * cell))
+    side = np.ceil(np.sqrt(-math.log1p(-coverage) / density))
+    return np.clip(side, 1, largest).astype(np.int64)
 
 
 def _splat(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, colors: np.ndarray, width: int, height: int,
            sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Z-buffer a square of ``sizes`` px (per point) centred at each (sx, sy): the nearest point wins each pixel.
+    """Z-buffer a square of ``sizes`` px (per point) about each (sx, sy): the nearest point wins each pixel.
+
+    Each size class is z-buffered at one pixel per point, on depth ranks, then widened to its
+    squares by a minimum filter, so the cost does not grow with the squares' area.
 
     Returns the image, shape (height, width, 3) uint8, background where empty, and the depth
     buffer, shape (height, width), ``inf`` where empty.
     """
-    pixels, points = [], []
+    order = np.argsort(depth, kind="stable")
+    rank = np.empty(len(order), dtype=np.int64)
+    rank[order] = np.arange(len(order))
+    empty = len(order)
+    px, py = np.floor(sx).astype(np.int64), np.floor(sy).astype(np.int64)
+    best = np.full((height, width), empty, dtype=np.int64)
     for side in np.unique(sizes):
-        point = np.flatnonzero(sizes == side)
-        offsets = np.arange(side)
-        px = np.floor(sx[point] - side / 2 + 0.5).astype(np.int64)
-        py = np.floor(sy[point] - side / 2 + 0.5).astype(np.int64)
-        px = (px[:, None, None] + offsets[None, None, :]).repeat(side, axis=1).ravel()
-        py = (py[:, None, None] + offsets[None, :, None]).repeat(side, axis=2).ravel()
-        point = np.repeat(point, side * side)
-        inside = (px >= 0) & (px < width) & (py >= 0) & (py < height)
-        pixels.append(py[inside] * width + px[inside])
-        points.append(point[inside])
-    pixel, point = np.concatenate(pixels), np.concatenate(points)
-    zbuf = np.full(height * width, np.inf)
-    np.minimum.at(zbuf, pixel, depth[point])
-    nearest = depth[point] == zbuf[pixel]  # equal-depth ties paint the same pixel, either colour is right
-    image = np.empty((height * width, 3), dtype=np.uint8)
+        reach = int(side) // 2  # how far a square reaches beyond the border, as the filter centres it
+        point = np.flatnonzero((sizes == side) & (px >= -reach) & (px < width + reach) & (py >= -reach)
+                               & (py < height + reach))
+        layer = np.full((height + 2 * reach, width + 2 * reach), empty, dtype=np.int64)
+        np.minimum.at(layer, (py[point] + reach, px[point] + reach), rank[point])
+        if side > 1:
+            layer = minimum_filter(layer, size=int(side), mode="constant", cval=empty)
+        np.minimum(best, layer[reach:reach + height, reach:reach + width], out=best)
+    hit = best < empty
+    nearest = order[best[hit]]
+    image = np.empty((height, width, 3), dtype=np.uint8)
     image[:] = _BACKGROUND
-    image[pixel[nearest]] = colors[point[nearest]]
-    return image.reshape(height, width, 3), zbuf.reshape(height, width)
+    image[hit] = colors[nearest]
+    zbuf = np.full((height, width), np.inf, dtype=np.float32)
+    zbuf[hit] = depth[nearest]
+    return image, zbuf
 
 
-def _neighbours(zbuf: np.ndarray) -> np.ndarray:
-    """The depths of each pixel's 8 neighbours, shape (8, H, W), ``inf`` beyond the border."""
-    padded = np.pad(zbuf, 1, constant_values=np.inf)
-    h, w = zbuf.shape
-    return np.stack([padded[dy:dy + h, dx:dx + w] for dy in range(3) for dx in range(3) if (dy, dx) != (1, 1)])
+_OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0, 0)]
+
+
+def _neighbour(padded: np.ndarray, dy: int, dx: int) -> np.ndarray:
+    """The depth buffer shifted so each pixel sees its neighbour at (dy, dx); ``padded`` has a 1 px rim."""
+    h, w = padded.shape[0] - 2, padded.shape[1] - 2
+    return padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
 
 
 def _fill_holes(image: np.ndarray, zbuf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -481,18 +490,22 @@ def _fill_holes(image: np.ndarray, zbuf: np.ndarray) -> tuple[np.ndarray, np.nda
     A pixel (empty or not) whose 8 neighbours include at least 6 that lie nearer by more than
     an edge step is a hole in a nearer surface, not a surface of its own.
     """
-    near = _neighbours(zbuf)
+    padded = np.pad(zbuf, 1, constant_values=np.inf)
+    nearer = np.zeros(zbuf.shape, dtype=np.int8)
+    nearest = np.full(zbuf.shape, np.inf, dtype=zbuf.dtype)
+    which = np.zeros(zbuf.shape, dtype=np.int8)
     with np.errstate(invalid="ignore"):
-        nearer = np.count_nonzero(zbuf[None] - near > _EDGE_DEPTH_PX, axis=0)
-    hole = nearer >= 6
-    if not hole.any():
+        for k, (dy, dx) in enumerate(_OFFSETS):
+            other = _neighbour(padded, dy, dx)
+            nearer += zbuf - other > _EDGE_DEPTH_PX
+            closer = other < nearest
+            nearest[closer] = other[closer]
+            which[closer] = k
+    ys, xs = np.nonzero(nearer >= 6)
+    if len(ys) == 0:
         return image, zbuf
-    h, w = zbuf.shape
-    pick = np.argmin(near[:, hole], axis=0)  # which neighbour is nearest
-    offsets = [(dy - 1, dx - 1) for dy in range(3) for dx in range(3) if (dy, dx) != (1, 1)]
-    ys, xs = np.nonzero(hole)
-    dy, dx = np.array(offsets).T
-    src_y, src_x = ys + dy[pick], xs + dx[pick]
+    dy, dx = np.array(_OFFSETS).T
+    src_y, src_x = ys + dy[which[ys, xs]], xs + dx[which[ys, xs]]
     image, zbuf = image.copy(), zbuf.copy()
     image[ys, xs] = image[src_y, src_x]
     zbuf[ys, xs] = zbuf[src_y, src_x]
@@ -501,9 +514,12 @@ def _fill_holes(image: np.ndarray, zbuf: np.ndarray) -> tuple[np.ndarray, np.nda
 
 def _shade_edges(image: np.ndarray, zbuf: np.ndarray) -> np.ndarray:
     """Darken pixels lying well behind a neighbour (silhouettes and creases); flat regions keep their colour."""
+    padded = np.pad(zbuf, 1, constant_values=np.inf)
+    step = np.zeros(zbuf.shape, dtype=zbuf.dtype)
     with np.errstate(invalid="ignore"):
-        step = np.fmax.reduce(zbuf[None] - _neighbours(zbuf), axis=0)  # nan / -inf where empty
-    step = np.nan_to_num(step, nan=0.0, posinf=0.0, neginf=0.0)
+        for dy, dx in _OFFSETS:
+            np.fmax(step, zbuf - _neighbour(padded, dy, dx), out=step)  # nan / -inf where either is empty
+    step[~np.isfinite(step)] = 0.0
     shade = 1.0 - (1.0 - _EDGE_SHADE) * np.clip((step - _EDGE_DEPTH_PX) / (2 * _EDGE_DEPTH_PX), 0.0, 1.0)
     return np.rint(image * shade[..., None]).astype(np.uint8)
 
