@@ -175,8 +175,9 @@ def write_html_view(
     resets the view; clicking a class in the legend hides or shows it, and the colours switch
     between classes and the scan's own colours. The legend lists the points per class and the
     summary is shown as a table. The page's script reports what it drew in
-    ``window.__sceneView`` (``renderer``, ``pointsDrawn``, ``frames``, ``error``); the page
-    address ending ``#renderer=canvas2d`` forces the 2D renderer.
+    ``window.__sceneView`` (``renderer``, ``pointsDrawn``, ``frames``, ``error``, and the
+    milliseconds ``firstFrameMs`` from page start to the first picture and ``lastFrameMs`` of
+    the last draw); the page address ending ``#renderer=canvas2d`` forces the 2D renderer.
 
     Parameters
     ----------
@@ -618,7 +619,7 @@ _VIEWER_JS = r"""
 (function () {
 "use strict";
 var state = window.__sceneView = {ready: false, renderer: null, pointsDrawn: 0, pointsOnScreen: null,
-                                  frames: 0, error: null};
+                                  frames: 0, error: null, firstFrameMs: null, lastFrameMs: null};
 try {
   main();
 } catch (err) {
@@ -731,8 +732,11 @@ function main() {
     var dpr = window.devicePixelRatio || 1;
     var w = Math.max(1, Math.round(canvas.clientWidth * dpr)), h = Math.max(1, Math.round(canvas.clientHeight * dpr));
     if (canvas.width !== w || canvas.height !== h) { canvas.width = w; canvas.height = h; }
+    var start = performance.now();
     var onScreen = renderer.draw(mvp(w / h), Math.max(1, Math.round(pointSize * dpr)), w, h);
     if (onScreen !== null) state.pointsOnScreen = onScreen;
+    state.lastFrameMs = performance.now() - start;
+    if (state.firstFrameMs === null) state.firstFrameMs = performance.now();  // since the page began loading
     state.frames++;
     state.ready = true;
     statusLine.textContent = drawCount + " of " + data.total + " points drawn with " + renderer.name;
