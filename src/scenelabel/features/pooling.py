@@ -249,5 +249,7 @@ def l2_normalize(v: np.ndarray, eps: float = 1e-8, *, axis: int = -1) -> np.ndar
     A zero vector stays zero; ``eps`` keeps near-empty vectors from being blown up.
     """
     v = np.asarray(v, dtype=np.float32)
-    squares = np.sum(np.square(v), axis=axis, keepdims=True, dtype=np.float64)
-    return v * (1.0 / np.sqrt(squares + eps)).astype(np.float32)
+    moved = np.moveaxis(v, axis, -1)
+    squares = np.einsum("...i,...i->...", moved, moved, dtype=np.float64)  # no squared temporary
+    scale = (1.0 / np.sqrt(squares + eps)).astype(np.float32)
+    return np.moveaxis(moved * scale[..., None], -1, axis)

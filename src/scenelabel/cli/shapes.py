@@ -1,0 +1,98 @@
+"""``scenelabel bench shapes``: HMP3D shape recognition on PSB or ModelNet beside the paper's Table II."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.io.atomic import write_text_atomic
+
+# Dataset name -> its folder under the shared data.
+_DATA_FOLDERS = {"psb": "psb", "modelnet": "modelnet10-subset"}
+
+
+def register(commands, group) -> None:
+    bench = group("bench", "benchmarks that reproduce the papers' tables")
+    p = bench.add_parser(
+        "shapes",
+        help="HMP3D shape recognition (PSB leave-one-out or ModelNet train/test) beside the paper's Table II",
+        description="Learn HMP3D dictionaries on the training meshes, extract features, and report linear-SVM and "
+        "1-NN accuracy beside Table II of the HMP3D paper. Features are cached, so a rerun resumes.",
+    )
+    p.add_argument("--dataset", required=True, choices=sorted(_DATA_FOLDERS))
+    p.add_argument("--root", type=Path, help="dataset folder (default: ../shared/data/<psb|modelnet10-subset>)")
+    p.add_argument("--resolution", type=int, default=80, help="voxels along the longest side (default 80, the paper's)")
+    p.add_argument("--atoms", type=_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)")
+    p.add_argument("--sparsity", type=_pair, default=(5, 10), help="OMP non-zeros per layer (default 5,10)")
+    p.add_argument("--patches", type=_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)")
+    p.add_argument("--ksvd-iter", type=_pair, default=(10, 5), help="K-SVD iterations per layer (default 10,5)")
+    p.add_argument("--density", type=float, help="surface samples per unit area (default 4 * resolution^2)")
+    p.add_argument("--svm-c", type=float, default=1.0, help="LinearSVC C (default 1)")
+    p.add_argument("--sign-split", action="store_true", help="pool positive and negative code parts separately")
+    p.add_argument("--absolute", action="store_true", help="pool absolute code values")
+    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 all cores)")
+    p.add_argument("--scheduler", help="dask.distributed scheduler address to run on")
+    p.add_argument("--cache", type=Path, help="cache folder (default .scenelabel-cache/shapes)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("-o", "--output", type=Path, help="results JSON (default shapes-<dataset>.json)")
+    p.set_defaults(handler=_run)
+
+
+def _pair(text: str) -> tuple[int, int]:
+    try:
+        a, b = (int(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected two integers 'layer1,layer2', got {text!r}") from None
+    return a, b
+
+
+def default_root(dataset: str, cwd: Path | None = None) -> Path:
+    """``../shared/data/<folder>`` from the current folder, else beside this repository, else an error."""
+    folder = _DATA_FOLDERS[dataset]
+    candidates = [(cwd or Path.cwd()) / ".." / "shared" / "data" / folder]
+    candidates.append(Path(__file__).resolve().parents[4] / "shared" / "data" / folder)
+    for candidate in candidates:
+        if candidate.is_dir():
+            return candidate.resolve()
+    raise InvalidInputError(f"no {dataset} data found at {candidates[0]} or {candidates[1]}; pass --root DIR")
+
+
+def format_table(result: dict) -> str:
+    """Our NN / SVM accuracy beside the paper's Table II rows."""
+    counts = result["counts"]
+    acc = result["accuracy"]
+    s = result["settings"]
+    rows = [f"{'feature':<28}{'NN %':>8}{'SVM %':>8}", "-" * 44]
+    rows += [f"{name + ' (paper)':<28}{nn:>8.1f}{svm:>8.1f}" for name, (nn, svm) in _paper_rows(result)]
+    rows.append(f"{'HMP3D (ours)':<28}{acc['nn']:>8.1f}{acc['svm']:>8.1f}")
+    note = (
+        f"ours: {s['dataset']}, {acc['protocol']}, {counts['test']['models']} test models in "
+        f"{counts['test']['classes']} classes, dictionaries from {counts['train']['models']} training models; "
+        f"M={s['n_atoms'][0]},{s['n_atoms'][1]}, {s['resolution']} voxels.\n"
+        "The paper's figures are PSB base test classification over all 907 test models (92 classes); "
+        "ours is on the subset present, which has far fewer models and classes."
+    )
+    return "\n".join(rows) + "\n" + note
+
+
+def _paper_rows(result: dict):
+    return [(name, (v["nn"], v["svm"])) for name, v in result["paper_table_ii"].items()]
+
+
+def _run(args: argparse.Namespace) -> int:
+    from scenelabel.experiments.shapes import run_shape_benchmark
+
+    root = args.root if args.root is not None else default_root(args.dataset)
+    options = {"sign_split": args.sign_split, "absolute": args.absolute}
+    result = run_shape_benchmark(
+        args.dataset, root, resolution=args.resolution, n_atoms=args.atoms, n_nonzero_coefs=args.sparsity,
+        n_patches=args.patches, ksvd_iter=args.ksvd_iter, density=args.density, svm_c=args.svm_c,
+        cache_dir=args.cache, n_jobs=args.jobs, scheduler=args.scheduler, random_state=args.seed, hmp_options=options,
+    )
+    print(format_table(result))
+    output = args.output if args.output is not None else Path(f"shapes-{args.dataset}.json")
+    write_text_atomic(output, json.dumps(result, indent=2, default=str) + "\n")
+    print(f"results written to {output}")
+    return 0
