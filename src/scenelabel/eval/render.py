@@ -1,8 +1,8 @@
 """Pictures of a labelled scene: a multi-view PNG render and a self-contained interactive HTML page.
 
 Both take a cloud in metres with ``up`` (z by default, as for a levelled scene) pointing up.
-The PNG is drawn by our own orthographic z-buffer splatter in numpy, so a million points render
-in about a second; the HTML page embeds the points as base64 arrays and draws them with a small
+The PNG is drawn by our own orthographic z-buffer splatter in numpy, so a million points
+(300 000 drawn) render in a few seconds on two cores; the HTML page embeds the points as base64 arrays and draws them with a small
 hand-written WebGL viewer (a 2D-canvas z-buffer renderer where WebGL is missing), so it works
 offline from a single file.
 """
@@ -374,13 +374,13 @@ def _camera_axes(basis: np.ndarray, azimuth: float, elevation: float) -> np.ndar
 
 def _viewpoints(views: int) -> list[tuple[float, float, str]]:
     """(azimuth, elevation, caption) of each panel."""
-    if views == 1:
-        return [(_FIRST_AZIMUTH, _OBLIQUE_ELEVATION, f"azimuth {_FIRST_AZIMUTH:.0f}°, elevation {_OBLIQUE_ELEVATION:.0f}°")]
+    obliques = max(views - 1, 1)
     out = []
-    for k in range(views - 1):
-        azimuth = (_FIRST_AZIMUTH + k * 360.0 / (views - 1)) % 360.0
+    for k in range(obliques):
+        azimuth = (_FIRST_AZIMUTH + k * 360.0 / obliques) % 360.0
         out.append((azimuth, _OBLIQUE_ELEVATION, f"azimuth {azimuth:.0f}°, elevation {_OBLIQUE_ELEVATION:.0f}°"))
-    out.append((-90.0, 90.0, "top"))  # a plan: e1 (x) to the right, e2 (y) up
+    if views > 1:
+        out.append((-90.0, 90.0, "top"))  # a plan: e1 (x) to the right, e2 (y) up
     return out
 
 
