@@ -104,7 +104,7 @@ class SegmentDataset:
 
     def summary(self) -> str:
         """One line: segments, scenes and the segments per class."""
-        counts = ", ".join(f"{n} {c}" for n, c in zip(self.class_names, self.class_counts()) if c)
+        counts = ", ".join(f"{c} {n}" for n, c in zip(self.class_names, self.class_counts()) if c)
         return f"{self.name or 'dataset'}: {len(self)} segments in {len(self.bounds)} scenes ({counts})"
 
 
