@@ -97,8 +97,8 @@ def test_energy_never_increases_from_any_start(seed):
     pairs = pairs[pairs[:, 0] != pairs[:, 1]]
     weights = rng.uniform(0, 2, len(pairs))
     init = rng.integers(0, 5, 200)
-    for candidates in (None, 2):
-        result = solve_mrf(unary, pairs, weights, init=init, candidates=candidates)
+    for retry_rings in (None, 0, 1):
+        result = solve_mrf(unary, pairs, weights, init=init, retry_rings=retry_rings)
         assert result.energy_final <= result.energy_initial
         assert result.energy_final == pytest.approx(mrf_energy(unary, pairs, weights, result.labels))
     one = solve_mrf(unary, pairs, weights, init=init, max_cycles=1)

@@ -78,11 +78,15 @@ def estimate_normals(
         dist, index = tree.query(query, k=k, distance_upper_bound=upper, workers=workers)
         valid = np.isfinite(dist)  # missing neighbours (beyond radius) have index == len(pts)
         counts = valid.sum(axis=1)
-        neighbours = pts[np.where(valid, index, 0)]
-        weights = valid[:, :, None].astype(np.float64)
-        with np.errstate(invalid="ignore", divide="ignore"):
-            mean = (neighbours * weights).sum(axis=1) / counts[:, None]
-        centred = (neighbours - mean[:, None, :]) * weights
+        if counts.min() == k:
+            neighbours = pts[index]
+            centred = neighbours - neighbours.mean(axis=1, keepdims=True)
+        else:
+            neighbours = pts[np.where(valid, index, 0)]
+            weights = valid[:, :, None].astype(np.float64)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = (neighbours * weights).sum(axis=1) / counts[:, None]
+            centred = (neighbours - mean[:, None, :]) * weights
         cov = centred.transpose(0, 2, 1) @ centred
         ok = counts >= 3
         chunk_normals = np.full((len(query), 3), np.nan)

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import maxflow
+import numba
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
@@ -196,6 +197,58 @@ def mrf_energy(unary: np.ndarray, pairs: np.ndarray, weights: np.ndarray, labels
     return float(data + weights[labels[pairs[:, 0]] != labels[pairs[:, 1]]].sum())
 
 
+@numba.njit(cache=True)
+def _move_terms(unary, i, j, weights, labels, alpha, movable):  # pragma: no cover - compiled
+    """Nodes, terminal costs and edges of one alpha-expansion's binary problem (one pass)."""
+    n = len(labels)
+    local = np.full(n, -1, dtype=np.int64)
+    count = 0
+    for v in range(n):
+        if movable[v] and labels[v] != alpha:
+            local[v] = count
+            count += 1
+    nodes = np.empty(count, dtype=np.int64)
+    keep = np.empty(count)  # cost of x = 0: keep the current label
+    take = np.empty(count)  # cost of x = 1: switch to alpha
+    for v in range(n):
+        k = local[v]
+        if k >= 0:
+            nodes[k] = v
+            keep[k] = unary[v, labels[v]]
+            take[k] = unary[v, alpha]
+    edge_i = np.empty(len(i), dtype=np.int32)
+    edge_j = np.empty(len(i), dtype=np.int32)
+    cap = np.empty(len(i))
+    rev = np.empty(len(i))
+    m = 0
+    for e in range(len(i)):
+        a, b = labels[i[e]], labels[j[e]]
+        ki, kj = local[i[e]], local[j[e]]
+        w = weights[e]
+        if ki >= 0 and kj >= 0:
+            edge_i[m] = ki
+            edge_j[m] = kj
+            cap[m] = w
+            if a == b:
+                rev[m] = w
+            else:
+                # E(0,0) = E(0,1) = E(1,0) = w, E(1,1) = 0 as w + w x_i' x_j - w x_j.
+                rev[m] = 0.0
+                take[kj] -= w
+            m += 1
+        elif ki >= 0:  # j fixed
+            if a != b:
+                keep[ki] += w
+            if b != alpha:
+                take[ki] += w
+        elif kj >= 0:  # i fixed
+            if a != b:
+                keep[kj] += w
+            if a != alpha:
+                take[kj] += w
+    return nodes, keep, take, edge_i[:m], edge_j[:m], cap[:m], rev[:m]
+
+
 def _expansion_move(
     unary: np.ndarray,
     i: np.ndarray,
@@ -207,47 +260,32 @@ def _expansion_move(
 ) -> np.ndarray:
     """One alpha-expansion: the voxels (of ``movable``) that should switch to ``alpha``.
 
-    Each movable voxel not yet labelled alpha gets a binary variable x (1: take alpha,
-    the sink side of the cut). Potts pairs between two variables are graph edges (both
-    directions w when their labels agree; i->j w plus a -w on x_j when they differ, the
-    standard reparametrisation of E(0,0) = E(0,1) = E(1,0) = w, E(1,1) = 0); pairs with a
-    fixed end fold into the other end's terminal weights.
+    Each movable voxel not yet labelled alpha gets a binary variable x (1: take alpha, the
+    sink side of the cut). Potts pairs between two variables become graph edges (w both ways
+    when their labels agree; i->j w plus -w on x_j's terminal when they differ, the standard
+    reparametrisation of E(0,0) = E(0,1) = E(1,0) = w, E(1,1) = 0); pairs with a fixed end
+    fold into the other end's terminal costs.
     """
-    active = movable & (labels != alpha)
-    nodes = np.flatnonzero(active)
+    nodes, keep, take, edge_i, edge_j, cap, rev = _move_terms(unary, i, j, weights, labels, alpha, movable)
     if len(nodes) == 0:
         return nodes
-    local = np.full(len(labels), -1, dtype=np.int64)
-    local[nodes] = np.arange(len(nodes))
-    # Terminal costs: cost_keep (x = 0) and cost_take (x = 1) per variable.
-    cost_keep = unary[nodes, labels[nodes]].copy()
-    cost_take = unary[nodes, alpha].copy()
-    label_i, label_j = labels[i], labels[j]
-    active_i, active_j = active[i], active[j]
-
-    def add(costs: np.ndarray, where: np.ndarray, ends: np.ndarray, values: np.ndarray) -> None:
-        costs += np.bincount(local[ends[where]], weights=values, minlength=len(nodes))
-
-    # A pair with one fixed end: pay w [y_i != y_j] to keep, w [alpha != fixed label] to take.
-    fixed_j = active_i & ~active_j
-    differ = label_i != label_j
-    add(cost_keep, fixed_j, i, weights[fixed_j] * differ[fixed_j])
-    add(cost_take, fixed_j, i, weights[fixed_j] * (label_j[fixed_j] != alpha))
-    fixed_i = active_j & ~active_i
-    add(cost_keep, fixed_i, j, weights[fixed_i] * differ[fixed_i])
-    add(cost_take, fixed_i, j, weights[fixed_i] * (label_i[fixed_i] != alpha))
-
-    both = np.flatnonzero(active_i & active_j)
-    w = weights[both]
-    differ = differ[both]
-    add(cost_take, both[differ], j, -w[differ])
-    graph = maxflow.Graph[float](len(nodes), len(both))
-    graph.add_nodes(len(nodes))
-    graph.add_edges(local[i[both]], local[j[both]], w, np.where(differ, 0.0, w))
-    floor = np.minimum(cost_keep, cost_take)
-    graph.add_grid_tedges(np.arange(len(nodes)), cost_take - floor, cost_keep - floor)
+    graph = maxflow.Graph[float](len(nodes), len(edge_i))
+    ids = graph.add_nodes(len(nodes))
+    graph.add_edges(edge_i, edge_j, cap, rev)
+    floor = np.minimum(keep, take)
+    graph.add_grid_tedges(ids, take - floor, keep - floor)
     graph.maxflow()
-    return nodes[graph.get_grid_segments(np.arange(len(nodes)))]
+    return nodes[graph.get_grid_segments(ids)]
+
+
+def _dilate(mask: np.ndarray, i: np.ndarray, j: np.ndarray, rings: int) -> np.ndarray:
+    """``mask`` grown by ``rings`` steps along the pairs (i, j)."""
+    for _ in range(rings):
+        grown = mask.copy()
+        grown[j[mask[i]]] = True
+        grown[i[mask[j]]] = True
+        mask = grown
+    return mask
 
 
 def solve_mrf(
@@ -258,7 +296,7 @@ def solve_mrf(
     init: np.ndarray | None = None,
     max_cycles: int = 5,
     labels_to_try: Sequence[int] | None = None,
-    candidates: int | None = None,
+    retry_rings: int | None = None,
 ) -> MRFResult:
     """Minimise eq. 1 by multi-label alpha-expansion.
 
@@ -276,10 +314,11 @@ def solve_mrf(
         Most cycles over the labels; it stops earlier when a whole cycle changes nothing.
     labels_to_try : sequence of int, optional
         Labels to expand, in order; all labels by default.
-    candidates : int, optional
-        When given, the expansion on label l moves only voxels that rank l among their
-        ``candidates`` cheapest unary costs (a restricted move: faster, still never raising the
-        energy, no longer the full expansion neighbourhood). All voxels by default.
+    retry_rings : int, optional
+        When given, a label's second and later expansions move only the voxels that changed
+        since its previous expansion, grown by this many neighbour rings (a restricted move:
+        much cheaper late in the run, still never raising the energy). By default every
+        expansion is a full one, as in Boykov, Veksler and Zabih.
 
     Returns
     -------
@@ -288,16 +327,17 @@ def solve_mrf(
     Notes
     -----
     A move is kept only when it lowers the energy, so the energy never increases. A label is
-    skipped when no move changed anything since it was last expanded (its move would change
-    nothing either); the run ends when every label is skipped or after ``max_cycles``.
+    skipped when no voxel changed since it was last expanded (its move would change nothing);
+    the run ends when every label is skipped or after ``max_cycles``. Each move's graph is
+    built in one compiled pass over the pairs; the max-flow is PyMaxflow's.
     """
     started = time.perf_counter()
-    unary = np.asarray(unary, dtype=np.float64)
+    unary = np.ascontiguousarray(unary, dtype=np.float64)
     if unary.ndim != 2 or unary.shape[1] < 1 or not np.isfinite(unary).all():
         raise InvalidInputError(f"unary must be a finite (V, L) array, got shape {unary.shape}")
     n, n_labels = unary.shape
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
-    weights = np.asarray(weights, dtype=np.float64).reshape(-1)
+    weights = np.ascontiguousarray(weights, dtype=np.float64).reshape(-1)
     if len(weights) != len(pairs) or (len(pairs) and (pairs.min() < 0 or pairs.max() >= n)):
         raise InvalidInputError(f"need one weight per pair and pairs within 0..{n - 1}")
     if not (np.isfinite(weights).all() and (weights >= 0).all()):
@@ -308,27 +348,25 @@ def solve_mrf(
     order = list(range(n_labels)) if labels_to_try is None else [int(l) for l in labels_to_try]
     if any(not 0 <= l < n_labels for l in order):
         raise InvalidInputError(f"labels_to_try must be in 0..{n_labels - 1}, got {list(labels_to_try)}")
-    if candidates is None or candidates >= n_labels:
-        movable = {l: np.ones(n, dtype=bool) for l in order}
-    else:
-        if candidates < 1:
-            raise InvalidInputError(f"candidates must be at least 1, got {candidates}")
-        best = np.argpartition(unary, candidates - 1, axis=1)[:, :candidates]
-        movable = {l: (best == l).any(axis=1) for l in order}
+    if retry_rings is not None and retry_rings < 0:
+        raise InvalidInputError(f"retry_rings must be non-negative, got {retry_rings}")
 
-    i, j = pairs[:, 0], pairs[:, 1]
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    everything = np.ones(n, dtype=bool)
+    # changed[l]: voxels relabelled since label l was last expanded (all of them before its first).
+    changed = {l: everything.copy() for l in order}
     energy = energy_initial = mrf_energy(unary, pairs, weights, labels)
-    changes = 0  # successful moves so far
-    last_tried = {l: -1 for l in order}  # value of `changes` when each label was last expanded
     cycles = 0
     while cycles < max_cycles:
         cycles += 1
         moved = False
         for alpha in order:
-            if last_tried[alpha] == changes:
+            if not changed[alpha].any():
                 continue
-            last_tried[alpha] = changes
-            switch = _expansion_move(unary, i, j, weights, labels, alpha, movable[alpha])
+            first = changed[alpha].all()
+            movable = everything if first or retry_rings is None else _dilate(changed[alpha], i, j, retry_rings)
+            changed[alpha][:] = False
+            switch = _expansion_move(unary, i, j, weights, labels, alpha, movable)
             if len(switch) == 0:
                 continue
             proposal = labels.copy()
@@ -336,8 +374,9 @@ def solve_mrf(
             new_energy = mrf_energy(unary, pairs, weights, proposal)
             if new_energy < energy:
                 labels, energy = proposal, new_energy
-                changes += 1
-                last_tried[alpha] = changes
+                for label in order:
+                    if label != alpha:
+                        changed[label][switch] = True
                 moved = True
         if not moved:
             break
@@ -367,7 +406,7 @@ def label_voxels_mrf(
     lam, epsilon, min_distance : float
         As in :func:`pairwise_weights`.
     **kwargs
-        Passed to :func:`solve_mrf` (``init``, ``max_cycles``, ``labels_to_try``, ``candidates``).
+        Passed to :func:`solve_mrf` (``init``, ``max_cycles``, ``labels_to_try``, ``retry_rings``).
 
     Returns
     -------
