@@ -32,3 +32,14 @@ def test_bad_arguments_are_refused():
         voxelize(cloud)
     with pytest.raises(InvalidInputError):
         voxelize(PointCloud(np.full((2, 3), np.nan)), voxel_size=0.1)
+
+
+def test_given_origin_and_shape_drop_outside_points_and_dense_views_agree():
+    xyz = np.array([[0.05, 0.05, 0.05], [0.25, 0.05, 0.05], [-0.05, 0.0, 0.0], [0.35, 0.0, 0.0]])
+    grid = voxelize(PointCloud(xyz), voxel_size=0.1, origin=[0, 0, 0], shape=[3, 1, 1])
+    assert grid.shape == (3, 1, 1)
+    assert grid.point_voxel.tolist() == [0, 1, -1, -1]
+    assert grid.coords.tolist() == [[0, 0, 0], [2, 0, 0]]
+    assert grid.occupancy()[:, 0, 0].tolist() == [True, False, True]
+    np.testing.assert_allclose(grid.dense("count")[:, 0, 0, 0], [1, 0, 1])
+    np.testing.assert_allclose(grid.centers(), [[0.05, 0.05, 0.05], [0.25, 0.05, 0.05]])
