@@ -135,15 +135,17 @@ def embedded(page: str) -> dict:
 
 def test_html_view_is_self_contained_and_carries_points_legend_and_summary(tmp_path):
     cloud, labels, label_set = tabletop(6_000)
-    summary = {"points_per_class": {"table": 1500, "ball": 1500},
-               "seconds_per_stage": {"hmp3d": 12.3456, "mrf": 0.4321}}
+    summary = {"points_per_class": {"table": np.int64(1500), "ball": 1500},
+               "seconds_per_stage": {"hmp3d": 12.3456, "mrf": np.float32(0.4321)},
+               "energy": np.array([10.5, 8.25])}
     out = write_html_view(cloud, labels, label_set, tmp_path / "view.html", summary=summary, title="My scene")
     page = out.read_text(encoding="utf-8")
     assert re.search(r"<script[^>]*\bsrc=", page) is None
     assert re.search(r"https?://", page) is None  # nothing to fetch: works offline
     assert "<title>My scene</title>" in page
-    for cell in ("<th>seconds_per_stage</th>", ">12.35<", ">0.4321<", ">1500<"):
+    for cell in ("<th>seconds_per_stage</th>", ">12.35<", ">0.4321<", ">1500<", ">10.5, 8.25<"):
         assert cell in page
+    assert '"table": 1500' in page and '"energy": [\n' in page  # the raw JSON keeps numbers as numbers
     data = embedded(page)
     assert data["count"] == data["total"] == 6_000
     assert [c["name"] for c in data["classes"]] == ["background", "table", "ball"]

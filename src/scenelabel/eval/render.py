@@ -304,13 +304,22 @@ def _summary_section(summary: Mapping | None) -> str:
     """The summary as nested HTML tables, with the raw JSON below."""
     if not summary:
         return ""
-    raw = html.escape(json.dumps(summary, indent=2, default=str))
+    raw = html.escape(json.dumps(summary, indent=2, default=_plain), quote=False)
     return (f'<h2>Summary</h2>{_summary_html(summary)}'
             f'<details><summary>JSON</summary><pre id="summary-json">{raw}</pre></details>')
 
 
+def _plain(value):
+    """numpy scalars and arrays as Python numbers and lists (for JSON); anything else as text."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        return value.tolist()
+    return str(value)
+
+
 def _summary_html(value) -> str:
     """A JSON-like value as HTML: dicts and lists of dicts become tables, scalars text."""
+    if isinstance(value, (np.generic, np.ndarray)):
+        value = value.tolist()
     if isinstance(value, Mapping):
         rows = "".join(f"<tr><th>{html.escape(str(k))}</th>{_summary_cell(v)}</tr>" for k, v in value.items())
         return f'<table class="summary">{rows}</table>'
