@@ -102,3 +102,13 @@ def test_mosd_loads_table_and_object_segments():
     assert [shapes.class_names[s.label] for s in shapes.segments] == ["table", "cylinder", "cylinder", "cylinder"]
     mixed = load_mosd(root / "test43.pcd", task="shape")  # mixed objects: only the table has a shape class
     assert {mixed.class_names[s.label] for s in mixed.segments} == {"table"}
+
+
+def test_synthetic_names_from_scene_json_of_synth_scenes(tmp_path):
+    folder = tmp_path / "tabletop_000"
+    folder.mkdir()
+    write_cloud(folder / "cloud.ply", _scene(4, field="instance"))
+    (folder / "scene.json").write_text(json.dumps({"kind": "tabletop", "labels": {"names": ["background", "bowl", "cap"]}}))
+    data = load_synthetic(tmp_path)
+    assert data.class_names == ["background", "bowl", "cap"]
+    assert set(data.scenes.tolist()) == {"tabletop_000/cloud"}

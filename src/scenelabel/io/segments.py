@@ -342,15 +342,22 @@ def load_generic(
 
 
 def _sidecar_names(files: Sequence[Path]) -> dict[int, str] | None:
-    """Class names from a ``labels.json`` (a LabelSet's ``to_dict``) beside the clouds, if any."""
+    """Class names from the label set stored beside the clouds, if any.
+
+    ``labels.json`` (a ``LabelSet.to_dict()``) or ``scene.json`` with it under ``"labels"`` (as
+    ``scenelabel synth scenes`` writes), in the clouds' folders; the first found wins.
+    """
     for folder in dict.fromkeys(p.parent for p in files):
-        sidecar = folder / "labels.json"
-        if sidecar.is_file():
+        for name, key in (("labels.json", None), ("scene.json", "labels")):
+            sidecar = folder / name
+            if not sidecar.is_file():
+                continue
             try:
                 data = json.loads(sidecar.read_text(encoding="utf-8"))
+                data = data[key] if key else data
                 return {i: str(n) for i, n in enumerate(data["names"])}
             except (OSError, ValueError, KeyError, TypeError) as exc:
-                raise FormatError(sidecar, f"is not a label-set JSON with a 'names' list ({exc})") from None
+                raise FormatError(sidecar, f"holds no label set with a 'names' list ({exc})") from None
     return None
 
 
@@ -368,8 +375,9 @@ def load_synthetic(
         Labelled PLY/PCD scenes with per-point ``label`` (class id) and ``instance`` fields, or
         folders of them.
     names : mapping of int -> str, optional
-        Class names by label id. By default they come from a ``labels.json`` beside the clouds
-        (the ``LabelSet.to_dict()`` layout, ``{"names": [...]}``), else ``"label <id>"``.
+        Class names by label id. By default they come from the label set beside the clouds
+        (``labels.json``, or the ``"labels"`` of the ``scene.json`` that ``scenelabel synth
+        scenes`` writes), else ``"label <id>"``.
     min_points : int, default 10
     """
     files = cloud_files(paths)
