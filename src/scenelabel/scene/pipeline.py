@@ -1,0 +1,598 @@
+"""Label every point of a scene: HMP3D voxel classifiers on segmented blobs, then the voxel MRF.
+
+HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.learn.model.SceneModel`:
+
+1. surface normals where the cloud has none;
+2. level the scene: the ground plane (RANSAC, or given) becomes z = 0, up is +z;
+3. remove the ground and cut what stands on it into isolated blobs of voxels (26-connected
+   components of the occupied voxels of a ``voxel_size`` grid);
+4. evaluate every furniture classifier on each blob: a window of the class's size, centred on
+   the blob in x/y and at its mid-height (as the training windows are centred on objects),
+   turned along the blob's principal axis and across it (the better response counts); the
+   responses go to all the blob's voxels;
+5. where a blob comes out a table or a coffee table, find its top (the largest horizontal plane
+   in its upper part), cut the voxels above the top into blobs the same way and evaluate the
+   tabletop classifiers on them, their windows standing on the top;
+6. turn the responses into a distribution over background + classes per voxel and minimise the
+   MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label.
+
+A second mode, ``"tabletop"``, is for a view of a table top without a floor (a single Kinect
+frame such as those of mOSD): the dominant plane is the support, its points are ``table``, and
+the blobs above it get the tabletop classifiers.
+
+Memory stays proportional to the number of points: per-point arrays are a few columns wide and
+the windows are voxelised and coded a few at a time.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.geometry.normals import estimate_normals
+from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
+from scenelabel.geometry.segment import blobs as segment_blobs
+from scenelabel.geometry.voxelize import voxelize
+from scenelabel.geometry.windows import Box, voxelize_window
+from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
+from scenelabel.scene.mrf import data_term, label_voxels_mrf
+from scenelabel.types import LabelSet, PointCloud
+
+MODES = ("floor", "tabletop")
+
+# The MRF's paper parameters (HMP3D section V.A.1).
+PAPER_ALPHA = 1 / 6
+PAPER_EPSILON = 1 / 4
+PAPER_LAMBDA = 50.0
+
+# Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
+PROBABILITY_FLOOR = 1e-4
+# Windows voxelised and coded per HMP3D call: bounds the memory of the classify stage.
+_WINDOW_BATCH = 32
+# A horizontal surface: normal within this angle of +z.
+_HORIZONTAL_DEG = 20.0
+
+
+@dataclass
+class BlobResult:
+    """What the classifiers said about one blob.
+
+    Attributes
+    ----------
+    voxels : ndarray, shape (B,), int64
+        Rows of the scene grid's occupied voxels.
+    group : str
+        ``"furniture"`` or ``"tabletop"``: which classifiers looked at it.
+    probabilities : dict of str -> float
+        ``p_vox(class | window)`` of each classifier of the group (best of the tried yaws).
+    label : str
+        The most likely label of the blob before the MRF (a class or the background name).
+    support_height : float
+        z (levelled frame, metres) of the surface the windows stood on.
+    """
+
+    voxels: np.ndarray
+    group: str
+    probabilities: dict[str, float]
+    label: str
+    support_height: float
+
+    def to_dict(self) -> dict:
+        """A JSON-ready summary (voxel count instead of the voxel list)."""
+        return {
+            "n_voxels": int(len(self.voxels)),
+            "group": self.group,
+            "label": self.label,
+            "support_height": round(float(self.support_height), 4),
+            "probabilities": {c: round(float(p), 4) for c, p in self.probabilities.items()},
+        }
+
+
+@dataclass
+class SceneLabeling:
+    """The labelling of one scene.
+
+    Attributes
+    ----------
+    labels : ndarray, shape (N,), int32
+        Final label id per input point (after the MRF when it ran); invalid (non-finite)
+        points are background.
+    labels_unary : ndarray, shape (N,), int32
+        Per-point labels from the classifiers alone (each voxel's most likely label).
+    label_set : LabelSet
+    point_voxel : ndarray, shape (N,), int64
+        Scene-grid voxel of each point (-1 for invalid points).
+    voxel_probabilities : ndarray, shape (V, L), float32
+        The distribution over labels of each occupied voxel, the MRF's evidence.
+    voxel_labels_initial, voxel_labels : ndarray, shape (V,), int32
+        Voxel labels before and after the MRF.
+    voxel_coords : ndarray, shape (V, 3), int32
+    voxel_size : float
+    transform : ndarray, shape (4, 4)
+        The levelling transform applied to the input (input -> levelled frame).
+    energy_initial, energy_final : float or None
+        MRF energy (eq. 1) of the classifiers' labelling and of the MRF's; None without MRF.
+    blobs : list of BlobResult
+    timings : dict of str -> float
+        Seconds per stage, and ``total``.
+    mode : str
+    """
+
+    labels: np.ndarray
+    labels_unary: np.ndarray
+    label_set: LabelSet
+    point_voxel: np.ndarray
+    voxel_probabilities: np.ndarray
+    voxel_labels_initial: np.ndarray
+    voxel_labels: np.ndarray
+    voxel_coords: np.ndarray
+    voxel_size: float
+    transform: np.ndarray
+    energy_initial: float | None
+    energy_final: float | None
+    blobs: list[BlobResult] = field(default_factory=list)
+    timings: dict[str, float] = field(default_factory=dict)
+    mode: str = "floor"
+
+    @property
+    def probabilities(self) -> np.ndarray:
+        """Per-point distribution over labels, shape (N, L), float32 (invalid points: background)."""
+        out = np.zeros((len(self.point_voxel), len(self.label_set)), dtype=np.float32)
+        valid = self.point_voxel >= 0
+        out[valid] = self.voxel_probabilities[self.point_voxel[valid]]
+        out[~valid, self.label_set.background] = 1.0
+        return out
+
+    def points_per_class(self, labels: np.ndarray | None = None) -> dict[str, int]:
+        """Number of points of each label name (final labels unless others are given)."""
+        labels = self.labels if labels is None else labels
+        counts = np.bincount(labels, minlength=len(self.label_set))
+        return {name: int(counts[i]) for i, name in enumerate(self.label_set.names)}
+
+    def summary(self) -> dict:
+        """A JSON-ready summary: points per class, seconds per stage, energies, blobs."""
+        return {
+            "mode": self.mode,
+            "n_points": int(len(self.labels)),
+            "n_valid_points": int((self.point_voxel >= 0).sum()),
+            "n_voxels": int(len(self.voxel_labels)),
+            "voxel_size": float(self.voxel_size),
+            "points_per_class": self.points_per_class(),
+            "points_per_class_without_mrf": self.points_per_class(self.labels_unary),
+            "energy_initial": self.energy_initial,
+            "energy_final": self.energy_final,
+            "seconds": {k: round(v, 4) for k, v in self.timings.items()},
+            "blobs": [b.to_dict() for b in self.blobs],
+            "transform": np.asarray(self.transform).round(6).tolist(),
+        }
+
+    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
+        """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
+
+        ``<name>.labelled.ply`` (the input's finite points in their order and frame, as PLY cannot
+        hold NaN; red/green/blue the class colours, ``label`` the class id, the scan colours as
+        ``scan_red``...),
+        ``<name>.summary.json`` (:meth:`summary` plus the class names), ``<name>.png`` (four
+        views of the levelled scene) and ``<name>.html`` (an interactive 3D view, offline).
+
+        Returns
+        -------
+        dict of str -> Path
+            ``ply``, ``summary``, ``png``, ``html``.
+        """
+        from scenelabel.eval.render import class_legend, render_views, write_html_view
+        from scenelabel.eval.report import write_json
+        from scenelabel.geometry.planes import transform_cloud
+        from scenelabel.io.ply import write_ply
+
+        if len(cloud) != len(self.labels):
+            raise InvalidInputError(f"the cloud has {len(cloud)} points but the labelling {len(self.labels)}")
+        out = Path(out_dir)
+        paths = {kind: out / f"{name}{suffix}" for kind, suffix in
+                 (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+        summary = {"scene": name, "classes": list(self.label_set.names), **self.summary()}
+        finite = cloud.finite_mask()
+        write_ply(paths["ply"], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite), labels=self.label_set)
+        write_json(paths["summary"], summary)
+        level = transform_cloud(PointCloud(cloud.xyz, normals=None), self.transform)
+        counts = {k: v for k, v in summary["points_per_class"].items() if v}
+        title = f"{name}: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background])
+        render_views(level, self.label_set.colors_of(self.labels), paths["png"], title=title[:160],
+                     legend=class_legend(self.label_set, self.labels))
+        write_html_view(level, self.labels, self.label_set, paths["html"], summary=summary)
+        return paths
+
+
+def label_scene(
+    cloud: PointCloud,
+    model: SceneModel,
+    *,
+    mode: str = "floor",
+    ground: str | Plane | None = None,
+    up_hint: Sequence[float] = (0.0, 0.0, 1.0),
+    voxel_size: float | None = None,
+    use_mrf: bool = True,
+    image_log_probabilities: np.ndarray | None = None,
+    alpha: float = PAPER_ALPHA,
+    epsilon: float = PAPER_EPSILON,
+    lam: float = PAPER_LAMBDA,
+    ground_tolerance: float = 0.02,
+    min_blob_voxels: int = 8,
+    normals_k: int = 20,
+    random_state: int | None = 0,
+    log: Callable[[str], None] | None = None,
+) -> SceneLabeling:
+    """Label every point of ``cloud`` with the classes of ``model``.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+        The scene in metres. Non-finite points are allowed (organised clouds) and come out
+        background. Normals are used when present (NaN rows are re-estimated with the rest),
+        otherwise estimated (oriented toward ``cloud.viewpoint`` when it has one).
+    model : SceneModel
+    mode : {"floor", "tabletop"}
+        ``"floor"``: a room; furniture stands on the ground, tabletop objects on tables.
+        ``"tabletop"``: a view of a table top; the dominant plane is the support (``table``).
+    ground : None, "auto", "min-z" or Plane
+        The plane things stand on (the floor, or the support in tabletop mode). None and
+        ``"auto"`` find it by RANSAC (the lowest large plane facing ``up_hint`` in floor mode;
+        the largest plane, facing the sensor, in tabletop mode); ``"min-z"`` takes the scene as
+        already level with the plane at the lowest z (0.1st percentile, against stray points);
+        a :class:`Plane` is used as given.
+    up_hint : (3,) float, default +z
+        Roughly which way is up in the input (for a Kinect camera frame, ``(0, -1, 0)``).
+    voxel_size : float, optional
+        Edge of the scene grid (segmentation and MRF), metres; default 0.02 in floor mode and
+        0.01 in tabletop mode (close-range views of small objects).
+    use_mrf : bool, default True
+        Minimise the MRF; False keeps the classifiers' labelling.
+    image_log_probabilities : ndarray, shape (N, L), optional
+        ``ln p_im(y | x)`` per input point from RGB-D image detectors (eq. 2), in label-id
+        order; without it ``p_im`` is uniform.
+    alpha, epsilon, lam : float
+        MRF parameters (paper: 1/6, 1/4, 50). ``alpha`` weighs the voxel classifiers against
+        the image detectors and is used only with ``image_log_probabilities``.
+    ground_tolerance : float, default 0.02
+        Points within this height of the ground (or support) belong to it, metres.
+    min_blob_voxels : int, default 8
+        Smaller blobs are left to the background.
+    normals_k : int, default 20
+        Neighbours for estimated normals.
+    random_state : int or None
+        Seeds RANSAC.
+    log : callable, optional
+        Called with a line of progress per stage.
+
+    Returns
+    -------
+    SceneLabeling
+
+    Notes
+    -----
+    Combining the one-vs-rest classifiers: a region looked at by the classifiers of a set S
+    (the furniture classes for a blob on the ground, the tabletop classes for a blob on a table)
+    gets, for each class c of S, a weight equal to the odds ``p_c / (1 - p_c)`` and background
+    the weight 1, normalised to sum to one; classes outside S get only the floor probability.
+    This is the posterior of "at most one of the classes is present" when the classifiers are
+    independent detectors. Regions no classifier looked at (ground, specks) are background.
+    Within a region all points share the distribution, so the data term's mean over a voxel's
+    points (eq. 2) is that distribution's log. Without RGB-D image detections ``p_im`` is uniform
+    and ``alpha`` is taken as 1: with a uniform ``p_im`` its only effect would be to scale the
+    voxel term down by a constant against the pairwise term.
+    """
+    if mode not in MODES:
+        raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are {', '.join(MODES)}")
+    if len(cloud) == 0:
+        raise InvalidInputError("cannot label an empty cloud")
+    say = log or (lambda message: None)
+    timings: dict[str, float] = {}
+    clock = time.perf_counter()
+    start = clock
+
+    def lap(stage: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[stage] = now - clock
+        clock = now
+        say(f"  {stage}: {timings[stage]:.2f} s")
+
+    valid = cloud.finite_mask()
+    n_valid = int(valid.sum())
+    if n_valid < 3:
+        raise InvalidInputError(f"the cloud has {n_valid} finite points; at least 3 are needed")
+    if voxel_size is None:
+        voxel_size = 0.02 if mode == "floor" else 0.01
+    if not voxel_size > 0:
+        raise InvalidInputError(f"voxel_size must be positive metres, got {voxel_size}")
+    xyz = cloud.xyz[valid].astype(np.float64)
+    sensor = None
+    if cloud.viewpoint is not None and np.isfinite(np.asarray(cloud.viewpoint, dtype=np.float64)[:3]).all():
+        sensor = np.asarray(cloud.viewpoint, dtype=np.float64)[:3]
+
+    # Level first: estimated normals are then oriented in the levelled frame.
+    transform = _levelling(xyz, mode, ground, up_hint, sensor, ground_tolerance, random_state)
+    rotation, shift = transform[:3, :3], transform[:3, 3]
+    xyz = xyz @ rotation.T + shift
+    lap("level")
+
+    normals = None if cloud.normals is None else cloud.normals[valid].astype(np.float64) @ rotation.T
+    missing = np.ones(len(xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
+    if missing.any():
+        view = None if sensor is None else rotation @ sensor + shift
+        estimated = estimate_normals(xyz, k=normals_k, viewpoint=view)
+        normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
+    normals = np.nan_to_num(normals).astype(np.float32)
+    lap("normals")
+
+    scene = PointCloud(xyz.astype(np.float32), rgb=None if cloud.rgb is None else cloud.rgb[valid], normals=normals)
+    grid = voxelize(scene, voxel_size=voxel_size, attributes=("normal", "count"))
+    point_voxel = grid.point_voxel
+    n_vox = len(grid)
+    counts = np.bincount(point_voxel, minlength=n_vox).astype(np.float64)
+    above = np.bincount(point_voxel, weights=(xyz[:, 2] > ground_tolerance), minlength=n_vox) / counts
+    on_support = np.bincount(point_voxel, weights=(np.abs(xyz[:, 2]) <= ground_tolerance), minlength=n_vox) / counts
+    lap("voxelize")
+
+    labels = model.label_set
+    n_labels = len(labels)
+    background = labels.background
+    probs = _one_hot(n_vox, n_labels, background)
+    group = "furniture" if mode == "floor" else "tabletop"
+    found = segment_blobs(grid, min_voxels=min_blob_voxels, mask=above >= 0.5)
+    lap("segment")
+
+    index = _PointIndex(xyz, point_voxel, n_vox)
+    results: list[BlobResult] = []
+    blob_p = _classify_blobs(model, scene, index, found, model.classes_of(group), 0.0)
+    for voxels, p in zip(found, blob_p):
+        results.append(_assign(probs, voxels, p, group, 0.0, labels))
+    if mode == "tabletop" and "table" in labels.names:
+        support = (on_support >= 0.5) & (above < 0.5)
+        probs[support] = _one_hot(int(support.sum()), n_labels, labels.id_of("table"))
+    if mode == "floor":
+        tabletop = model.classes_of("tabletop")
+        for result in list(results):
+            if result.label not in SUPPORT_CLASSES or not tabletop:
+                continue
+            top = _table_top(scene, index, result.voxels, random_state)
+            if top is None:
+                continue
+            height, lo, hi = top
+            centres = grid.centers()[result.voxels]
+            on_top = (centres[:, 2] > height + ground_tolerance) & (centres[:, :2] >= lo).all(1) & (centres[:, :2] <= hi).all(1)
+            mask = np.zeros(n_vox, dtype=bool)
+            mask[result.voxels[on_top]] = True
+            objects = segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask)
+            object_p = _classify_blobs(model, scene, index, objects, tabletop, height)
+            for voxels, p in zip(objects, object_p):
+                results.append(_assign(probs, voxels, p, "tabletop", height, labels))
+    lap("classify")
+
+    probs = _floored(probs)
+    if image_log_probabilities is None:
+        unary = data_term(np.arange(n_vox), n_vox, np.log(probs), None, alpha=1.0)
+    else:
+        log_p_im = np.asarray(image_log_probabilities, dtype=np.float64)
+        if log_p_im.shape != (len(cloud), n_labels):
+            raise InvalidInputError(f"image_log_probabilities must have shape ({len(cloud)}, {n_labels}), got {log_p_im.shape}")
+        unary = data_term(point_voxel, n_vox, np.log(probs)[point_voxel], log_p_im[valid], alpha=alpha)
+    unary = np.asarray(unary, dtype=np.float64)
+    initial = np.argmin(unary, axis=1).astype(np.int32)
+    energy_initial = energy_final = None
+    final = initial.copy()
+    # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
+    # background and take no part in the MRF (in tabletop mode the support is the table and does).
+    nodes = np.flatnonzero(above >= 0.5) if mode == "floor" else np.arange(n_vox)
+    if use_mrf and len(nodes) > 0:
+        result = label_voxels_mrf(grid.coords[nodes], grid.attributes["normal"][nodes], unary[nodes], lam=lam, epsilon=epsilon)
+        final[nodes] = np.asarray(result.labels, dtype=np.int32)
+        energy_initial, energy_final = float(result.energy_initial), float(result.energy_final)
+        lap("mrf")
+
+    full_voxel = np.full(len(cloud), -1, dtype=np.int64)
+    full_voxel[valid] = point_voxel
+    point_labels = np.full(len(cloud), background, dtype=np.int32)
+    point_labels[valid] = final[point_voxel]
+    point_unary = np.full(len(cloud), background, dtype=np.int32)
+    point_unary[valid] = initial[point_voxel]
+    timings["total"] = time.perf_counter() - start
+    return SceneLabeling(
+        labels=point_labels,
+        labels_unary=point_unary,
+        label_set=labels,
+        point_voxel=full_voxel,
+        voxel_probabilities=probs.astype(np.float32),
+        voxel_labels_initial=initial,
+        voxel_labels=final,
+        voxel_coords=grid.coords,
+        voxel_size=float(voxel_size),
+        transform=transform,
+        energy_initial=energy_initial,
+        energy_final=energy_final,
+        blobs=results,
+        timings=timings,
+        mode=mode,
+    )
+
+
+def _levelling(
+    xyz: np.ndarray,
+    mode: str,
+    ground: str | Plane | None,
+    up_hint: Sequence[float],
+    sensor: np.ndarray | None,
+    tolerance: float,
+    random_state: int | None,
+) -> np.ndarray:
+    """The 4 x 4 transform that puts the ground (or the support) at z = 0 with up along +z."""
+    up = np.asarray(up_hint, dtype=np.float64)
+    if isinstance(ground, Plane):
+        return level_transform(ground, up_hint=up)
+    if ground == "min-z":
+        transform = np.eye(4)
+        transform[2, 3] = -float(np.percentile(xyz[:, 2], 0.1))
+        return transform
+    if ground not in (None, "auto"):
+        raise InvalidInputError(f"ground must be 'auto', 'min-z' or a Plane, got {ground!r}")
+    try:
+        if mode == "floor":
+            plane, _ = find_ground_plane(xyz, up_hint=up, distance_threshold=tolerance, random_state=random_state)
+            return level_transform(plane, up_hint=up)
+        plane, _ = fit_plane_ransac(xyz, distance_threshold=tolerance / 2, random_state=random_state)
+    except NoPlaneFoundError as exc:
+        raise InvalidInputError(f"cannot level the scene: {exc}; give the ground as 'min-z' if it is level") from None
+    # The sensor sees the support's upper side; without one, trust the up hint.
+    facing = (sensor - plane.normal * -plane.offset) if sensor is not None else up
+    if plane.normal @ facing < 0:
+        plane = plane.flipped()
+    return level_transform(plane, up_hint=plane.normal)
+
+
+class _PointIndex:
+    """The points of each voxel, for gathering a blob's points without scanning the cloud."""
+
+    def __init__(self, xyz: np.ndarray, point_voxel: np.ndarray, n_voxels: int) -> None:
+        self.xyz = xyz
+        self.order = np.argsort(point_voxel, kind="stable")
+        self.starts = np.searchsorted(point_voxel[self.order], np.arange(n_voxels + 1))
+
+    def points_of(self, voxels: np.ndarray) -> np.ndarray:
+        """Indices of the points in the given voxels."""
+        lo, hi = self.starts[voxels], self.starts[voxels + 1]
+        if len(voxels) == 0:
+            return np.zeros(0, dtype=np.int64)
+        lengths = hi - lo
+        offsets = np.repeat(lo - np.concatenate([[0], np.cumsum(lengths)[:-1]]), lengths)
+        return self.order[np.arange(lengths.sum()) + offsets]
+
+
+def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """Window centre (x, y) and the yaws to try: the blob's principal axis and across it."""
+    mean = xy.mean(axis=0)
+    if len(xy) >= 3:
+        _, vectors = np.linalg.eigh(np.cov((xy - mean).T))
+        axis = vectors[:, -1]
+    else:
+        axis = np.array([1.0, 0.0])
+    yaw = float(np.arctan2(axis[1], axis[0]))
+    local = (xy - mean) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
+    mid = (local.min(axis=0) + local.max(axis=0)) / 2
+    centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
+    return centre, [yaw, yaw + np.pi / 2]
+
+
+def _classify_blobs(
+    model: SceneModel,
+    scene: PointCloud,
+    index: _PointIndex,
+    found: Sequence[np.ndarray],
+    classes: Sequence[str],
+    support_height: float,
+) -> list[dict[str, float]]:
+    """Best-yaw ``p_vox`` of each class for each blob, windows standing at ``support_height``."""
+    if not found or not classes:
+        return [{} for _ in found]
+    xyz = index.xyz
+    reach = max(float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in classes)
+    placements, near = [], []
+    for voxels in found:
+        points = xyz[index.points_of(voxels)]
+        centre, yaws = _placements(points[:, :2])
+        placements.append((centre, yaws, float(points[:, 2].max()) - support_height))
+        near.append(_near(xyz, centre, reach))
+    out: list[dict[str, float]] = [{} for _ in found]
+    for name in classes:
+        size = model.window_sizes[name]
+        jobs = [(b, yaw) for b in range(len(found)) for yaw in placements[b][1]]
+        scores = np.full(len(jobs), -np.inf)
+        for s in range(0, len(jobs), _WINDOW_BATCH):
+            grids = []
+            for b, yaw in jobs[s : s + _WINDOW_BATCH]:
+                centre, _, height = placements[b]
+                # As the training windows: centred at the object's mid-height, so the support's
+                # surface is inside the bottom margin of the window.
+                box = Box((centre[0], centre[1], support_height + min(height, size[2]) / 2), size, yaw)
+                grids.append(voxelize_window(scene.select(near[b]), box, resolution=model.resolution, attributes=model.voxel_attributes))
+            scores[s : s + len(grids)] = model.class_probability(name, grids)
+        for (b, _), p in zip(jobs, scores):
+            out[b][name] = max(out[b].get(name, 0.0), float(p))
+    return out
+
+
+def _near(xyz: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
+    """Indices of the points within ``reach`` of ``centre`` in x/y (a window's candidates)."""
+    d = xyz[:, :2] - centre
+    return np.flatnonzero(np.einsum("ij,ij->i", d, d) <= reach * reach * (1 + 1e-9))
+
+
+def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet) -> BlobResult:
+    """Write a blob's label distribution into its voxels and describe the blob."""
+    dist = combine_probabilities(p, labels)
+    probs[voxels] = dist
+    return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height)
+
+
+def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
+    """One distribution over ``labels`` from one-vs-rest class probabilities.
+
+    Parameters
+    ----------
+    p : dict of str -> float
+        ``p_vox(class | window)`` of the classifiers that looked at a region.
+    labels : LabelSet
+
+    Returns
+    -------
+    ndarray, shape (L,), float64
+        ``odds(c) / (1 + sum odds)`` for the classes in ``p``, ``1 / (1 + sum odds)`` for the
+        background, 0 elsewhere (see :func:`label_scene`'s Notes).
+    """
+    weights = np.zeros(len(labels))
+    weights[labels.background] = 1.0
+    for name, value in p.items():
+        value = float(np.clip(value, 1e-9, 1 - 1e-9))
+        weights[labels.id_of(name)] = value / (1 - value)
+    return weights / weights.sum()
+
+
+def _table_top(scene: PointCloud, index: _PointIndex, voxels: np.ndarray, random_state: int | None):
+    """Height and x/y extent of a table blob's top: its largest horizontal plane up high.
+
+    Returns ``(height, lo (2,), hi (2,))`` or None when the blob has no such plane.
+    """
+    points = index.points_of(voxels)
+    xyz = index.xyz[points]
+    normals = scene.normals[points]
+    if len(points) < 20:
+        return None
+    flat = np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))
+    upper = xyz[:, 2] >= 0.3 * xyz[:, 2].max()
+    candidates = xyz[flat & upper]
+    if len(candidates) < 20:
+        return None
+    try:
+        _, inliers = fit_plane_ransac(candidates, distance_threshold=0.015, axis=(0, 0, 1), max_angle_deg=10,
+                                      min_inliers=20, random_state=random_state)
+    except NoPlaneFoundError:
+        return None
+    top = candidates[inliers]
+    return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
+
+
+def _one_hot(n: int, n_labels: int, label: int) -> np.ndarray:
+    out = np.zeros((n, n_labels))
+    out[:, label] = 1.0
+    return out
+
+
+def _floored(probs: np.ndarray) -> np.ndarray:
+    """Every label keeps at least ``PROBABILITY_FLOOR``; rows still sum to one."""
+    probs = np.maximum(probs, PROBABILITY_FLOOR)
+    return probs / probs.sum(axis=1, keepdims=True)

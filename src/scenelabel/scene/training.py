@@ -1,0 +1,181 @@
+"""Train a scene model from a folder of synthetic training windows.
+
+HMP3D sections III-IV and V.A.1: the dictionaries are learned without labels on windows of all
+classes; then, per class, a linear SVM separates the features of that class's positive windows
+from its negatives (other objects, and the class's own objects off-centre), and a sigmoid turns
+its scores into probabilities. The samples folder is what
+:func:`scenelabel.synth.samples.generate_samples` writes.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from typing import Callable, Sequence
+
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.features.hmp import HMP3D
+from scenelabel.learn.model import SceneModel
+from scenelabel.learn.voxel_classifier import VoxelClassifier
+from scenelabel.synth.models import FURNITURE_CLASSES, TABLETOP_CLASSES
+from scenelabel.synth.samples import load_samples
+from scenelabel.synth.scenes import LABELS
+from scenelabel.types import LabelSet
+
+# Classes unknown to the built-in lists are furniture when their window is taller than this (m).
+_FURNITURE_MIN_HEIGHT = 0.5
+
+
+def train_scene_model(
+    samples_dir: str | os.PathLike,
+    *,
+    classes: Sequence[str] | None = None,
+    attributes: Sequence[Sequence[str]] = (("normal",),),
+    n_atoms: tuple[int, int] = (150, 1000),
+    n_nonzero_coefs: tuple[int, int] = (5, 10),
+    patch_size: int = 5,
+    pool_size: int = 5,
+    layer2_patch: int = 4,
+    pyramid: tuple[int, ...] = (1, 2, 3),
+    n_patches: tuple[int, int] = (100_000, 50_000),
+    ksvd_iter: tuple[int, int] = (10, 10),
+    dictionary_windows: int | None = None,
+    C: float = 1.0,
+    calibration_cv: int = 3,
+    random_state: int | None = 0,
+    n_jobs: int = 1,
+    log: Callable[[str], None] | None = None,
+) -> SceneModel:
+    """Learn HMP3D dictionaries and one calibrated linear SVM per class.
+
+    Parameters
+    ----------
+    samples_dir : path-like
+        A folder written by :func:`~scenelabel.synth.samples.generate_samples`.
+    classes : sequence of str, optional
+        Classes to train (default: every class in the folder).
+    attributes, n_atoms, n_nonzero_coefs, patch_size, pool_size, layer2_patch, pyramid, n_patches, ksvd_iter
+        HMP3D parameters (paper defaults: normals, M1 = 150, M2 = 1000, T = 5 / 10, 5^3 patches,
+        4^3 layer-2 patches, pyramid 1-2-3); see :class:`~scenelabel.features.hmp.HMP3D`.
+    dictionary_windows : int, optional
+        Windows per class the dictionaries learn from (default: all; positives first). Learning
+        is unsupervised, so any windows serve.
+    C, calibration_cv : float, int
+        Voxel classifier parameters (see :class:`~scenelabel.learn.voxel_classifier.VoxelClassifier`).
+    random_state : int or None
+    n_jobs : int
+        Worker processes for HMP3D.
+    log : callable, optional
+        Receives a line per stage.
+
+    Returns
+    -------
+    SceneModel
+        With the label set background + classes (colours of the built-in label set where the
+        names match), each class's window size, the samples' resolution and every parameter.
+    """
+    say = log or (lambda message: None)
+    started = time.perf_counter()
+    everything = load_samples(samples_dir) if classes is None else load_samples(samples_dir, list(classes))
+    classes = tuple(dict.fromkeys(everything.classes.tolist())) if classes is None else tuple(classes)
+    if not classes:
+        raise InvalidInputError(f"{samples_dir}: no training windows")
+    sets = {}
+    for name in classes:
+        sets[name] = everything.select(everything.classes == name)
+        targets = np.asarray(sets[name].targets)
+        if len(set(targets.tolist())) < 2:
+            raise InvalidInputError(f"{samples_dir}: class {name!r} needs positive and negative windows, "
+                                    f"has {int((targets == 1).sum())} and {int((targets == 0).sum())}")
+        say(f"  {name}: {int((targets == 1).sum())} positive, {int((targets == 0).sum())} negative windows")
+    del everything
+    resolution = _common_resolution(samples_dir, sets)
+
+    hmp = HMP3D(
+        attributes=tuple(tuple(a) for a in attributes),
+        n_atoms=tuple(n_atoms),
+        n_nonzero_coefs=tuple(n_nonzero_coefs),
+        patch_size=patch_size,
+        pool_size=pool_size,
+        layer2_patch=layer2_patch,
+        pyramid=tuple(pyramid),
+        n_patches=tuple(n_patches),
+        ksvd_iter=tuple(ksvd_iter),
+        random_state=random_state,
+        n_jobs=n_jobs,
+    )
+    rng = np.random.default_rng(random_state)
+    pool = [g for name in classes for g in _dictionary_windows(sets[name], dictionary_windows, rng)]
+    say(f"learning HMP3D dictionaries (M1={n_atoms[0]}, M2={n_atoms[1]}) on {len(pool)} windows")
+    t = time.perf_counter()
+    hmp.fit(pool)
+    say(f"  dictionaries: {time.perf_counter() - t:.1f} s")
+
+    classifiers = {}
+    for name in classes:
+        t = time.perf_counter()
+        X = hmp.transform(sets[name].grids)
+        y = np.asarray(sets[name].targets).astype(np.int64)
+        clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
+        train_accuracy = float((clf.predict(X) == y).mean())
+        classifiers[name] = clf
+        say(f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy {train_accuracy:.3f} "
+            f"({time.perf_counter() - t:.1f} s)")
+
+    label_set = _label_set(classes)
+    window_sizes = {name: np.asarray(sets[name].window_size, dtype=np.float64) for name in classes}
+    voxel_attributes = tuple(dict.fromkeys(a for group in hmp.attributes for a in group))
+    params = {
+        "hmp3d": {k: v for k, v in hmp.get_params().items() if k not in ("n_jobs", "scheduler")},
+        "classifier": {"C": C, "calibration_cv": calibration_cv, "random_state": random_state},
+        "dictionary_windows": dictionary_windows,
+        "samples": {"path": os.fspath(samples_dir), "windows": {c: int(len(sets[c].grids)) for c in classes}},
+        "training_seconds": round(time.perf_counter() - started, 2),
+    }
+    return SceneModel(
+        hmp=hmp,
+        classifiers=classifiers,
+        label_set=label_set,
+        window_sizes=window_sizes,
+        groups={name: _group_of(name, window_sizes[name]) for name in classes},
+        resolution=resolution,
+        voxel_attributes=voxel_attributes,
+        params=params,
+    )
+
+
+def _common_resolution(samples_dir, sets) -> int:
+    """The window resolution of the samples (one per samples folder)."""
+    values = {int(s.manifest["resolution"]) for s in sets.values()}
+    if len(values) != 1:
+        raise InvalidInputError(f"{samples_dir}: classes were voxelised at different resolutions {sorted(values)}")
+    return values.pop()
+
+
+def _dictionary_windows(samples, limit: int | None, rng: np.random.Generator) -> list:
+    """Up to ``limit`` windows of one class for dictionary learning, positives first."""
+    targets = np.asarray(samples.targets)
+    order = np.concatenate([rng.permutation(np.flatnonzero(targets == 1)), rng.permutation(np.flatnonzero(targets != 1))])
+    if limit is not None:
+        order = order[: int(limit)]
+    return [samples.grids[i] for i in order]
+
+
+def _label_set(classes: Sequence[str]) -> LabelSet:
+    """Background + classes, with the built-in colours for the built-in class names."""
+    names = (LABELS.names[LABELS.background],) + tuple(classes)
+    builtin = {n: c for n, c in zip(LABELS.names, np.asarray(LABELS.colors))}
+    fallback = LabelSet.from_names(classes, background=names[0])
+    colors = np.array([builtin.get(n, fallback.colors[i]) for i, n in enumerate(names)], dtype=np.uint8)
+    return LabelSet(names, colors, 0)
+
+
+def _group_of(name: str, window_size: np.ndarray) -> str:
+    """``furniture`` or ``tabletop`` for a class (built-in lists, else by window height)."""
+    if name in FURNITURE_CLASSES:
+        return "furniture"
+    if name in TABLETOP_CLASSES:
+        return "tabletop"
+    return "furniture" if float(window_size[2]) > _FURNITURE_MIN_HEIGHT else "tabletop"

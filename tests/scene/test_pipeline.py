@@ -1,0 +1,190 @@
+"""The scene-labelling pipeline on small scenes built with numpy: a floor, a box table, objects."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.features.hmp import HMP3D
+from scenelabel.geometry.windows import Box, voxelize_window
+from scenelabel.learn.model import SceneModel
+from scenelabel.learn.voxel_classifier import VoxelClassifier
+from scenelabel.scene.pipeline import combine_probabilities, label_scene
+from scenelabel.types import LabelSet, PointCloud
+
+LABELS = LabelSet.from_names(["can", "box", "chair", "table"])
+GROUPS = {"can": "tabletop", "box": "tabletop", "chair": "furniture", "table": "furniture"}
+SPACING = 0.012
+TABLE_TOP = 0.72
+
+
+def _box_surface(center, size, label, spacing=SPACING, bottom=False):
+    """Points and outward normals on the faces of an axis-aligned box (no bottom face by default)."""
+    center, size = np.asarray(center, float), np.asarray(size, float)
+    xyz, normals = [], []
+    for axis in range(3):
+        for sign in (-1, 1):
+            if axis == 2 and sign == -1 and not bottom:
+                continue
+            u, v = [a for a in range(3) if a != axis]
+            nu, nv = max(2, int(size[u] / spacing)), max(2, int(size[v] / spacing))
+            gu, gv = np.meshgrid(np.linspace(-0.5, 0.5, nu), np.linspace(-0.5, 0.5, nv), indexing="ij")
+            face = np.zeros((gu.size, 3))
+            face[:, u], face[:, v], face[:, axis] = gu.ravel() * size[u], gv.ravel() * size[v], sign * size[axis] / 2
+            xyz.append(face + center)
+            n = np.zeros_like(face)
+            n[:, axis] = sign
+            normals.append(n)
+    xyz, normals = np.concatenate(xyz), np.concatenate(normals)
+    return xyz, normals, np.full(len(xyz), LABELS.id_of(label) if label else 0)
+
+
+def _cylinder(center_xy, z0, radius, height, label, spacing=SPACING):
+    turns = max(8, int(2 * np.pi * radius / spacing))
+    rows = max(2, int(height / spacing))
+    a, h = np.meshgrid(np.linspace(0, 2 * np.pi, turns, endpoint=False), np.linspace(0, height, rows), indexing="ij")
+    side = np.c_[radius * np.cos(a.ravel()), radius * np.sin(a.ravel()), z0 + h.ravel()]
+    side_n = np.c_[np.cos(a.ravel()), np.sin(a.ravel()), np.zeros(a.size)]
+    r, t = np.meshgrid(np.linspace(0, radius, max(2, int(radius / spacing))), np.linspace(0, 2 * np.pi, turns), indexing="ij")
+    top = np.c_[r.ravel() * np.cos(t.ravel()), r.ravel() * np.sin(t.ravel()), np.full(r.size, z0 + height)]
+    xyz = np.concatenate([side, top]) + np.r_[center_xy, 0.0]
+    normals = np.concatenate([side_n, np.tile([0.0, 0.0, 1.0], (len(top), 1))])
+    return xyz, normals, np.full(len(xyz), LABELS.id_of(label))
+
+
+def make_room(rng, *, floor=True):
+    """A table with a can and a box on it, a chair-like box; a floor unless ``floor`` is False."""
+    parts = []
+    shift = rng.uniform(-0.05, 0.05, 2)
+    if floor:
+        g = np.arange(-1.4, 1.4, SPACING * 1.5)
+        gx, gy = np.meshgrid(g, g, indexing="ij")
+        pts = np.c_[gx.ravel(), gy.ravel(), np.zeros(gx.size)]
+        parts.append((pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), np.zeros(len(pts), int)))
+        for lx in (-0.45, 0.45):
+            for ly in (-0.25, 0.25):
+                parts.append(_box_surface((lx + shift[0], ly + shift[1], TABLE_TOP / 2), (0.04, 0.04, TABLE_TOP), "table"))
+        parts.append(_box_surface((1.0, -0.8, 0.225), (0.4, 0.4, 0.45), "chair"))
+        parts.append(_box_surface((1.0, -0.6, 0.65), (0.4, 0.04, 0.4), "chair"))
+        top = _box_surface((shift[0], shift[1], TABLE_TOP - 0.02), (1.0, 0.6, 0.04), "table")
+    else:
+        g = np.arange(-0.5, 0.5, SPACING)
+        gx, gy = np.meshgrid(g, g[: len(g) * 6 // 10], indexing="ij")
+        pts = np.c_[gx.ravel(), gy.ravel() - 0.3, np.zeros(gx.size)]
+        top = (pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), np.full(len(pts), LABELS.id_of("table")))
+    parts.append(top)
+    base = TABLE_TOP if floor else 0.0
+    parts.append(_cylinder(shift + (0.2, 0.05), base, 0.033, 0.12, "can"))
+    parts.append(_box_surface((shift[0] - 0.2, shift[1] - 0.05, base + 0.1), (0.12, 0.06, 0.2), "box"))
+    xyz, normals, labels = (np.concatenate(p) for p in zip(*parts))
+    xyz = xyz + rng.normal(0, 0.002, xyz.shape)
+    return PointCloud(xyz.astype(np.float32), normals=normals, fields={"label": labels.astype(np.int32)})
+
+
+def _windows(cloud, centre, size, n, rng, jitter):
+    out = []
+    for _ in range(n):
+        offset = np.r_[rng.uniform(-jitter, jitter, 2) * size[0], 0.0]
+        box = Box(np.asarray(centre) + offset, size, rng.uniform(0, 2 * np.pi))
+        out.append(voxelize_window(cloud, box, resolution=16, attributes=("normal",)))
+    return out
+
+
+@pytest.fixture(scope="module")
+def model():
+    """A model whose classifiers learned the objects of rooms like the test's (tiny HMP3D)."""
+    rng = np.random.default_rng(0)
+    sizes = {"can": np.array([0.1, 0.1, 0.14]), "box": np.array([0.17, 0.17, 0.23]),
+             "chair": np.array([0.6, 0.6, 0.9]), "table": np.array([1.2, 1.2, 0.8])}
+    rooms = [make_room(rng) for _ in range(2)]
+    centres = {"can": (0.2, 0.05, TABLE_TOP + 0.06), "box": (-0.2, -0.05, TABLE_TOP + 0.1),
+               "chair": (1.0, -0.75, 0.4), "table": (0.0, 0.0, 0.4)}
+    grids, targets = {}, {}
+    for name, size in sizes.items():
+        pos = [g for room in rooms for g in _windows(room, centres[name], size, 6, rng, 0.05)]
+        others = [c for c in centres if c != name and GROUPS[c] == GROUPS[name]]
+        neg = [g for room in rooms for other in others for g in _windows(room, centres[other], size, 3, rng, 0.05)]
+        neg += [g for room in rooms for g in _windows(room, centres[name], size, 3, rng, 0.9)]
+        grids[name] = pos + neg
+        targets[name] = np.r_[np.ones(len(pos)), np.zeros(len(neg))].astype(int)
+    hmp = HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
+                n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0)
+    hmp.fit([g for name in grids for g in grids[name][::3]])
+    classifiers = {n: VoxelClassifier(random_state=0).fit(hmp.transform(grids[n]), targets[n]) for n in sizes}
+    return SceneModel(hmp, classifiers, LABELS, sizes, GROUPS, 16, ("normal",))
+
+
+def _tilt(cloud, degrees, axis=(1.0, 0.3, 0.0), shift=(0.3, -0.2, 1.5)):
+    rot = Rotation.from_rotvec(np.radians(degrees) * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
+    return PointCloud(cloud.xyz @ rot.T + np.asarray(shift), normals=cloud.normals @ rot.T, fields=dict(cloud.fields)), rot
+
+
+def test_tilted_room_is_levelled_segmented_and_labelled(model):
+    room, rot = _tilt(make_room(np.random.default_rng(7)), 12.0)
+    result = label_scene(room, model, voxel_size=0.03)
+    up = result.transform[:3, :3] @ (rot @ np.array([0.0, 0.0, 1.0]))
+    assert np.degrees(np.arccos(np.clip(up[2], -1, 1))) < 1.0
+    # The floor is at z = 0 after levelling.
+    level = room.xyz.astype(np.float64) @ result.transform[:3, :3].T + result.transform[:3, 3]
+    floor = room.fields["label"] == 0
+    assert np.abs(np.median(level[floor, 2])) < 0.01
+    furniture = [b for b in result.blobs if b.group == "furniture"]
+    assert len(furniture) == 2  # the table (with its objects) and the chair
+    assert result.labels.shape == (len(room),) and result.labels.dtype == np.int32
+    assert result.energy_final <= result.energy_initial + 1e-6
+    truth = room.fields["label"]
+    table = LABELS.id_of("table")
+    assert (result.labels[truth == table] == table).mean() > 0.5
+    assert any(b.group == "tabletop" for b in result.blobs)  # objects were looked for on the table top
+    assert set(result.timings) >= {"level", "normals", "voxelize", "segment", "classify", "mrf", "total"}
+    json.dumps(result.summary())
+    probs = result.probabilities
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+
+
+def test_without_mrf_the_labels_are_the_classifiers(model):
+    room = make_room(np.random.default_rng(3))
+    result = label_scene(room, model, voxel_size=0.03, use_mrf=False, ground="min-z")
+    np.testing.assert_array_equal(result.labels, result.labels_unary)
+    assert result.energy_initial is None and "mrf" not in result.timings
+    np.testing.assert_allclose(result.transform, np.eye(4), atol=0.01)
+
+
+def test_tabletop_mode_labels_the_support_as_table(model):
+    # A camera-frame view: the table plane faces the sensor at the origin, up is about -y.
+    top, _ = _tilt(make_room(np.random.default_rng(5), floor=False), 120.0, axis=(1.0, 0.0, 0.0), shift=(0.0, 0.3, 1.0))
+    cloud = PointCloud(top.xyz, fields=top.fields, viewpoint=np.array([0, 0, 0, 1, 0, 0, 0.0]))
+    nan_rows = np.full((50, 3), np.nan, dtype=np.float32)
+    cloud = PointCloud(np.concatenate([cloud.xyz, nan_rows]), viewpoint=cloud.viewpoint,
+                       fields={"label": np.r_[cloud.fields["label"], np.zeros(50, np.int32)]})
+    result = label_scene(cloud, model, mode="tabletop")
+    truth = cloud.fields["label"]
+    table = LABELS.id_of("table")
+    assert (result.labels[truth == table] == table).mean() > 0.9
+    assert (result.labels[-50:] == LABELS.background).all() and (result.point_voxel[-50:] == -1).all()
+    objects = [b for b in result.blobs if b.group == "tabletop"]
+    assert len(objects) == 2
+    # The objects stand above the support in the levelled frame.
+    level = cloud.xyz[:-50].astype(np.float64) @ result.transform[:3, :3].T + result.transform[:3, 3]
+    assert np.median(level[truth[:-50] != table, 2]) > 0.03
+
+
+def test_combination_is_a_distribution_favouring_confident_classes():
+    p = combine_probabilities({"can": 0.9, "box": 0.2}, LABELS)
+    assert p.sum() == pytest.approx(1.0)
+    assert p[LABELS.id_of("can")] > p[0] > p[LABELS.id_of("box")]
+    assert p[LABELS.id_of("chair")] == 0.0
+    assert np.argmax(combine_probabilities({"can": 0.1, "box": 0.2}, LABELS)) == 0
+
+
+def test_bad_inputs_are_refused(model):
+    with pytest.raises(InvalidInputError):
+        label_scene(PointCloud(np.zeros((0, 3))), model)
+    with pytest.raises(InvalidInputError):
+        label_scene(make_room(np.random.default_rng(1)), model, mode="outdoor")
+    with pytest.raises(InvalidInputError):
+        label_scene(make_room(np.random.default_rng(1)), model, ground="sideways")

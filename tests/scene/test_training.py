@@ -1,0 +1,48 @@
+"""Training a scene model from a samples folder."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenelabel.errors import InvalidInputError, ScenelabelError
+from scenelabel.scene.training import train_scene_model
+from scenelabel.synth.models import ModelLibrary
+from scenelabel.synth.samples import generate_samples, load_samples, window_size
+
+TINY = dict(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
+            n_patches=(2000, 500), ksvd_iter=(2, 2))
+
+
+@pytest.fixture(scope="module")
+def samples(tmp_path_factory):
+    out = tmp_path_factory.mktemp("samples")
+    generate_samples(["soda_can", "table"], 4, out, library=ModelLibrary.builtin(0), resolution=16, seed=0)
+    return out
+
+
+def test_model_records_label_set_windows_and_parameters(samples):
+    lines = []
+    model = train_scene_model(samples, dictionary_windows=6, random_state=0, log=lines.append, **TINY)
+    assert model.label_set.names == ("background", "soda_can", "table")
+    assert model.groups == {"soda_can": "tabletop", "table": "furniture"}
+    assert model.resolution == 16
+    library = ModelLibrary.builtin(0)
+    np.testing.assert_allclose(model.window_sizes["soda_can"], window_size("soda_can", library))
+    assert model.params["hmp3d"]["n_atoms"] == (8, 16)
+    assert model.params["samples"]["windows"] == {"soda_can": 8, "table": 8}
+    assert any("dictionaries" in line for line in lines)
+    # The built-in colours carry over for the built-in class names.
+    from scenelabel.synth.scenes import LABELS
+
+    np.testing.assert_array_equal(model.label_set.colors[1], LABELS.colors[LABELS.id_of("soda_can")])
+    windows = load_samples(samples, "table")
+    p = model.class_probability("table", windows.grids)
+    assert np.all((p > 0) & (p < 1))
+
+
+def test_unknown_class_and_missing_folder_are_refused(samples, tmp_path):
+    with pytest.raises(InvalidInputError, match="sofa"):
+        train_scene_model(samples, classes=["sofa"], **TINY)
+    with pytest.raises(ScenelabelError):
+        train_scene_model(tmp_path / "nothing", **TINY)
