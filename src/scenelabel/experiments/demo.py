@@ -1,0 +1,323 @@
+"""``scenelabel demo``: the whole HMP3D scene-labelling system on built-in procedural data.
+
+1. generate training windows of the nine classes from virtual scenes (HMP3D section IV);
+2. learn the HMP3D dictionaries and the calibrated voxel classifiers (sections III, V.A.1);
+3. generate held-out test scenes (other seeds, and a model library seeded differently, so every
+   test object's shape parameters are new), capture them as fused RGB-D scans;
+4. label every point with the classifiers alone and with the MRF;
+5. evaluate per point (Table I: per-class precision / recall, macro average with equal class
+   weight) and write a report folder: Table I-style table, JSON, confusion-matrix PNG, a PNG
+   render and an interactive HTML page per test scene.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.eval.metrics import evaluate_labels
+from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
+from scenelabel.learn.model import SceneModel
+from scenelabel.scene.pipeline import SceneLabeling, label_scene
+from scenelabel.scene.training import train_scene_model
+from scenelabel.types import PointCloud
+
+# Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
+PAPER_HMP3D = {
+    "bowl": (100.0, 96.2),
+    "cap": (91.3, 98.2),
+    "cereal_box": (85.1, 100.0),
+    "coffee_mug": (90.0, 93.9),
+    "soda_can": (100.0, 81.9),
+    "coffee_table": (96.1, 100.0),
+    "chair": (57.6, 100.0),
+    "sofa": (82.7, 100.0),
+    "table": (95.3, 98.7),
+    "background": (99.9, 80.0),
+    "overall": (89.8, 94.9),
+}
+# Table I's column order.
+TABLE_ORDER = ("bowl", "cap", "cereal_box", "coffee_mug", "soda_can", "coffee_table", "chair", "sofa", "table", "background")
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Sizes of one demo run.
+
+    Attributes
+    ----------
+    resolution : int
+        Voxels along a window's longest side (paper: 80).
+    n_atoms, n_nonzero_coefs : (int, int)
+        HMP3D dictionary sizes and sparsities (paper: 150 / 1000 and 5 / 10).
+    pool_size, layer2_patch : int
+        HMP3D pooling cell and layer-2 patch (paper: 5 and 4).
+    n_patches, ksvd_iter : (int, int)
+        Dictionary-learning patches and K-SVD iterations per layer.
+    per_class : int
+        Positive training windows per class (as many negatives).
+    dictionary_windows : int or None
+        Windows per class the dictionaries learn from.
+    test_scenes : (int, int)
+        Held-out tabletop and furniture scenes.
+    capture_views : int or None
+        Views per test-scene capture (None: the capture's default).
+    capture_stride : int
+        Pixel stride of the test captures.
+    voxel_size : float
+        Scene grid of segmentation and MRF, metres.
+    """
+
+    resolution: int
+    n_atoms: tuple[int, int]
+    n_nonzero_coefs: tuple[int, int]
+    pool_size: int
+    layer2_patch: int
+    n_patches: tuple[int, int]
+    ksvd_iter: tuple[int, int]
+    per_class: int
+    dictionary_windows: int | None
+    test_scenes: tuple[int, int]
+    capture_views: int | None
+    capture_stride: int
+    voxel_size: float = 0.02
+
+
+CONFIGS: dict[str, DemoConfig] = {
+    # Sized to finish in about five minutes on two cores.
+    "default": DemoConfig(
+        resolution=32, n_atoms=(48, 192), n_nonzero_coefs=(4, 8), pool_size=4, layer2_patch=3,
+        n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=40, dictionary_windows=16,
+        test_scenes=(3, 3), capture_views=8, capture_stride=2,
+    ),
+    # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
+    "full": DemoConfig(
+        resolution=80, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), pool_size=5, layer2_patch=4,
+        n_patches=(100_000, 50_000), ksvd_iter=(10, 10), per_class=500, dictionary_windows=100,
+        test_scenes=(7, 7), capture_views=None, capture_stride=1,
+    ),
+    # A seconds-long smoke run for tests.
+    "tiny": DemoConfig(
+        resolution=16, n_atoms=(12, 24), n_nonzero_coefs=(2, 3), pool_size=4, layer2_patch=2,
+        n_patches=(3_000, 1_500), ksvd_iter=(2, 2), per_class=4, dictionary_windows=4,
+        test_scenes=(1, 1), capture_views=2, capture_stride=8, voxel_size=0.03,
+    ),
+}
+
+
+@dataclass
+class DemoResult:
+    """What a demo run measured and where it wrote it."""
+
+    out_dir: Path
+    model_path: Path
+    table: str
+    evaluation: dict
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def run_demo(
+    out_dir: str | os.PathLike = "scenelabel-demo",
+    *,
+    config: str | DemoConfig = "default",
+    seed: int = 0,
+    n_jobs: int = 1,
+    log: Callable[[str], None] | None = print,
+) -> DemoResult:
+    """Train on procedural data, label held-out procedural scenes, evaluate, write a report.
+
+    Parameters
+    ----------
+    out_dir : path-like
+        Report folder: ``samples/``, ``model/``, ``scenes/`` (PNG, HTML and labelled PLY per test
+        scene), ``confusion.png``, ``table.txt`` and ``report.json``.
+    config : {"default", "full", "tiny"} or DemoConfig
+    seed : int
+        Seeds training data; the test data uses other seeds derived from it.
+    n_jobs : int
+        Worker processes for sample generation and HMP3D.
+    log : callable or None
+        Receives progress lines (default ``print``).
+
+    Returns
+    -------
+    DemoResult
+    """
+    cfg = _config(config)
+    say = log or (lambda message: None)
+    out = Path(out_dir)
+    seconds: dict[str, float] = {}
+    started = time.perf_counter()
+
+    say(f"[1/5] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
+    t = time.perf_counter()
+    samples_dir = generate_training_windows(out / "samples", cfg, seed=seed, n_jobs=n_jobs)
+    seconds["samples"] = time.perf_counter() - t
+
+    say(f"[2/5] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
+    t = time.perf_counter()
+    model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
+    model_path = model.save(out / "model")
+    seconds["training"] = time.perf_counter() - t
+
+    say(f"[3/5] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes (unseen seeds and shapes)")
+    t = time.perf_counter()
+    scenes = make_test_scenes(cfg, seed=seed)
+    seconds["test_scenes"] = time.perf_counter() - t
+
+    say("[4/5] labelling the test scenes")
+    t = time.perf_counter()
+    truth, plain, smoothed, per_scene = [], [], [], []
+    for name, cloud in scenes:
+        labeling = label_scene(cloud, model, mode="floor", voxel_size=cfg.voxel_size)
+        y = np.asarray(cloud.fields["label"], dtype=np.int64)
+        truth.append(y)
+        plain.append(labeling.labels_unary)
+        smoothed.append(labeling.labels)
+        per_scene.append(_scene_report(out / "scenes", name, cloud, labeling, y))
+        say(f"  {name}: {len(cloud)} points, {len(labeling.blobs)} blobs, "
+            f"accuracy {per_scene[-1]['accuracy_without_mrf']:.3f} -> {per_scene[-1]['accuracy']:.3f} with the MRF, "
+            f"{labeling.timings['total']:.1f} s")
+    seconds["labelling"] = time.perf_counter() - t
+
+    say("[5/5] evaluating")
+    names = list(model.label_set.names)
+    y_true = np.concatenate(truth)
+    without = evaluate_labels(y_true, np.concatenate(plain), names)
+    with_mrf = evaluate_labels(y_true, np.concatenate(smoothed), names)
+    table = table_one(without, with_mrf)
+    plot_confusion_matrix(with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes")
+    plot_confusion_matrix(without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes")
+    seconds["total"] = time.perf_counter() - started
+    evaluation = {
+        "hmp3d": without.to_dict(),
+        "hmp3d_mrf": with_mrf.to_dict(),
+        "paper_hmp3d_table_i": {k: {"precision": p, "recall": r} for k, (p, r) in PAPER_HMP3D.items()},
+    }
+    report = {
+        "config": asdict(cfg),
+        "seed": seed,
+        "model": os.fspath(model_path),
+        "model_summary": model.to_dict(),
+        "evaluation": evaluation,
+        "scenes": per_scene,
+        "seconds": {k: round(v, 2) for k, v in seconds.items()},
+    }
+    write_json(out / "report.json", report)
+    from scenelabel.io.atomic import write_text_atomic
+
+    write_text_atomic(out / "table.txt", table + "\n")
+    say(table)
+    say(f"report: {out} ({seconds['total']:.0f} s)")
+    return DemoResult(out, Path(model_path), table, evaluation, seconds)
+
+
+def _config(config: str | DemoConfig) -> DemoConfig:
+    if isinstance(config, DemoConfig):
+        return config
+    if config not in CONFIGS:
+        raise InvalidInputError(f"unknown demo configuration {config!r}; known: {', '.join(CONFIGS)}")
+    return CONFIGS[config]
+
+
+def generate_training_windows(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1) -> Path:
+    """Training windows of the nine classes from the built-in library seeded with ``seed``."""
+    from scenelabel.synth.models import CLASSES, ModelLibrary
+    from scenelabel.synth.samples import generate_samples
+
+    generate_samples(CLASSES, cfg.per_class, samples_dir, library=ModelLibrary.builtin(seed=seed),
+                     resolution=cfg.resolution, negatives_per_positive=1.0, seed=seed, n_jobs=n_jobs)
+    return Path(samples_dir)
+
+
+def train_demo_model(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1,
+                     log: Callable[[str], None] | None = None) -> SceneModel:
+    """The demo's scene model from its training windows."""
+    return train_scene_model(
+        samples_dir, n_atoms=cfg.n_atoms, n_nonzero_coefs=cfg.n_nonzero_coefs, pool_size=cfg.pool_size,
+        layer2_patch=cfg.layer2_patch, n_patches=cfg.n_patches, ksvd_iter=cfg.ksvd_iter,
+        dictionary_windows=cfg.dictionary_windows, random_state=seed, n_jobs=n_jobs, log=log,
+    )
+
+
+def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[tuple[str, PointCloud]]:
+    """Held-out scenes: a library and scene generator seeded apart from the training data.
+
+    Each is captured along a circle around the scene (like the one loop of an RGB-D Scenes v.2
+    video); the clouds carry the true ``label`` per point.
+    """
+    from scenelabel.synth.capture import capture
+    from scenelabel.synth.models import ModelLibrary
+    from scenelabel.synth.scenes import make_scene
+
+    test_seed = seed + 1_000_003
+    library = ModelLibrary.builtin(seed=test_seed)
+    rng = np.random.default_rng(test_seed)
+    scenes = []
+    for kind, count in zip(("tabletop", "furniture"), cfg.test_scenes):
+        for i in range(count):
+            scene = make_scene(kind, library, rng)
+            shot = capture(scene, n_views=cfg.capture_views, trajectory="circle", stride=cfg.capture_stride,
+                           random_state=int(rng.integers(2**31)))
+            scenes.append((f"{kind}{i}", shot.cloud))
+    return scenes
+
+
+def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLabeling, truth: np.ndarray) -> dict:
+    """Write one test scene's PNG (prediction and truth), HTML page and labelled PLY; return its figures."""
+    from scenelabel.eval.render import render_views, write_html_view
+    from scenelabel.io.ply import write_ply
+
+    label_set = labeling.label_set
+    summary = labeling.summary()
+    accuracy = float((labeling.labels == truth).mean())
+    accuracy_plain = float((labeling.labels_unary == truth).mean())
+    summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain)
+    render_views(cloud, label_set.colors_of(labeling.labels), folder / f"{name}.png", title=f"{name}: HMP3D + MRF")
+    render_views(cloud, label_set.colors_of(truth), folder / f"{name}.truth.png", title=f"{name}: ground truth")
+    write_html_view(cloud, labeling.labels, label_set, folder / f"{name}.html", summary=summary)
+    write_ply(folder / f"{name}.labelled.ply", cloud.with_fields(label=labeling.labels.astype(np.int32), truth=truth.astype(np.int32)),
+              labels=label_set)
+    return {"name": name, "n_points": int(len(cloud)), "accuracy": accuracy, "accuracy_without_mrf": accuracy_plain,
+            "energy_initial": labeling.energy_initial, "energy_final": labeling.energy_final,
+            "seconds": summary["seconds"], "blobs": summary["blobs"]}
+
+
+def _pr(report, name: str) -> str:
+    i = report.names.index(name)
+    p, r = report.precision[i], report.recall[i]
+    return f"{_pct(p)} / {_pct(r)}"
+
+
+def _pct(value: float) -> str:
+    return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
+
+
+def table_one(without, with_mrf) -> str:
+    """Table I layout: rows are the classes and the macro average, columns the methods (P / R %)."""
+    rows = []
+    for name in TABLE_ORDER:
+        if name not in without.names:
+            continue
+        p, r = PAPER_HMP3D[name]
+        rows.append([name, _pr(without, name), _pr(with_mrf, name), f"{p:5.1f} / {r:5.1f}"])
+    rows.append([
+        "overall (macro)",
+        f"{_pct(without.macro_precision)} / {_pct(without.macro_recall)}",
+        f"{_pct(with_mrf.macro_precision)} / {_pct(with_mrf.macro_recall)}",
+        "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"]),
+    ])
+    header = ["class", "HMP3D (ours, no MRF)", "HMP3D + MRF (ours)", "paper HMP3D (Table I, real data)"]
+    title = "Per-point precision / recall (%) on held-out synthetic scenes; the paper's row is its real RGB-D Scenes v.2 figures"
+    return title + "\n" + format_table(rows, header)
+
+
+def tiny_config(**changes) -> DemoConfig:
+    """The test-sized configuration, optionally changed."""
+    return replace(CONFIGS["tiny"], **changes)

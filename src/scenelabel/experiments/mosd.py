@@ -1,0 +1,219 @@
+"""Real-data check: the synthetic-only scene model on the Kinect table-top scenes of mOSD.
+
+mOSD (the modified Object Segmentation Database, Richtsfeld et al. 2012, as shipped with PCL)
+holds organised 640 x 480 Kinect frames of objects on a table with a per-point ``label``:
+0 invalid (no depth), 1-9 parts of the supporting table, 20 and above parts of the objects
+(object k is 10 k ... 10 k + 9). The labels are segments, not our classes, so the check is
+two-sided: is each point told table or object correctly?
+
+Our labels map to sides as follows: ``table`` and ``coffee_table`` -> table, the tabletop classes
+-> object, and background -> table ("not an object": in tabletop mode background is what lies
+on or below the support or what no tabletop classifier accepted). A geometry-only labelling
+(every point above the support plane is an object) is scored beside it, to show what the
+classifiers add or lose.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
+from scenelabel.types import LabelSet
+
+SPLITS = ("test", "learn")
+SIDES = ("table", "object")
+TABLE, OBJECT, IGNORED = 0, 1, -1
+
+
+def mosd_scenes(root: str | os.PathLike, splits: Sequence[str] = SPLITS) -> list[Path]:
+    """The mOSD ``.pcd`` files under ``root/<split>/``, sorted by split then number.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``root`` holds none.
+    """
+    root = Path(root)
+    paths = []
+    for split in splits:
+        folder = root / split
+        found = sorted(folder.glob("*.pcd"), key=lambda p: (len(p.stem), p.stem)) if folder.is_dir() else []
+        paths.extend(found)
+    if not paths:
+        raise InvalidInputError(f"{root}: no mOSD scenes (expected .pcd files in {', '.join(splits)}/)")
+    return paths
+
+
+def truth_sides(labels: np.ndarray) -> np.ndarray:
+    """mOSD labels to sides, shape (N,), int8: 0 table (1-9), 1 object (>= 20), -1 otherwise (invalid)."""
+    labels = np.asarray(labels).astype(np.int64).ravel()
+    sides = np.full(len(labels), IGNORED, dtype=np.int8)
+    sides[(labels >= 1) & (labels <= 9)] = TABLE
+    sides[labels >= 20] = OBJECT
+    return sides
+
+
+def predicted_sides(labels: np.ndarray, label_set: LabelSet, tabletop_classes: Sequence[str]) -> np.ndarray:
+    """Our label ids to sides, shape (N,), int8: tabletop classes -> 1 (object), all else -> 0 (table)."""
+    is_object = np.zeros(len(label_set), dtype=bool)
+    for name in tabletop_classes:
+        is_object[label_set.id_of(name)] = True
+    return is_object[np.asarray(labels, dtype=np.int64)].astype(np.int8)
+
+
+def side_scores(truth: np.ndarray, predicted: np.ndarray) -> dict:
+    """Per-side precision / recall / F1 and their macro average over the valid points."""
+    keep = truth != IGNORED
+    t, p = truth[keep], predicted[keep]
+    out: dict = {"points": int(keep.sum())}
+    ps, rs = [], []
+    for side, name in enumerate(SIDES):
+        tp = int(((t == side) & (p == side)).sum())
+        n_pred, n_true = int((p == side).sum()), int((t == side).sum())
+        precision = tp / n_pred if n_pred else float("nan")
+        recall = tp / n_true if n_true else float("nan")
+        f1 = 2 * precision * recall / (precision + recall) if precision + recall > 0 else float("nan")
+        out[name] = {"precision": precision, "recall": recall, "f1": f1, "support": n_true}
+        ps.append(precision)
+        rs.append(recall)
+    out["macro"] = {"precision": float(np.nanmean(ps)), "recall": float(np.nanmean(rs))}
+    out["accuracy"] = float((t == p).mean()) if len(t) else float("nan")
+    return out
+
+
+def evaluate_mosd(
+    model: SceneModel,
+    root: str | os.PathLike,
+    *,
+    splits: Sequence[str] = SPLITS,
+    use_mrf: bool = True,
+    max_scenes: int | None = None,
+    out_dir: str | os.PathLike | None = None,
+    log: Callable[[str], None] | None = None,
+) -> dict:
+    """Label every mOSD scene in tabletop mode and score table / object per point.
+
+    Parameters
+    ----------
+    model : SceneModel
+        Trained on synthetic data only.
+    root : path-like
+        The mOSD folder (``test/`` and ``learn/`` of ``.pcd`` files).
+    splits : sequence of str
+        Which sub-folders to use.
+    use_mrf : bool
+    max_scenes : int, optional
+        Only the first scenes (in :func:`mosd_scenes` order).
+    out_dir : path-like, optional
+        Also write each scene's labelling there (PLY, JSON, PNG, HTML).
+    log : callable, optional
+
+    Returns
+    -------
+    dict
+        ``scenes`` (per scene: sides scores of the model and of the geometry-only baseline,
+        seconds) and ``overall`` (all scenes' points pooled), plus the mapping used.
+    """
+    from scenelabel.io.pcd import read_pcd
+    from scenelabel.scene.pipeline import label_scene
+
+    say = log or (lambda message: None)
+    tabletop = model.classes_of("tabletop")
+    truths, ours, geometry, scenes = [], [], [], []
+    for path in mosd_scenes(root, splits)[:max_scenes]:
+        cloud = read_pcd(path)
+        if "label" not in cloud.fields:
+            raise InvalidInputError(f"{path}: no 'label' field; not an mOSD scene")
+        truth = truth_sides(cloud.fields["label"])
+        started = time.perf_counter()
+        labeling = label_scene(cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf)
+        seconds = time.perf_counter() - started
+        pred = predicted_sides(labeling.labels, labeling.label_set, tabletop)
+        above = _above_support(cloud, labeling)
+        name = f"{path.parent.name}/{path.stem}"
+        result = {"scene": name, "ours": side_scores(truth, pred), "geometry_only": side_scores(truth, above),
+                  "seconds": round(seconds, 2), "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v}}
+        scenes.append(result)
+        if out_dir is not None:
+            labeling.write(out_dir, path.stem, cloud)
+        truths.append(truth)
+        ours.append(pred)
+        geometry.append(above)
+        say(f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
+            f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s")
+    truth = np.concatenate(truths)
+    return {
+        "mapping": {"table": list(SUPPORT_CLASSES) + ["background"], "object": list(tabletop),
+                    "truth": "mOSD label 1-9 table, >= 20 object, 0 ignored"},
+        "use_mrf": use_mrf,
+        "scenes": scenes,
+        "overall": {"ours": side_scores(truth, np.concatenate(ours)),
+                    "geometry_only": side_scores(truth, np.concatenate(geometry))},
+    }
+
+
+def _above_support(cloud, labeling) -> np.ndarray:
+    """Geometry-only sides: 1 where a finite point lies above the support plane by 2 cm, else 0."""
+    xyz = np.asarray(cloud.xyz, dtype=np.float64)
+    height = xyz @ labeling.transform[2, :3] + labeling.transform[2, 3]
+    with np.errstate(invalid="ignore"):
+        return (height > 0.02).astype(np.int8)
+
+
+def _pp(scores: dict) -> str:
+    return f"{_pct(scores['precision'])}/{_pct(scores['recall'])}"
+
+
+def _pct(value: float) -> str:
+    return "-" if not np.isfinite(value) else f"{100 * value:.1f}"
+
+
+def run_mosd_benchmark(
+    root: str | os.PathLike,
+    *,
+    model: str | os.PathLike | None = None,
+    out: str | os.PathLike = "benchmarks/results/scenes_mosd.json",
+    use_mrf: bool = True,
+    demo_dir: str | os.PathLike = "scenelabel-demo",
+    log: Callable[[str], None] | None = print,
+) -> dict:
+    """``scenelabel bench scenes --dataset mosd``: label mOSD, print a table, write JSON.
+
+    Without ``model``, the demo's model in ``demo_dir/model`` is used, trained first (the
+    demo's default configuration) when it is not there.
+    """
+    from scenelabel.eval.report import format_table, write_json
+    from scenelabel.experiments.demo import CONFIGS, generate_training_windows, train_demo_model
+
+    say = log or (lambda message: None)
+    mosd_scenes(root)  # fail early, before any training, when the data is absent
+    if model is None:
+        model = Path(demo_dir) / "model"
+        if not (Path(model) / "manifest.json").is_file():
+            say(f"no model given and none in {model}: training the demo model (synthetic data only)")
+            cfg = CONFIGS["default"]
+            samples = generate_training_windows(Path(demo_dir) / "samples", cfg, seed=0)
+            train_demo_model(samples, cfg, seed=0, log=say).save(model)
+    scene_model = SceneModel.load(model)
+    say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'})")
+    result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, log=say)
+    result["model"] = os.fspath(model)
+    rows = []
+    for method in ("ours", "geometry_only"):
+        s = result["overall"][method]
+        rows.append([method.replace("_", " "), _pct(s["table"]["precision"]), _pct(s["table"]["recall"]),
+                     _pct(s["object"]["precision"]), _pct(s["object"]["recall"]),
+                     _pct(s["macro"]["precision"]), _pct(s["macro"]["recall"]), _pct(s["accuracy"])])
+    table = format_table(rows, ["labelling", "table P %", "table R %", "object P %", "object R %",
+                                "macro P %", "macro R %", "accuracy %"])
+    say(f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, per point:")
+    say(table)
+    write_json(out, result)
+    say(f"results: {out}")
+    return result

@@ -1,0 +1,55 @@
+"""The mOSD real-data check: label mapping, scores, and a run on one real scene."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.experiments.mosd import IGNORED, OBJECT, TABLE, evaluate_mosd, mosd_scenes, predicted_sides, side_scores, truth_sides
+from scenelabel.types import LabelSet
+from conftest import data_path
+
+
+def test_truth_sides_follow_the_mosd_readme():
+    sides = truth_sides(np.array([0, 1, 9, 10, 19, 20, 29, 35, 120]))
+    np.testing.assert_array_equal(sides, [IGNORED, TABLE, TABLE, IGNORED, IGNORED, OBJECT, OBJECT, OBJECT, OBJECT])
+
+
+def test_predictions_map_tabletop_classes_to_objects_and_the_rest_to_table():
+    labels = LabelSet.from_names(["bowl", "soda_can", "table", "chair"])
+    pred = predicted_sides(np.array([0, 1, 2, 3, 4]), labels, ["bowl", "soda_can"])
+    np.testing.assert_array_equal(pred, [TABLE, OBJECT, OBJECT, TABLE, TABLE])
+
+
+def test_side_scores_ignore_invalid_points():
+    truth = np.array([TABLE, TABLE, OBJECT, OBJECT, IGNORED])
+    pred = np.array([TABLE, OBJECT, OBJECT, OBJECT, OBJECT])
+    s = side_scores(truth, pred)
+    assert s["points"] == 4
+    assert s["object"]["precision"] == pytest.approx(2 / 3) and s["object"]["recall"] == 1.0
+    assert s["table"]["precision"] == 1.0 and s["table"]["recall"] == 0.5
+    assert s["accuracy"] == pytest.approx(0.75)
+
+
+def test_missing_dataset_is_refused(tmp_path):
+    with pytest.raises(InvalidInputError, match="no mOSD scenes"):
+        mosd_scenes(tmp_path)
+
+
+def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
+    root = data_path("pcl-mosd")
+    from scenelabel.scene.training import train_scene_model
+    from scenelabel.synth.models import ModelLibrary
+    from scenelabel.synth.samples import generate_samples
+
+    generate_samples(["soda_can", "cereal_box"], 4, tmp_path / "samples", library=ModelLibrary.builtin(0), resolution=16)
+    model = train_scene_model(tmp_path / "samples", n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3,
+                              layer2_patch=2, n_patches=(2000, 500), ksvd_iter=(2, 2))
+    result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False)
+    scene = result["scenes"][0]
+    assert scene["scene"] == "test/test0"
+    assert scene["ours"]["points"] == 307200 - 118002  # the valid points of test0 (mOSD README)
+    # Geometry alone separates the objects standing on the table well on this simple scene.
+    assert scene["geometry_only"]["object"]["recall"] > 0.8
+    assert 0.0 <= result["overall"]["ours"]["accuracy"] <= 1.0
