@@ -158,3 +158,18 @@ def test_write_capture_round_trips(tmp_path):
     depth = read_depth(folder / "depth" / "000001.png")
     np.testing.assert_allclose(depth, result.frames[1].depth, atol=6e-4)
     assert sorted(p.name for p in (folder / "color").iterdir()) == ["000000.png", "000001.png", "000002.png"]
+
+
+def test_region_casts_fewer_rays_and_keeps_the_points_inside():
+    obj = SCENE.objects[2]
+    region = np.array([obj.center - 0.1, obj.center + 0.1])
+    full = capture(SCENE, intrinsics=SMALL, n_views=4, noise_sigma=0.0, random_state=8, stride=1)
+    part = capture(SCENE, intrinsics=SMALL, n_views=4, noise_sigma=0.0, random_state=8, region=region)
+    assert len(part.cloud) < len(full.cloud) / 3
+
+    def inside(cloud):
+        keep = ((cloud.xyz >= region[0]) & (cloud.xyz <= region[1])).all(axis=1)
+        return np.unique(np.round(cloud.xyz[keep], 6), axis=0)
+
+    assert len(inside(full.cloud)) > 20
+    np.testing.assert_array_equal(inside(full.cloud), inside(part.cloud))

@@ -68,7 +68,7 @@ def _embree_caster(mesh: trimesh.Trimesh) -> Callable[[np.ndarray, np.ndarray], 
     def cast(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         hit = scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32),
                         output=1)
-        return hit["primID"].astype(np.int64), hit["tfar"].astype(np.float64)
+        return hit["primID"], hit["tfar"]
 
     return cast
 
@@ -237,6 +237,7 @@ def capture(
     target: np.ndarray | None = None,
     distance: tuple[float, float] | None = None,
     caster: str | None = None,
+    region: np.ndarray | None = None,
 ) -> Capture:
     """Ray-cast a scene from several viewpoints and fuse the views into one labelled cloud.
 
@@ -266,6 +267,10 @@ def capture(
         Range of camera distances (metres); default :data:`DISTANCES` of the scene kind.
     caster : {"embree", "trimesh"}, optional
         See :func:`make_caster`.
+    region : ndarray, shape (2, 3), optional
+        World box (min and max corners) of interest: each view casts only the pixels inside
+        the box's projected bounding rectangle, which saves most rays when the box is small
+        in the image. Points outside the box may remain; frames are 0 outside the rectangle.
 
     Returns
     -------
@@ -293,31 +298,54 @@ def capture(
     instances = mesh.face_attributes["instance"]
     poses = viewpoints(scene, n_views, rng, trajectory=trajectory, target=target, distance=distance)
     parts, frames = [], []
+    # float32 throughout: positions in a room need no more, and it halves the memory traffic.
+    directions = directions.astype(np.float32)
     for pose in poses:
-        world_dirs = directions @ pose[:3, :3].T
-        origin = pose[:3, 3]
-        tri, depth = cast(np.broadcast_to(origin, world_dirs.shape), world_dirs)
+        world_dirs = np.einsum("ij,kj->ik", directions, pose[:3, :3].astype(np.float32))  # no BLAS threads for 3 x 3
+        origin = pose[:3, 3].astype(np.float32)
+        rays_cast = _rays_in_region(region, pose, frame_intrinsics)
+        tri, depth = cast(np.broadcast_to(origin, (len(rays_cast), 3)), world_dirs[rays_cast])
         valid = (tri >= 0) & (depth >= DEPTH_RANGE[0]) & (depth <= DEPTH_RANGE[1])
-        pixels = np.flatnonzero(valid)
-        tri, depth, rays = tri[pixels], depth[pixels], world_dirs[pixels]
+        pixels = rays_cast[valid]
+        tri, depth = tri[valid], depth[valid]
+        depth, rays = depth.astype(np.float32), world_dirs[pixels]
         if depth_noise:
-            depth = depth + rng.normal(0.0, 1.0, len(depth)) * kinect_axial_sigma(depth)
+            depth = depth + rng.standard_normal(len(depth), dtype=np.float32) * kinect_axial_sigma(depth)
             xyz = origin + rays * depth[:, None]
         else:
-            xyz = origin + rays * depth[:, None] + rng.normal(0.0, noise_sigma, (len(depth), 3))
+            xyz = origin + rays * depth[:, None]
+            xyz += rng.standard_normal(xyz.shape, dtype=np.float32) * np.float32(noise_sigma)
         normals = face_normals[tri]
         flip = np.einsum("ij,ij->i", normals, rays) > 0
         normals[flip] *= -1
-        parts.append(PointCloud(xyz.astype(np.float32), rgb=face_colors[tri], normals=normals,
+        parts.append(PointCloud(xyz, rgb=face_colors[tri], normals=normals,
                                 fields={"label": labels[tri], "instance": instances[tri]}))
         if return_frames:
             z = np.zeros(len(directions), np.float32)
-            z[pixels] = (xyz - origin) @ pose[:3, 2]
+            z[pixels] = (xyz - origin) @ pose[:3, 2].astype(np.float32)
             color = np.zeros((len(directions), 3), np.uint8)
             color[pixels] = face_colors[tri]
             shape = (frame_intrinsics.height, frame_intrinsics.width)
             frames.append(RGBDFrame(z.reshape(shape), frame_intrinsics, color.reshape(shape + (3,)), pose))
     return Capture(PointCloud.concatenate(parts), frames, poses[:, :3, 3].copy(), poses)
+
+
+def _rays_in_region(region: np.ndarray | None, pose: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
+    """Indices of the (row-major) pixels inside the projected bounding rectangle of ``region``."""
+    w, h = intrinsics.width, intrinsics.height
+    if region is None:
+        return np.arange(w * h)
+    lo, hi = np.asarray(region, np.float64)
+    corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+    cam = (corners - pose[:3, 3]) @ pose[:3, :3]
+    if (cam[:, 2] <= 0.05).any():  # the box reaches behind the camera: cast everything
+        return np.arange(w * h)
+    u = intrinsics.fx * cam[:, 0] / cam[:, 2] + intrinsics.cx
+    v = intrinsics.fy * cam[:, 1] / cam[:, 2] + intrinsics.cy
+    u0, u1 = np.clip([np.floor(u.min()), np.ceil(u.max()) + 1], 0, w).astype(int)
+    v0, v1 = np.clip([np.floor(v.min()), np.ceil(v.max()) + 1], 0, h).astype(int)
+    rows, cols = np.meshgrid(np.arange(v0, v1), np.arange(u0, u1), indexing="ij")
+    return (rows * w + cols).ravel()
 
 
 def write_capture(result: Capture, out_dir, labels: LabelSet) -> Path:

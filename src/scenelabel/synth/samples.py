@@ -166,23 +166,31 @@ def _plan_windows(scene: VirtualScene, task: _ShardTask, need: dict, rng: np.ran
     return plan
 
 
-def _crop_around(cloud: PointCloud, centers: np.ndarray, size: np.ndarray) -> PointCloud:
-    """The points within reach of any of the windows (a cheap bound before the exact boxes)."""
+def _reach(centers: np.ndarray, size: np.ndarray) -> np.ndarray:
+    """World box (2, 3) holding every window centred at ``centers`` whatever its yaw."""
     reach = np.linalg.norm(size) / 2
-    lo, hi = centers.min(axis=0) - reach, centers.max(axis=0) + reach
-    return cloud.select(((cloud.xyz >= lo) & (cloud.xyz <= hi)).all(axis=1))
+    return np.array([centers.min(axis=0) - reach, centers.max(axis=0) + reach])
+
+
+def _crop(cloud: PointCloud, region: np.ndarray) -> PointCloud:
+    return cloud.select(((cloud.xyz >= region[0]) & (cloud.xyz <= region[1])).all(axis=1))
 
 
 def _scene_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
     """The cloud each planned window is cut from: one capture per scene."""
-    fused = capture(scene, stride=task.stride, random_state=rng).cloud
-    cloud = _crop_around(fused, np.array([p[1] for p in plan]), np.asarray(task.size))
-    return [cloud] * len(plan)
+    region = _reach(np.array([p[1] for p in plan]), np.asarray(task.size))
+    fused = capture(scene, stride=task.stride, random_state=rng, region=region).cloud
+    return [_crop(fused, region)] * len(plan)
 
 
 def _window_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
     """The cloud each planned window is cut from: its own 3-8 views aimed at its centre."""
-    return [capture(scene, stride=task.stride, random_state=rng, target=p[1]).cloud for p in plan]
+    clouds = []
+    for _, center, _, _ in plan:
+        region = _reach(center[None], np.asarray(task.size))
+        clouds.append(_crop(capture(scene, stride=task.stride, random_state=rng, target=center, region=region).cloud,
+                            region))
+    return clouds
 
 
 CAPTURE_MODES: dict[str, Callable[..., list[PointCloud]]] = {"scene": _scene_clouds, "window": _window_clouds}
@@ -220,6 +228,7 @@ def _make_shard(task: _ShardTask) -> dict:
             continue
         for (what, center, obj, offset), cloud in zip(plan, CAPTURE_MODES[task.capture_mode](scene, plan, task, rng)):
             box = Box(center, size, rng.uniform(0, 2 * np.pi))
+            cloud = _crop(cloud, _reach(center[None], size))  # the exact box test then runs on few points
             grid = voxelize_window(cloud, box, resolution=task.resolution, attributes=ATTRIBUTES)
             if len(grid) < MIN_VOXELS or need[what] == 0:
                 continue

@@ -1,0 +1,121 @@
+"""Ray-cast capture speed: rays per second and seconds per 8-view 640 x 480 tabletop capture.
+
+Casts the rays of one 8-view Kinect capture (8 x 640 x 480 = 2.46 M rays) of a procedural
+tabletop scene through scenelabel's Embree caster (embreex called directly, float32), then the
+same rays through trimesh's own Embree wrapper (``mesh.ray.intersects_first``) and a sample of
+them through trimesh's pure-numpy ``ray_triangle`` intersector (and Open3D's RaycastingScene
+when it is installed), and times the whole ``capture()`` (cast, noise, colours, normals,
+labels, fusion). Medians of repeated runs; ratios against scenelabel's caster.
+
+    python benchmarks/capture.py [--repeats 5] [--slow-rays 400] [--out benchmarks/results/capture.json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import statistics
+import time
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+from scenelabel.io.atomic import write_text_atomic
+from scenelabel.synth.capture import capture, make_caster, pixel_rays, viewpoints
+from scenelabel.synth.models import ModelLibrary
+from scenelabel.synth.scenes import make_tabletop_scene
+from scenelabel.types import CameraIntrinsics
+
+REPO = Path(__file__).resolve().parents[1]
+TARGET_RAYS_PER_S, TARGET_CAPTURE_S = 5e6, 1.0
+
+
+def _median_time(func, repeats: int) -> float:
+    times = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        func()
+        times.append(time.perf_counter() - start)
+    return statistics.median(times)
+
+
+def _open3d_caster(mesh):
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32))
+
+    def cast(origins, directions):
+        rays = o3d.core.Tensor(np.hstack([origins, directions]).astype(np.float32))
+        return scene.cast_rays(rays)["t_hit"].numpy()
+
+    return cast
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--repeats", type=int, default=5)
+    parser.add_argument("--slow-rays", type=int, default=400, help="rays timed through trimesh's ray_triangle")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=REPO / "benchmarks" / "results" / "capture.json")
+    args = parser.parse_args()
+
+    scene = make_tabletop_scene(ModelLibrary.builtin(), np.random.default_rng(args.seed))
+    mesh = scene.mesh()
+    rng = np.random.default_rng(args.seed)
+    directions, _ = pixel_rays(CameraIntrinsics.kinect())
+    poses = viewpoints(scene, 8, rng)
+    world = np.concatenate([directions @ p[:3, :3].T for p in poses])
+    origins = np.concatenate([np.broadcast_to(p[:3, 3], directions.shape) for p in poses])
+    n = len(world)
+    print(f"scene: {len(mesh.faces):,} faces; rays: {n:,} (8 views x 640 x 480); cores: {os.cpu_count()}")
+
+    ours = make_caster(mesh, "embree")
+    rows = {}
+    t = _median_time(lambda: ours(origins, world), args.repeats)
+    rows["scenelabel (embreex, float32)"] = n / t
+    intersector = mesh.ray
+    if type(intersector).__module__.endswith("ray_pyembree"):
+        t = _median_time(lambda: intersector.intersects_first(origins, world), max(1, args.repeats // 2))
+        rows["trimesh mesh.ray (Embree wrapper)"] = n / t
+    pick = rng.choice(n, args.slow_rays, replace=False)
+    slow = make_caster(mesh, "trimesh")
+    t = _median_time(lambda: slow(origins[pick], world[pick]), 1)
+    rows["trimesh ray_triangle (no Embree)"] = args.slow_rays / t
+    try:
+        o3d_cast = _open3d_caster(mesh)
+    except ImportError:
+        print("open3d not installed: RaycastingScene not compared")
+    else:
+        t = _median_time(lambda: o3d_cast(origins, world), args.repeats)
+        rows["Open3D RaycastingScene"] = n / t
+
+    base = rows["scenelabel (embreex, float32)"]
+    print(f"\n{'ray caster':<36} {'M rays/s':>10} {'vs scenelabel':>14} {'8-view capture (s)':>19}")
+    for name, rate in rows.items():
+        print(f"{name:<36} {rate / 1e6:>10.3f} {rate / base:>13.4f}x {n / rate:>19.2f}")
+
+    capture(scene, n_views=8, random_state=0)  # warm-up: first-touch allocations
+    capture_s = _median_time(lambda: capture(scene, n_views=8, random_state=0), args.repeats)
+    points = len(capture(scene, n_views=8, random_state=0).cloud)
+    print(f"\ncapture(): 8 views at 640 x 480, {points:,} points fused: median {capture_s:.3f} s "
+          f"(target <= {TARGET_CAPTURE_S} s); ray casting alone {n / base:.3f} s")
+    print(f"scenelabel ray casting: {base / 1e6:.1f} M rays/s (target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; "
+          "embreex traces on one thread)")
+    result = {
+        "benchmark": "capture", "rays": n, "faces": len(mesh.faces), "repeats": args.repeats,
+        "rays_per_second": rows, "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
+        "capture_seconds_8_views_640x480": capture_s, "points": points,
+        "targets": {"rays_per_second": TARGET_RAYS_PER_S, "capture_seconds": TARGET_CAPTURE_S},
+        "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "trimesh": trimesh.__version__},
+    }
+    write_text_atomic(args.out, json.dumps(result, indent=1))
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
