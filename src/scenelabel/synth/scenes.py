@@ -207,6 +207,11 @@ def _inside_triangles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
     return inside.any(axis=1)
 
 
+# Wood, grey, beige and dark carpet tones.
+_FLOOR_COLORS = np.array([[150, 110, 70], [120, 85, 55], [190, 160, 120], [128, 128, 125], [170, 170, 165],
+                          [200, 190, 170], [70, 70, 80], [110, 60, 50]], dtype=np.float64)
+
+
 def _floor(rng: np.random.Generator, half: float) -> trimesh.Trimesh:
     """A square floor at z = 0 with a tile or plank texture."""
     tile = rng.uniform(0.25, 0.6)
@@ -217,12 +222,12 @@ def _floor(rng: np.random.Generator, half: float) -> trimesh.Trimesh:
     i, j = np.meshgrid(np.arange(n), np.arange(n), indexing="ij")
     a = (i * (n + 1) + j).ravel()
     faces = np.concatenate([np.c_[a, a + n + 1, a + n + 2], np.c_[a, a + n + 2, a + 1]])
-    base = rng.uniform(60, 200, 3)
+    base = _FLOOR_COLORS[rng.integers(len(_FLOOR_COLORS))] + rng.normal(0, 8, 3)
     if rng.random() < 0.5:  # checker tiles
         pattern = ((i + j) % 2).ravel()
     else:  # planks with varying tone
         pattern = rng.integers(0, 3, n)[i.ravel()]
-    tones = base + rng.normal(0, 18, (3, 3))
+    tones = base * rng.uniform(0.8, 1.1, (3, 1))  # the same hue, lighter and darker
     colors = np.empty((len(faces), 4), np.uint8)
     colors[:, :3] = np.clip(np.tile(tones[pattern], (2, 1)), 0, 255)
     colors[:, 3] = 255
