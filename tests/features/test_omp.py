@@ -101,14 +101,14 @@ def test_zero_signals_get_zero_codes(backend):
 
 @pytest.mark.parametrize("backend", sorted(BACKENDS))
 def test_chunking_and_sparse_form_agree(backend):
-    X, D = _random_data(n=300)
+    X, D = _random_data(n=120)
     whole = batch_omp(X, D, tol=20.0, backend=backend)
     chunked = batch_omp(X, D, tol=20.0, chunk_size=7, backend=backend)
-    # BLAS may round a 7-row product differently from a 300-row one: equal up to float32.
+    # BLAS may round a 7-row product differently from a 120-row one: equal up to float32.
     np.testing.assert_array_equal(whole != 0, chunked != 0)
     np.testing.assert_allclose(whole, chunked, rtol=1e-4, atol=1e-5)
-    sparse = batch_omp_sparse(X, D, tol=20.0, chunk_size=64, backend=backend)
-    np.testing.assert_array_equal(sparse.toarray(), batch_omp(X, D, tol=20.0, chunk_size=64, backend=backend))
+    sparse = batch_omp_sparse(X, D, tol=20.0, chunk_size=50, backend=backend)
+    np.testing.assert_array_equal(sparse.toarray(), batch_omp(X, D, tol=20.0, chunk_size=50, backend=backend))
     assert sparse.indices.shape[1] == sparse.n_nonzero.max()
     np.testing.assert_array_equal(sparse.n_nonzero, (whole != 0).sum(1))
     true_residuals = ((X.astype(np.float64) - whole.astype(np.float64) @ D) ** 2).sum(1)

@@ -89,17 +89,17 @@ def _scatter(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _omp_chunk_numpy(Xc, DT, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+def _omp_chunk_numpy(Xc, D, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
     """Batch OMP of one chunk of signals, filling the output arrays in place.
 
-    ``Xc`` (n, d) float32 signals, ``DT`` (d, K) float32 the transposed dictionary;
+    ``Xc`` (n, d) float32 signals, ``D`` (K, d) float32 the dictionary (C order);
     ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions;
     ``max_atoms`` the largest support; ``tol`` the squared-residual target (used when
     ``use_tol``). Outputs: ``indices``/``values`` (n, max_atoms) padded codes, ``counts`` (n,)
     atoms used (-1 for a row with non-finite correlations), ``residuals`` (n,) squared
     residual norms, and ``dense`` (n, K) zeroed codes to scatter into (or 0 rows to skip).
     """
-    alpha0 = Xc @ DT
+    alpha0 = Xc @ D.T
     sqnorm = np.einsum("ij,ij->i", Xc, Xc, dtype=np.float64)
     residuals[:] = sqnorm
     counts[:] = 0
@@ -275,15 +275,15 @@ if numba is not None:
         return m, max(res, 0.0)
 
     @numba.njit(parallel=True, cache=True, fastmath=False)
-    def _omp_chunk_kernel(n_blocks, Xc, DT, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    def _omp_chunk_kernel(n_blocks, Xc, D, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
         n = Xc.shape[0]
-        n_atoms = DT.shape[1]
+        n_atoms = D.shape[0]
         block = (n + n_blocks - 1) // n_blocks
         for b in numba.prange(n_blocks):
             start = b * block
             stop = min(n, start + block)
             alpha0 = np.empty((stop - start, n_atoms), dtype=np.float32)
-            np.dot(Xc[start:stop], DT, alpha0)
+            np.dot(Xc[start:stop], D.T, alpha0)
             bits0 = alpha0.view(np.int32)
             chol = np.empty(max_atoms * (max_atoms + 1) // 2)
             alpha = np.empty(n_atoms, dtype=np.float32)
@@ -310,14 +310,14 @@ if numba is not None:
     def _blas_controller() -> ThreadpoolController:
         return ThreadpoolController()
 
-    def _omp_chunk_numba(Xc, DT, *args):
+    def _omp_chunk_numba(Xc, D, *args):
         """Batch OMP of one chunk in numba (same contract as :func:`_omp_chunk_numpy`)."""
         # A few blocks per thread: each computes its own correlations with a single-threaded
         # GEMM and runs the steps while they are still in cache, so the cores never hand
         # work back and forth between BLAS threads and the kernel's threads.
         n_blocks = max(1, min(-(-Xc.shape[0] // _MIN_BLOCK), 4 * numba.get_num_threads()))
         with _blas_controller().limit(limits=1, user_api="blas"):
-            _omp_chunk_kernel(n_blocks, Xc, DT, *args)
+            _omp_chunk_kernel(n_blocks, Xc, D, *args)
 
 
 BACKENDS: dict[str, Callable] = {"numpy": _omp_chunk_numpy}
@@ -350,13 +350,15 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
         raise InvalidInputError(
             f"X has {X.shape[1]} features per signal but the dictionary's atoms have {n_features}"
         )
-    D32 = np.ascontiguousarray(D, dtype=np.float32)
+    # Always a fresh C-order copy: one numba specialisation (a read-only or F-order
+    # dictionary would compile another) and no aliasing of the caller's array.
+    D32 = np.array(D, dtype=np.float32, order="C")
     if not np.isfinite(D32).all():
         raise InvalidInputError("dictionary contains NaN or infinite values")
     if gram is None:
-        G64 = D32.astype(np.float64) @ D32.T.astype(np.float64)
+        G64 = (D32 @ D32.T).astype(np.float64)
     else:
-        G64 = np.ascontiguousarray(_check_matrix("gram", gram), dtype=np.float64)
+        G64 = np.array(_check_matrix("gram", gram), dtype=np.float64, order="C")
         if G64.shape != (n_atoms, n_atoms):
             raise InvalidInputError(f"gram must have shape ({n_atoms}, {n_atoms}), got {G64.shape}")
         if not np.isfinite(G64).all():
@@ -395,17 +397,24 @@ def _chunks(X, D32, G64, G32, max_atoms, tol, use_tol, kernel, chunk_size, dense
     """
     n = X.shape[0]
     n_atoms = D32.shape[0]
-    DT = D32.T
+    if n_atoms == 1:
+        # BLAS turns a one-column product into a matrix-vector product whose rounding depends
+        # on where the row sits; a zero second column keeps each row's result independent of
+        # its neighbours. The zero atom is never chosen: its correlation is always 0.
+        D32 = np.vstack([D32, np.zeros_like(D32)])
+        G64, G32 = np.pad(G64, (0, 1)), np.pad(G32, (0, 1))
     no_dense = np.zeros((0, n_atoms), dtype=np.float32)
     for start in range(0, n, chunk_size):
         Xc = np.ascontiguousarray(X[start : start + chunk_size], dtype=np.float32)
+        if not Xc.flags.writeable:  # a read-only array would need its own numba compilation
+            Xc = Xc.copy()
         m = Xc.shape[0]
         indices = np.full((m, max_atoms), -1, dtype=np.int32)
         values = np.zeros((m, max_atoms), dtype=np.float32)
         counts = np.empty(m, dtype=np.int32)
         residuals = np.empty(m, dtype=np.float32)
         out = no_dense if dense is None else dense[start : start + m]
-        kernel(Xc, DT, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals, out)
+        kernel(Xc, D32, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals, out)
         # Non-finite input always reaches the correlations (NaN * 0 is NaN), which the
         # kernels check on their first pass.
         if counts.min(initial=0) < 0:
@@ -440,7 +449,7 @@ def batch_omp(
         Error target: stop a signal once its squared residual norm ``||x - code @ D||^2``
         is at most ``tol`` (scikit-learn's ``orthogonal_mp_gram(tol=...)``).
     gram : array-like of shape (n_atoms, n_atoms), optional
-        Precomputed ``dictionary @ dictionary.T``; computed in float64 when omitted.
+        Precomputed ``dictionary @ dictionary.T``; computed (in float32) when omitted.
     chunk_size : int, default 4096
         Signals per chunk: memory stays at ``chunk_size * (n_features + 2 * n_atoms)``
         floats besides the output.
