@@ -65,7 +65,7 @@ def format_table(result: dict) -> str:
     acc = result["accuracy"]
     s = result["settings"]
     rows = [f"{'feature':<28}{'NN %':>8}{'SVM %':>8}", "-" * 44]
-    rows += [f"{name + ' (paper)':<28}{nn:>8.1f}{svm:>8.1f}" for name, (nn, svm) in _paper_rows(result)]
+    rows += [f"{name + ' (paper)':<28}{v['nn']:>8.1f}{v['svm']:>8.1f}" for name, v in result["paper_table_ii"].items()]
     rows.append(f"{'HMP3D (ours)':<28}{acc['nn']:>8.1f}{acc['svm']:>8.1f}")
     note = (
         f"ours: {s['dataset']}, {acc['protocol']}, {counts['test']['models']} test models in "
@@ -75,10 +75,6 @@ def format_table(result: dict) -> str:
         "ours is on the subset present, which has far fewer models and classes."
     )
     return "\n".join(rows) + "\n" + note
-
-
-def _paper_rows(result: dict):
-    return [(name, (v["nn"], v["svm"])) for name, v in result["paper_table_ii"].items()]
 
 
 def _run(args: argparse.Namespace) -> int:

@@ -132,7 +132,7 @@ class _SetEncoder:
         lo = (self.patch_size - 1) // 2
         return np.argwhere(_touching(grid.occupancy(), lo, self.patch_size - 1 - lo))
 
-    def _padded_volume(self, grid: VoxelGrid) -> np.ndarray:
+    def padded_volume(self, grid: VoxelGrid) -> np.ndarray:
         lo = (self.patch_size - 1) // 2
         hi = self.patch_size - 1 - lo
         channels = self.n_channels + (1 if len(self.dc_channels) else 0)
@@ -170,7 +170,7 @@ class _SetEncoder:
         """Layer-1 pyramid vector (unnormalised), pooled cells (gx, gy, gz, M1') and their code counts."""
         width = self.code_widths[0]
         positions = self.layer1_positions(grid)
-        volume = self._padded_volume(grid)
+        volume = self.padded_volume(grid)
         pyramid = PyramidMaxPool(grid.shape, self.pyramid, n_features=width)
         cells = GridMaxPool.cells_of(grid.shape, self.pool_size, width)
         for part in _chunks(len(positions), 4 * self.patch_size**3 * volume.shape[3]):
@@ -233,7 +233,7 @@ def _layer1_sample(item: tuple) -> np.ndarray:
     encoder, grid, quota, seed = item
     positions = encoder.layer1_positions(grid)
     chosen = positions[_sample_rows(len(positions), quota, seed)]
-    return encoder.layer1_patches(encoder._padded_volume(grid), chosen)
+    return encoder.layer1_patches(encoder.padded_volume(grid), chosen)
 
 
 def _layer2_sample(item: tuple) -> np.ndarray:
