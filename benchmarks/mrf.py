@@ -139,12 +139,18 @@ def _gco_solver():
 
 
 def _median_time(func, repeats: int):
-    times, out = [], None
+    """Median wall and CPU seconds of ``repeats`` calls, and the last result.
+
+    Every solver here runs on one thread, so its CPU seconds are what the wall time would be
+    on an otherwise idle machine; on a shared one the wall time also counts waiting.
+    """
+    walls, cpus, out = [], [], None
     for _ in range(repeats):
-        started = time.perf_counter()
+        wall, cpu = time.perf_counter(), time.process_time()
         out = func()
-        times.append(time.perf_counter() - started)
-    return statistics.median(times), out
+        walls.append(time.perf_counter() - wall)
+        cpus.append(time.process_time() - cpu)
+    return statistics.median(walls), statistics.median(cpus), out
 
 
 def run(voxels: int, repeats: int, lams: list[float]) -> dict:
@@ -166,11 +172,12 @@ def run(voxels: int, repeats: int, lams: list[float]) -> dict:
             pairs = neighbour_pairs(coords)
             return pairs, pairwise_weights(coords, normals, pairs, lam=lam)
 
-        build_seconds, (pairs, weights) = _median_time(build, repeats)
+        build_seconds, build_cpu, (pairs, weights) = _median_time(build, repeats)
         run_result = {
             "lam": lam,
             "edges": len(pairs),
             "build_seconds": build_seconds,
+            "build_cpu_seconds": build_cpu,
             "energy_initial": mrf_energy(unary, pairs, weights, init),
             "solvers": {},
         }
@@ -182,10 +189,12 @@ def run(voxels: int, repeats: int, lams: list[float]) -> dict:
         if gco_solve is not None:
             solvers["GCO expansion (gco-wrapper)"] = lambda: gco_solve(unary, pairs, weights)
         for name, solve in solvers.items():
-            seconds, labels = _median_time(solve, repeats)
+            seconds, cpu, labels = _median_time(solve, repeats)
             run_result["solvers"][name] = {
                 "solve_seconds": seconds,
                 "total_seconds": seconds + build_seconds,
+                "solve_cpu_seconds": cpu,
+                "total_cpu_seconds": cpu + build_cpu,
                 "energy_final": mrf_energy(unary, pairs, weights, np.asarray(labels)),
                 "error": float((np.asarray(labels) != truth).mean()),
             }
@@ -209,14 +218,18 @@ def main() -> None:
     for run_result in results["runs"]:
         print(
             f"\nlambda = {run_result['lam']:g}: {run_result['edges']} edges, build (pairs + weights) "
-            f"{run_result['build_seconds']:.3f} s, initial energy {run_result['energy_initial']:.1f}"
+            f"{run_result['build_seconds']:.3f} s wall / {run_result['build_cpu_seconds']:.3f} s CPU, "
+            f"initial energy {run_result['energy_initial']:.1f}"
         )
         ours = run_result["solvers"]["ours: expansion"]
-        print(f"  {'solver':32s} {'solve s':>8s} {'total s':>8s} {'/ ours':>7s} {'energy':>12s} {'error':>6s}")
+        print(
+            f"  {'solver':32s} {'solve s':>8s} {'total s':>8s} {'total CPU s':>12s} {'CPU / ours':>11s} "
+            f"{'energy':>12s} {'error':>6s}"
+        )
         for name, r in run_result["solvers"].items():
             print(
-                f"  {name:32s} {r['solve_seconds']:8.3f} {r['total_seconds']:8.3f} "
-                f"{r['solve_seconds'] / ours['solve_seconds']:6.2f}x {r['energy_final']:12.1f} {r['error']:6.3f}"
+                f"  {name:32s} {r['solve_seconds']:8.3f} {r['total_seconds']:8.3f} {r['total_cpu_seconds']:12.3f} "
+                f"{r['solve_cpu_seconds'] / ours['solve_cpu_seconds']:10.2f}x {r['energy_final']:12.1f} {r['error']:6.3f}"
             )
     if not results["gco_available"]:
         print("\nGCO competitor skipped: gco-wrapper is not importable (pip install gco-wrapper)")
