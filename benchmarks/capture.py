@@ -33,13 +33,17 @@ REPO = Path(__file__).resolve().parents[1]
 TARGET_RAYS_PER_S, TARGET_CAPTURE_S = 5e6, 1.0
 
 
-def _median_time(func, repeats: int) -> float:
-    times = []
+def _median_time(func, repeats: int, cpu: dict | None = None, key: str = "") -> float:
+    """Median wall seconds of ``func``; its median CPU seconds go to ``cpu[key]`` (steadier on a busy machine)."""
+    walls, cpus = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         func()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times)
+        walls.append(time.perf_counter() - start)
+        cpus.append(time.process_time() - start_cpu)
+    if cpu is not None:
+        cpu[key] = statistics.median(cpus)
+    return statistics.median(walls)
 
 
 def _open3d_caster(mesh):
@@ -74,41 +78,49 @@ def main() -> int:
     print(f"scene: {len(mesh.faces):,} faces; rays: {n:,} (8 views x 640 x 480); cores: {os.cpu_count()}")
 
     ours = make_caster(mesh, "embree")
-    rows = {}
-    t = _median_time(lambda: ours(origins, world), args.repeats)
-    rows["scenelabel (embreex, float32)"] = n / t
+    rows, cpu = {}, {}
+    ours_name = "scenelabel (embreex, float32)"
+    rows[ours_name] = n / _median_time(lambda: ours(origins, world), args.repeats, cpu, ours_name)
+    cpu[ours_name] = n / cpu[ours_name]
     intersector = mesh.ray
     if type(intersector).__module__.endswith("ray_pyembree"):
-        t = _median_time(lambda: intersector.intersects_first(origins, world), max(1, args.repeats // 2))
-        rows["trimesh mesh.ray (Embree wrapper)"] = n / t
+        name = "trimesh mesh.ray (Embree wrapper)"
+        rows[name] = n / _median_time(lambda: intersector.intersects_first(origins, world), max(1, args.repeats // 2),
+                                      cpu, name)
+        cpu[name] = n / cpu[name]
     pick = rng.choice(n, args.slow_rays, replace=False)
     slow = make_caster(mesh, "trimesh")
-    t = _median_time(lambda: slow(origins[pick], world[pick]), 1)
-    rows["trimesh ray_triangle (no Embree)"] = args.slow_rays / t
+    name = "trimesh ray_triangle (no Embree)"
+    rows[name] = args.slow_rays / _median_time(lambda: slow(origins[pick], world[pick]), 1, cpu, name)
+    cpu[name] = args.slow_rays / cpu[name]
     try:
         o3d_cast = _open3d_caster(mesh)
     except ImportError:
         print("open3d not installed: RaycastingScene not compared")
     else:
-        t = _median_time(lambda: o3d_cast(origins, world), args.repeats)
-        rows["Open3D RaycastingScene"] = n / t
+        name = "Open3D RaycastingScene"
+        rows[name] = n / _median_time(lambda: o3d_cast(origins, world), args.repeats, cpu, name)
+        cpu[name] = n / cpu[name]
 
-    base = rows["scenelabel (embreex, float32)"]
-    print(f"\n{'ray caster':<36} {'M rays/s':>10} {'vs scenelabel':>14} {'8-view capture (s)':>19}")
+    base = rows[ours_name]
+    print(f"\n{'ray caster':<36} {'rays/s (wall)':>14} {'rays/CPU-s':>11} {'vs scenelabel':>14} {'8 views (s)':>12}")
     for name, rate in rows.items():
-        print(f"{name:<36} {rate / 1e6:>10.3f} {rate / base:>13.4f}x {n / rate:>19.2f}")
+        print(f"{name:<36} {rate:>14.3g} {cpu[name]:>11.3g} {rate / base:>13.4f}x {n / rate:>12.2f}")
 
     capture(scene, n_views=8, random_state=0)  # warm-up: first-touch allocations
-    capture_s = _median_time(lambda: capture(scene, n_views=8, random_state=0), args.repeats)
+    times = {}
+    capture_s = _median_time(lambda: capture(scene, n_views=8, random_state=0), args.repeats, times, "cpu")
     points = len(capture(scene, n_views=8, random_state=0).cloud)
-    print(f"\ncapture(): 8 views at 640 x 480, {points:,} points fused: median {capture_s:.3f} s "
-          f"(target <= {TARGET_CAPTURE_S} s); ray casting alone {n / base:.3f} s")
-    print(f"scenelabel ray casting: {base / 1e6:.1f} M rays/s (target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; "
-          "embreex traces on one thread)")
+    print(f"\ncapture(): 8 views at 640 x 480, {points:,} points fused: median {capture_s:.3f} s wall, "
+          f"{times['cpu']:.3f} CPU-s (target <= {TARGET_CAPTURE_S} s); ray casting alone {n / base:.3f} s")
+    print(f"scenelabel ray casting: {base / 1e6:.1f} M rays/s wall, {cpu[ours_name] / 1e6:.1f} M rays per CPU-second "
+          f"(target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; embreex traces on one thread)")
+    print(f"load average while running: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     result = {
         "benchmark": "capture", "rays": n, "faces": len(mesh.faces), "repeats": args.repeats,
-        "rays_per_second": rows, "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
-        "capture_seconds_8_views_640x480": capture_s, "points": points,
+        "rays_per_second": rows, "rays_per_cpu_second": cpu, "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
+        "capture_seconds_8_views_640x480": capture_s, "capture_cpu_seconds": times["cpu"], "points": points,
+        "load_average": os.getloadavg()[0],
         "targets": {"rays_per_second": TARGET_RAYS_PER_S, "capture_seconds": TARGET_CAPTURE_S},
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "trimesh": trimesh.__version__},
     }

@@ -173,3 +173,16 @@ def test_region_casts_fewer_rays_and_keeps_the_points_inside():
 
     assert len(inside(full.cloud)) > 20
     np.testing.assert_array_equal(inside(full.cloud), inside(part.cloud))
+
+
+def test_missing_embree_falls_back_with_a_warning(monkeypatch):
+    import scenelabel.synth.capture as capture_module
+
+    monkeypatch.setattr(capture_module, "embree_available", lambda: False)
+    obj = SCENE.objects[1]
+    with pytest.warns(UserWarning, match="embreex"):
+        cast = capture_module.make_caster(obj.world_mesh())
+    above = obj.center + [0.0, 0.0, 1.0]
+    tri, t = cast(np.array([above, above + [5.0, 0.0, 0.0]]), np.array([[0.0, 0.0, -1.0]] * 2))
+    assert tri[0] >= 0 and tri[1] == -1
+    assert 1.0 - obj.size[2] / 2 - 1e-6 <= t[0] <= 1.0 + obj.size[2] / 2 + 1e-6

@@ -81,6 +81,7 @@ def _trimesh_caster(mesh: trimesh.Trimesh) -> Callable[[np.ndarray, np.ndarray],
         t = np.full(len(origins), np.inf)
         if len(origins):
             locations, rays, faces = intersector.intersects_location(origins, directions, multiple_hits=False)
+            locations = np.asarray(locations, np.float64).reshape(-1, 3)  # (0,) when nothing is hit
             d = directions[rays]
             tri[rays] = faces
             t[rays] = np.einsum("ij,ij->i", locations - origins[rays], d) / np.einsum("ij,ij->i", d, d)
@@ -110,13 +111,13 @@ def make_caster(mesh: trimesh.Trimesh, caster: str | None = None) -> Callable:
 
     ``face`` is the index of the first face hit (-1 for a miss), ``t`` the hit distance in
     units of the direction's length. ``caster=None`` picks Embree, or warns and uses trimesh's
-    pure-numpy intersector (about a hundred times slower) when ``embreex`` is missing.
+    pure-numpy intersector (tens of thousands of times slower) when ``embreex`` is missing.
 
     Notes
     -----
     The Embree path calls embreex directly with float32 arrays: trimesh's own Embree wrapper
     (``mesh.ray.intersects_first``) re-normalises, rescales and converts every batch to
-    float64 and measured about 6 times slower here (benchmarks/capture.py).
+    float64 and measured about 2 times slower here (benchmarks/capture.py).
     """
     if caster is None:
         caster = "embree"
