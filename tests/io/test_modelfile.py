@@ -39,3 +39,18 @@ def test_failed_save_leaves_nothing(tmp_path):
     with pytest.raises(ModelFileError):
         save_model(tmp_path / "m", kind="Test", kind_version=1, params={}, arrays={"w": np.array([object()])})
     assert list(tmp_path.iterdir()) == []
+
+
+def test_outputs_get_umask_permissions(tmp_path):
+    import os
+
+    from scenelabel.io.atomic import write_text_atomic
+
+    mask = os.umask(0o022)
+    try:
+        write_text_atomic(tmp_path / "a.txt", "x")
+        path = save_model(tmp_path / "m", kind="Test", kind_version=1, params={}, arrays={"w": np.ones(1)})
+    finally:
+        os.umask(mask)
+    assert (tmp_path / "a.txt").stat().st_mode & 0o777 == 0o644
+    assert path.stat().st_mode & 0o777 == 0o755
