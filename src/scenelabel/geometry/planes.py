@@ -6,6 +6,7 @@ from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from scenelabel.errors import InvalidInputError
@@ -15,6 +16,8 @@ from scenelabel.types import PointCloud
 # re-scored on all points. 20 000 points estimate an inlier ratio to about +/- 0.7 %.
 _SCORE_SAMPLE = 20000
 _HYPOTHESES_PER_BATCH = 128
+_LOCAL_NEIGHBOURS = 64
+_REFITS = 5
 # Stop early once a better plane would have been drawn with this probability (Fischler-Bolles).
 _CONFIDENCE = 0.999
 
@@ -119,8 +122,12 @@ def fit_plane_ransac(
     -----
     Hypotheses are drawn and scored in vectorised batches of 128 on a fixed random subset of at
     most 20 000 points; only the winner is scored on every point. This keeps a fit on a million
-    points at a few tens of milliseconds, at the price of an inlier-count estimate whose error
-    is well below one percent of the points.
+    points at a few tenths of a second, at the price of an inlier-count estimate whose error
+    is well below one percent of the points. Every other hypothesis is a local triple (the
+    second and third points among the first one's 64 nearest sample points), which finds a
+    plane holding a few percent of the points far more often than uniform triples (probability
+    about w instead of w^3); the winner is then refitted on its inliers while that gains
+    inliers (up to 5 times, as in LO-RANSAC), which repairs the tilt of a local triple.
     """
     xyz = np.asarray(xyz)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
@@ -139,13 +146,24 @@ def fit_plane_ransac(
         raise NoPlaneFoundError(f"a plane needs at least {max(3, min_inliers)} finite points, got {len(finite)}")
     points = xyz[finite].astype(np.float64)
     sample = points if len(points) <= _SCORE_SAMPLE else points[rng.choice(len(points), _SCORE_SAMPLE, replace=False)]
+    # Local triples: the second and third points among the first one's nearest sample points,
+    # so a plane holding a few percent of the points is still drawn often.
+    local = min(_LOCAL_NEIGHBOURS, len(sample))
+    tree = cKDTree(sample)
 
     best_count, best = -1, None
     drawn, needed = 0, max_iterations
     while drawn < min(max_iterations, needed):
         batch = min(_HYPOTHESES_PER_BATCH, max_iterations - drawn)
         drawn += batch
-        a, b, c = (sample[rng.integers(0, len(sample), batch)] for _ in range(3))
+        first = rng.integers(0, len(sample), batch)
+        others = rng.integers(0, len(sample), (2, batch))
+        is_local = np.arange(batch) % 2 == 1  # every other hypothesis
+        _, near = tree.query(sample[first[is_local]], k=local)
+        near = near.reshape(-1, local)
+        picks = rng.integers(1 if local > 1 else 0, local, (2, len(near)))
+        others[:, is_local] = np.take_along_axis(near, picks.T, axis=1).T
+        a, b, c = sample[first], sample[others[0]], sample[others[1]]
         normals = np.cross(b - a, c - a)
         norms = np.linalg.norm(normals, axis=1)
         keep = norms > 1e-12
@@ -172,9 +190,18 @@ def fit_plane_ransac(
 
     normal, offset = best
     inliers = np.abs(points @ normal + offset) <= distance_threshold
-    if inliers.sum() >= 3:
-        normal, offset = _least_squares_plane(points[inliers])
-        inliers = np.abs(points @ normal + offset) <= distance_threshold
+    # Local optimisation (Chum et al.'s LO-RANSAC): refit on the inliers while that gains some.
+    for _ in range(_REFITS):
+        if inliers.sum() < 3:
+            break
+        refit_normal, refit_offset = _least_squares_plane(points[inliers])
+        refit = np.abs(points @ refit_normal + refit_offset) <= distance_threshold
+        if refit.sum() < inliers.sum():
+            break
+        grew = refit.sum() > inliers.sum()
+        normal, offset, inliers = refit_normal, refit_offset, refit
+        if not grew:
+            break
     count = int(inliers.sum())
     if count < min_inliers:
         raise NoPlaneFoundError(f"the best plane has {count} inliers, fewer than the {min_inliers} required")
