@@ -86,8 +86,8 @@ def voxelize(
     point_voxel[inside] = inverse
 
     def mean_of(values: np.ndarray) -> np.ndarray:
-        sums = np.zeros((len(unique), values.shape[1]), dtype=np.float64)
-        np.add.at(sums, inverse, values)
+        # One bincount per column: several times faster than np.add.at.
+        sums = np.stack([np.bincount(inverse, weights=column, minlength=len(unique)) for column in values.T], axis=1)
         return (sums / counts[:, None]).astype(np.float32)
 
     attrs: dict[str, np.ndarray] = {}

@@ -72,9 +72,11 @@ class Box:
 
     def contains(self, xyz: np.ndarray) -> np.ndarray:
         """Boolean mask, shape (N,), of points inside the box or on its faces (NaN: outside)."""
-        half = self.size / 2
+        return self._inside_local(self.to_local(xyz))
+
+    def _inside_local(self, local: np.ndarray) -> np.ndarray:
         with np.errstate(invalid="ignore"):
-            return (np.abs(self.to_local(xyz)) <= half * (1 + _FACE_TOLERANCE)).all(axis=1)
+            return (np.abs(local) <= self.size / 2 * (1 + _FACE_TOLERANCE)).all(axis=1)
 
     def corners(self) -> np.ndarray:
         """The 8 corners in world coordinates, shape (8, 3); bit k of the row index picks +/- along axis k."""
@@ -151,9 +153,10 @@ def voxelize_window(
         is empty.
     """
     voxel_size, shape = window_shape(box, resolution)
-    inside = np.flatnonzero(box.contains(cloud.xyz))
+    local = box.to_local(cloud.xyz)
+    inside = np.flatnonzero(box._inside_local(local))
+    local = local[inside]
     origin = -box.size / 2
-    local = box.to_local(cloud.xyz[inside])
     ijk = np.clip(np.floor((local - origin) / voxel_size), 0, np.asarray(shape) - 1)
     point_voxel = np.full(len(cloud), -1, dtype=np.int64)
     if len(inside) == 0:

@@ -187,7 +187,8 @@ def data_term(
     voxel = point_voxel[inside]
     counts = np.bincount(voxel, minlength=n_voxels).astype(np.float64)
     sums = np.stack([np.bincount(voxel, weights=column, minlength=n_voxels) for column in log_p[inside].T], axis=1)
-    return -np.divide(sums, counts[:, None], out=np.zeros((n_voxels, log_p.shape[1])), where=counts[:, None] > 0)
+    mean = np.divide(sums, counts[:, None], out=np.zeros((n_voxels, log_p.shape[1])), where=counts[:, None] > 0)
+    return 0.0 - mean  # not -mean: empty voxels get +0.0, not -0.0
 
 
 def mrf_energy(unary: np.ndarray, pairs: np.ndarray, weights: np.ndarray, labels: np.ndarray) -> float:
