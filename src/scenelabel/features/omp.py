@@ -189,23 +189,46 @@ if numba is not None:
 
     @numba.njit(cache=True, fastmath=False)
     def _argmax_abs(bits):
-        """(index, abs-bit-pattern) of the largest |x| of a float32 array seen as int32."""
+        """(index, abs-bit-pattern) of the largest |x| of a float32 array seen as int32.
+
+        Kept in int32 throughout (numba would widen to int64 and halve the SIMD width).
+        """
         n = bits.shape[0]
         top = np.int32(0)
         for j in range(n):
-            top = max(top, bits[j] & _ABS_MASK)
-        lam = np.int32(n)
+            v = np.int32(bits[j] & _ABS_MASK)
+            top = v if v > top else top
+        none = np.int32(n)
+        lam = none
         for j in range(n):
-            lam = min(lam, np.int32(j) if (bits[j] & _ABS_MASK) == top else np.int32(n))
+            c = np.int32(j) if np.int32(bits[j] & _ABS_MASK) == top else none
+            lam = c if c < lam else lam
         return lam, top
 
     @numba.njit(cache=True, fastmath=False)
-    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, alpha, bits, sel, a0, y, gamma):
+    def _residual_correlations(alpha, a0row, gram32, sel, gamma, m):
+        """alpha = alpha0 - G[support].T gamma, one contiguous Gram row at a time.
+
+        A function of its own: inlined in the step loop, the same loops ran about twice slower.
+        """
+        n_atoms = alpha.shape[0]
+        g = np.float32(gamma[0])
+        row = gram32[sel[0]]
+        for j in range(n_atoms):
+            alpha[j] = a0row[j] - g * row[j]
+        for r in range(1, m):
+            g = np.float32(gamma[r])
+            row = gram32[sel[r]]
+            for j in range(n_atoms):
+                alpha[j] -= g * row[j]
+
+    @numba.njit(cache=True, fastmath=False)
+    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma):
         """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
 
         ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
         non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
-        starts at r (r + 1) / 2).
+        starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal.
         """
         n_atoms = a0row.shape[0]
         lam, top = _argmax_abs(bits0)
@@ -233,13 +256,14 @@ if numba is not None:
                 s = gram64[sel[r], lam]
                 for c in range(r):
                     s -= chol[rb + c] * chol[base + c]
-                s /= chol[rb + r]
+                s *= inv[r]
                 chol[base + r] = s
                 ww += s * s
             lkk = gram64[lam, lam] - ww
             if lkk <= _EPS * gram64[lam, lam]:
                 break
             chol[base + m] = np.sqrt(lkk)
+            inv[m] = 1.0 / chol[base + m]
             sel[m] = lam
             a0[m] = a0row[lam]
             m += 1
@@ -249,28 +273,19 @@ if numba is not None:
                 s = a0[r]
                 for c in range(r):
                     s -= chol[rb + c] * y[c]
-                y[r] = s / chol[rb + r]
+                y[r] = s * inv[r]
             for r in range(m - 1, -1, -1):
                 s = y[r]
                 for c in range(r + 1, m):
                     s -= chol[c * (c + 1) // 2 + r] * gamma[c]
-                gamma[r] = s / chol[r * (r + 1) // 2 + r]
+                gamma[r] = s * inv[r]
             # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
             res = x2
             for r in range(m):
                 res -= gamma[r] * a0[r]
             if m == max_atoms or (use_tol and res <= tol):
                 break
-            # alpha = alpha0 - G[support].T gamma, one contiguous Gram row at a time.
-            g = np.float32(gamma[0])
-            row = gram32[sel[0]]
-            for j in range(n_atoms):
-                alpha[j] = a0row[j] - g * row[j]
-            for r in range(1, m):
-                g = np.float32(gamma[r])
-                row = gram32[sel[r]]
-                for j in range(n_atoms):
-                    alpha[j] -= g * row[j]
+            _residual_correlations(alpha, a0row, gram32, sel, gamma, m)
             lam, top = _argmax_abs(bits)
         return m, max(res, 0.0)
 
@@ -286,6 +301,7 @@ if numba is not None:
             np.dot(Xc[start:stop], D.T, alpha0)
             bits0 = alpha0.view(np.int32)
             chol = np.empty(max_atoms * (max_atoms + 1) // 2)
+            inv = np.empty(max_atoms)
             alpha = np.empty(n_atoms, dtype=np.float32)
             bits = alpha.view(np.int32)
             sel = np.empty(max_atoms, dtype=np.int64)
@@ -295,7 +311,7 @@ if numba is not None:
             for i in range(start, stop):
                 m, res = _omp_one(
                     bits0[i - start], alpha0[i - start], _sqnorm(Xc[i]), gram64, gram32, max_atoms, tol, use_tol,
-                    chol, alpha, bits, sel, a0, y, gamma,
+                    chol, inv, alpha, bits, sel, a0, y, gamma,
                 )
                 counts[i] = m
                 residuals[i] = res
