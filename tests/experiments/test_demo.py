@@ -17,9 +17,9 @@ def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
     printed = capsys.readouterr().out
     for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
         assert stage in printed
-    assert "HMP3D + MRF (ours)" in printed and "overall (macro)" in printed and "paper HMP3D" in printed
+    assert "HMP3D + MRF (lambda 3)" in printed and "overall (macro)" in printed and "paper HMP3D" in printed
     report = json.loads((out / "report.json").read_text())
-    for key in ("hmp3d", "hmp3d_mrf"):
+    for key in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda"):
         macro = report["evaluation"][key]["macro"]
         assert 0.0 <= macro["precision"] <= 1.0 and 0.0 <= macro["recall"] <= 1.0
     assert report["evaluation"]["paper_hmp3d_table_i"]["overall"] == {"precision": 89.8, "recall": 94.9}

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Callable
 
@@ -24,7 +24,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.eval.metrics import evaluate_labels
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
 from scenelabel.learn.model import SceneModel
-from scenelabel.scene.pipeline import SceneLabeling, label_scene
+from scenelabel.scene.pipeline import DEFAULT_LAMBDA, PAPER_LAMBDA, SceneLabeling, label_scene
 from scenelabel.scene.training import train_scene_model
 from scenelabel.types import PointCloud
 
@@ -173,13 +173,14 @@ def run_demo(
 
     say("[4/5] labelling the test scenes")
     t = time.perf_counter()
-    truth, plain, smoothed, per_scene = [], [], [], []
+    truth, plain, smoothed, paper, per_scene = [], [], [], [], []
     for name, cloud in scenes:
         labeling = label_scene(cloud, model, mode="floor", voxel_size=cfg.voxel_size)
         y = np.asarray(cloud.fields["label"], dtype=np.int64)
         truth.append(y)
         plain.append(labeling.labels_unary)
         smoothed.append(labeling.labels)
+        paper.append(labeling.with_mrf(lam=PAPER_LAMBDA).labels)
         per_scene.append(_scene_report(out / "scenes", name, cloud, labeling, y))
         say(f"  {name}: {len(cloud)} points, {len(labeling.blobs)} blobs, "
             f"accuracy {per_scene[-1]['accuracy_without_mrf']:.3f} -> {per_scene[-1]['accuracy']:.3f} with the MRF, "
@@ -191,13 +192,17 @@ def run_demo(
     y_true = np.concatenate(truth)
     without = evaluate_labels(y_true, np.concatenate(plain), names)
     with_mrf = evaluate_labels(y_true, np.concatenate(smoothed), names)
-    table = table_one(without, with_mrf)
+    with_paper_mrf = evaluate_labels(y_true, np.concatenate(paper), names)
+    table = table_one(without, with_mrf, with_paper_mrf)
     plot_confusion_matrix(with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes")
     plot_confusion_matrix(without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes")
     seconds["total"] = time.perf_counter() - started
     evaluation = {
         "hmp3d": without.to_dict(),
         "hmp3d_mrf": with_mrf.to_dict(),
+        "hmp3d_mrf_paper_lambda": with_paper_mrf.to_dict(),
+        "lambda": DEFAULT_LAMBDA,
+        "paper_lambda": PAPER_LAMBDA,
         "paper_hmp3d_table_i": {k: {"precision": p, "recall": r} for k, (p, r) in PAPER_HMP3D.items()},
     }
     report = {
@@ -299,25 +304,18 @@ def _pct(value: float) -> str:
     return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
 
 
-def table_one(without, with_mrf) -> str:
+def table_one(without, with_mrf, with_paper_mrf) -> str:
     """Table I layout: rows are the classes and the macro average, columns the methods (P / R %)."""
+    reports = (without, with_mrf, with_paper_mrf)
     rows = []
     for name in TABLE_ORDER:
         if name not in without.names:
             continue
-        p, r = PAPER_HMP3D[name]
-        rows.append([name, _pr(without, name), _pr(with_mrf, name), f"{p:5.1f} / {r:5.1f}"])
-    rows.append([
-        "overall (macro)",
-        f"{_pct(without.macro_precision)} / {_pct(without.macro_recall)}",
-        f"{_pct(with_mrf.macro_precision)} / {_pct(with_mrf.macro_recall)}",
-        "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"]),
-    ])
-    header = ["class", "HMP3D (ours, no MRF)", "HMP3D + MRF (ours)", "paper HMP3D (Table I, real data)"]
-    title = "Per-point precision / recall (%) on held-out synthetic scenes; the paper's row is its real RGB-D Scenes v.2 figures"
+        rows.append([name, *(_pr(r, name) for r in reports), "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D[name])])
+    rows.append(["overall (macro)", *(f"{_pct(r.macro_precision)} / {_pct(r.macro_recall)}" for r in reports),
+                 "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"])])
+    header = ["class", "HMP3D alone", f"HMP3D + MRF (lambda {DEFAULT_LAMBDA:g})",
+              f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})", "paper HMP3D, Table I"]
+    title = ("Per-point precision / recall (%) on held-out synthetic scenes (ours); "
+             "the last column is the paper's HMP3D row on real RGB-D Scenes v.2")
     return title + "\n" + format_table(rows, header)
-
-
-def tiny_config(**changes) -> DemoConfig:
-    """The test-sized configuration, optionally changed."""
-    return replace(CONFIGS["tiny"], **changes)

@@ -10,8 +10,8 @@ HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.
    the blob in x/y and at its mid-height (as the training windows are centred on objects),
    turned along the blob's principal axis and across it (the better response counts); the
    responses go to all the blob's voxels;
-5. where a blob comes out a table or a coffee table, find its top (the largest horizontal plane
-   in its upper part), cut the voxels above the top into blobs the same way and evaluate the
+5. where a blob comes out a table or a coffee table, find its top (the highest large
+   horizontal surface), cut the voxels above the top into blobs the same way and evaluate the
    tabletop classifiers on them, their windows standing on the top;
 6. turn the responses into a distribution over background + classes per voxel and minimise the
    MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label.
@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -50,13 +50,15 @@ MODES = ("floor", "tabletop")
 PAPER_ALPHA = 1 / 6
 PAPER_EPSILON = 1 / 4
 PAPER_LAMBDA = 50.0
+# Our lambda: chosen on validation scenes of the training library (see label_scene's Notes).
+DEFAULT_LAMBDA = 3.0
 
 # Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
 PROBABILITY_FLOOR = 1e-4
-# Windows voxelised and coded per HMP3D call: bounds the memory of the classify stage.
-_WINDOW_BATCH = 32
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
+# Height bins (metres) of the search for a table's top.
+_TOP_BIN = 0.01
 
 
 @dataclass
@@ -113,6 +115,11 @@ class SceneLabeling:
     voxel_labels_initial, voxel_labels : ndarray, shape (V,), int32
         Voxel labels before and after the MRF.
     voxel_coords : ndarray, shape (V, 3), int32
+    voxel_normals : ndarray, shape (V, 3), float32
+    voxel_unary : ndarray, shape (V, L), float32
+        The MRF's data term (eq. 2).
+    mrf_nodes : ndarray, int64
+        The voxels that take part in the MRF (all but the ground's in floor mode).
     voxel_size : float
     transform : ndarray, shape (4, 4)
         The levelling transform applied to the input (input -> levelled frame).
@@ -132,6 +139,9 @@ class SceneLabeling:
     voxel_labels_initial: np.ndarray
     voxel_labels: np.ndarray
     voxel_coords: np.ndarray
+    voxel_normals: np.ndarray
+    voxel_unary: np.ndarray
+    mrf_nodes: np.ndarray
     voxel_size: float
     transform: np.ndarray
     energy_initial: float | None
@@ -148,6 +158,13 @@ class SceneLabeling:
         out[valid] = self.voxel_probabilities[self.point_voxel[valid]]
         out[~valid, self.label_set.background] = 1.0
         return out
+
+    def with_mrf(self, *, lam: float, epsilon: float = PAPER_EPSILON) -> "SceneLabeling":
+        """The same classifier evidence through the MRF with other parameters (a new labelling)."""
+        final, e0, e1 = _solve(self.voxel_coords, self.voxel_normals, self.voxel_unary, self.mrf_nodes,
+                               self.voxel_labels_initial, lam, epsilon)
+        return replace(self, labels=_to_points(final, self.point_voxel, self.label_set.background), voxel_labels=final,
+                       energy_initial=e0, energy_final=e1)
 
     def points_per_class(self, labels: np.ndarray | None = None) -> dict[str, int]:
         """Number of points of each label name (final labels unless others are given)."""
@@ -221,9 +238,9 @@ def label_scene(
     image_log_probabilities: np.ndarray | None = None,
     alpha: float = PAPER_ALPHA,
     epsilon: float = PAPER_EPSILON,
-    lam: float = PAPER_LAMBDA,
+    lam: float = DEFAULT_LAMBDA,
     ground_tolerance: float = 0.02,
-    min_blob_voxels: int = 8,
+    min_blob_voxels: int = 15,
     normals_k: int = 20,
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
@@ -256,12 +273,14 @@ def label_scene(
     image_log_probabilities : ndarray, shape (N, L), optional
         ``ln p_im(y | x)`` per input point from RGB-D image detectors (eq. 2), in label-id
         order; without it ``p_im`` is uniform.
-    alpha, epsilon, lam : float
-        MRF parameters (paper: 1/6, 1/4, 50). ``alpha`` weighs the voxel classifiers against
-        the image detectors and is used only with ``image_log_probabilities``.
+    alpha, epsilon : float
+        MRF parameters, the paper's 1/6 and 1/4. ``alpha`` weighs the voxel classifiers
+        against the image detectors and is used only with ``image_log_probabilities``.
+    lam : float, default 3
+        MRF smoothness weight (the paper's is 50, :data:`PAPER_LAMBDA`; see Notes).
     ground_tolerance : float, default 0.02
         Points within this height of the ground (or support) belong to it, metres.
-    min_blob_voxels : int, default 8
+    min_blob_voxels : int, default 15
         Smaller blobs are left to the background.
     normals_k : int, default 20
         Neighbours for estimated normals.
@@ -286,6 +305,15 @@ def label_scene(
     points (eq. 2) is that distribution's log. Without RGB-D image detections ``p_im`` is uniform
     and ``alpha`` is taken as 1: with a uniform ``p_im`` its only effect would be to scale the
     voxel term down by a constant against the pairwise term.
+
+    The paper's lambda = 50 does not carry over to our voxel grid: with the pairwise weight of
+    eq. 3 (normal distances guarded at 0.05) it costs more to cut a small object from the table
+    it stands on than all its voxels' evidence gains, and the MRF merges every tabletop object
+    into its support. On four validation scenes generated from the training library (never the
+    demo's test scenes) the per-point macro precision / recall was 97.5 / 89.3 % without the MRF,
+    51.8 / 53.8 % with lambda = 50, 74.4 / 77.0 % with 10, 97.2 / 97.1 % with 3, 97.6 / 96.5 %
+    with 2 and 97.6 / 91.9 % with 0.5; hence 3. The floor's voxels are not MRF nodes (the paper
+    removes the ground plane first).
     """
     if mode not in MODES:
         raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are {', '.join(MODES)}")
@@ -350,29 +378,37 @@ def label_scene(
 
     index = _PointIndex(xyz, point_voxel, n_vox)
     results: list[BlobResult] = []
-    blob_p = _classify_blobs(model, scene, index, found, model.classes_of(group), 0.0)
-    for voxels, p in zip(found, blob_p):
-        results.append(_assign(probs, voxels, p, group, 0.0, labels))
+    sampler = _Windows(model, scene, model.classes_of(group))
+    tabletop = model.classes_of("tabletop")
+    tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
+    centres = grid.centers()
+    for voxels in found:
+        points = index.points_of(voxels)
+        p = sampler.probabilities(xyz[points], 0.0)
+        top = _table_top(xyz[points], normals[points]) if tables else None
+        on_top = np.zeros(len(voxels), dtype=bool)
+        if top is not None:
+            height, lo, hi = top
+            on_top = _above_top(centres[voxels], height + ground_tolerance, lo, hi)
+            if on_top.any():
+                # Table classifiers learned bare tables: look again with what stands on the top
+                # taken away, and keep the better response.
+                below = index.points_of(voxels[~on_top])
+                hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
+                bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
+                p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
+        result = _assign(probs, voxels, p, group, 0.0, labels)
+        results.append(result)
+        if result.label in tables and on_top.any():
+            mask = np.zeros(n_vox, dtype=bool)
+            mask[voxels[on_top]] = True
+            objects = _Windows(model, scene, tabletop)
+            for part in segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask):
+                q = objects.probabilities(xyz[index.points_of(part)], height)
+                results.append(_assign(probs, part, q, "tabletop", height, labels))
     if mode == "tabletop" and "table" in labels.names:
         support = (on_support >= 0.5) & (above < 0.5)
         probs[support] = _one_hot(int(support.sum()), n_labels, labels.id_of("table"))
-    if mode == "floor":
-        tabletop = model.classes_of("tabletop")
-        for result in list(results):
-            if result.label not in SUPPORT_CLASSES or not tabletop:
-                continue
-            top = _table_top(scene, index, result.voxels, random_state)
-            if top is None:
-                continue
-            height, lo, hi = top
-            centres = grid.centers()[result.voxels]
-            on_top = (centres[:, 2] > height + ground_tolerance) & (centres[:, :2] >= lo).all(1) & (centres[:, :2] <= hi).all(1)
-            mask = np.zeros(n_vox, dtype=bool)
-            mask[result.voxels[on_top]] = True
-            objects = segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask)
-            object_p = _classify_blobs(model, scene, index, objects, tabletop, height)
-            for voxels, p in zip(objects, object_p):
-                results.append(_assign(probs, voxels, p, "tabletop", height, labels))
     lap("classify")
 
     probs = _floored(probs)
@@ -385,33 +421,30 @@ def label_scene(
         unary = data_term(point_voxel, n_vox, np.log(probs)[point_voxel], log_p_im[valid], alpha=alpha)
     unary = np.asarray(unary, dtype=np.float64)
     initial = np.argmin(unary, axis=1).astype(np.int32)
-    energy_initial = energy_final = None
-    final = initial.copy()
     # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
     # background and take no part in the MRF (in tabletop mode the support is the table and does).
     nodes = np.flatnonzero(above >= 0.5) if mode == "floor" else np.arange(n_vox)
-    if use_mrf and len(nodes) > 0:
-        result = label_voxels_mrf(grid.coords[nodes], grid.attributes["normal"][nodes], unary[nodes], lam=lam, epsilon=epsilon)
-        final[nodes] = np.asarray(result.labels, dtype=np.int32)
-        energy_initial, energy_final = float(result.energy_initial), float(result.energy_final)
+    voxel_normals = grid.attributes["normal"]
+    final, energy_initial, energy_final = initial, None, None
+    if use_mrf:
+        final, energy_initial, energy_final = _solve(grid.coords, voxel_normals, unary, nodes, initial, lam, epsilon)
         lap("mrf")
 
     full_voxel = np.full(len(cloud), -1, dtype=np.int64)
     full_voxel[valid] = point_voxel
-    point_labels = np.full(len(cloud), background, dtype=np.int32)
-    point_labels[valid] = final[point_voxel]
-    point_unary = np.full(len(cloud), background, dtype=np.int32)
-    point_unary[valid] = initial[point_voxel]
     timings["total"] = time.perf_counter() - start
     return SceneLabeling(
-        labels=point_labels,
-        labels_unary=point_unary,
+        labels=_to_points(final, full_voxel, background),
+        labels_unary=_to_points(initial, full_voxel, background),
         label_set=labels,
         point_voxel=full_voxel,
         voxel_probabilities=probs.astype(np.float32),
         voxel_labels_initial=initial,
         voxel_labels=final,
         voxel_coords=grid.coords,
+        voxel_normals=voxel_normals,
+        voxel_unary=unary.astype(np.float32),
+        mrf_nodes=nodes,
         voxel_size=float(voxel_size),
         transform=transform,
         energy_initial=energy_initial,
@@ -420,6 +453,24 @@ def label_scene(
         timings=timings,
         mode=mode,
     )
+
+
+def _solve(coords, normals, unary, nodes, initial, lam, epsilon):
+    """MRF labels of all voxels (those outside ``nodes`` keep ``initial``) and the energies."""
+    final = initial.copy()
+    if len(nodes) == 0:
+        return final, 0.0, 0.0
+    result = label_voxels_mrf(coords[nodes], normals[nodes], unary[nodes].astype(np.float64), lam=lam, epsilon=epsilon)
+    final[nodes] = np.asarray(result.labels, dtype=np.int32)
+    return final, float(result.energy_initial), float(result.energy_final)
+
+
+def _to_points(voxel_labels: np.ndarray, point_voxel: np.ndarray, background: int) -> np.ndarray:
+    """Per-point labels, shape (N,), int32, from voxel labels (background where ``point_voxel`` is -1)."""
+    out = np.full(len(point_voxel), background, dtype=np.int32)
+    valid = point_voxel >= 0
+    out[valid] = voxel_labels[point_voxel[valid]]
+    return out
 
 
 def _levelling(
@@ -488,48 +539,60 @@ def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
     return centre, [yaw, yaw + np.pi / 2]
 
 
-def _classify_blobs(
-    model: SceneModel,
-    scene: PointCloud,
-    index: _PointIndex,
-    found: Sequence[np.ndarray],
-    classes: Sequence[str],
-    support_height: float,
-) -> list[dict[str, float]]:
-    """Best-yaw ``p_vox`` of each class for each blob, windows standing at ``support_height``."""
-    if not found or not classes:
-        return [{} for _ in found]
-    xyz = index.xyz
-    reach = max(float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in classes)
-    placements, near = [], []
-    for voxels in found:
-        points = xyz[index.points_of(voxels)]
+class _Windows:
+    """Classifier windows of some classes cut from one scene (thinned once for all blobs)."""
+
+    def __init__(self, model: SceneModel, scene: PointCloud, classes: Sequence[str]) -> None:
+        self.model = model
+        self.classes = tuple(classes)
+        # Windows see at most a couple of points per window voxel: thinning the cloud to half
+        # the finest window voxel of these classes changes little but the time spent cropping.
+        pitch = min((float(model.window_sizes[c].max()) / model.resolution for c in self.classes), default=1.0) / 2
+        self.cloud = scene.select(_thin(scene.xyz, pitch))
+        self.xyz = self.cloud.xyz.astype(np.float64)
+        self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
+
+    def probabilities(
+        self, points: np.ndarray, support_height: float, *, classes: Sequence[str] | None = None,
+        drop: np.ndarray | None = None,
+    ) -> dict[str, float]:
+        """Best-yaw ``p_vox`` of each class for the blob of ``points`` (levelled, (M, 3)).
+
+        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out.
+        """
+        classes = self.classes if classes is None else tuple(classes)
+        if not classes:
+            return {}
         centre, yaws = _placements(points[:, :2])
-        placements.append((centre, yaws, float(points[:, 2].max()) - support_height))
-        near.append(_near(xyz, centre, reach))
-    out: list[dict[str, float]] = [{} for _ in found]
-    for name in classes:
-        size = model.window_sizes[name]
-        jobs = [(b, yaw) for b in range(len(found)) for yaw in placements[b][1]]
-        scores = np.full(len(jobs), -np.inf)
-        for s in range(0, len(jobs), _WINDOW_BATCH):
-            grids = []
-            for b, yaw in jobs[s : s + _WINDOW_BATCH]:
-                centre, _, height = placements[b]
+        height = float(points[:, 2].max()) - support_height
+        offsets = self.xyz[:, :2] - centre
+        dist2 = np.einsum("ij,ij->i", offsets, offsets)
+        keep = np.ones(len(dist2), dtype=bool) if drop is None else ~drop
+        jobs, grids = [], []
+        for name in classes:
+            size = self.model.window_sizes[name]
+            nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
+            for yaw in yaws:
                 # As the training windows: centred at the object's mid-height, so the support's
                 # surface is inside the bottom margin of the window.
                 box = Box((centre[0], centre[1], support_height + min(height, size[2]) / 2), size, yaw)
-                grids.append(voxelize_window(scene.select(near[b]), box, resolution=model.resolution, attributes=model.voxel_attributes))
-            scores[s : s + len(grids)] = model.class_probability(name, grids)
-        for (b, _), p in zip(jobs, scores):
-            out[b][name] = max(out[b].get(name, 0.0), float(p))
-    return out
+                grids.append(voxelize_window(nearby, box, resolution=self.model.resolution,
+                                             attributes=self.model.voxel_attributes))
+                jobs.append(name)
+        features = self.model.features(grids)
+        jobs = np.asarray(jobs)
+        return {name: float(self.model.class_probability(name, features=features[jobs == name]).max()) for name in classes}
 
 
-def _near(xyz: np.ndarray, centre: np.ndarray, reach: float) -> np.ndarray:
-    """Indices of the points within ``reach`` of ``centre`` in x/y (a window's candidates)."""
-    d = xyz[:, :2] - centre
-    return np.flatnonzero(np.einsum("ij,ij->i", d, d) <= reach * reach * (1 + 1e-9))
+def _above_top(xyz: np.ndarray, height: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of positions above ``height`` within the x/y box ``lo``-``hi`` (what stands on a top)."""
+    return (xyz[:, 2] > height) & (xyz[:, :2] >= lo).all(axis=1) & (xyz[:, :2] <= hi).all(axis=1)
+
+
+def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
+    """Indices, ascending, of one point per occupied cell of a ``pitch``-metre grid."""
+    grid = voxelize(PointCloud(xyz), voxel_size=pitch, attributes=())
+    return np.sort(np.unique(grid.point_voxel, return_index=True)[1])
 
 
 def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet) -> BlobResult:
@@ -562,27 +625,24 @@ def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
     return weights / weights.sum()
 
 
-def _table_top(scene: PointCloud, index: _PointIndex, voxels: np.ndarray, random_state: int | None):
-    """Height and x/y extent of a table blob's top: its largest horizontal plane up high.
+def _table_top(xyz: np.ndarray, normals: np.ndarray):
+    """Height and x/y extent of a table blob's top: its highest large horizontal surface.
 
-    Returns ``(height, lo (2,), hi (2,))`` or None when the blob has no such plane.
+    Horizontal points (normal within 20 degrees of vertical) are histogrammed by height in
+    1 cm bins; the top is the highest bin holding at least a third of the fullest bin (so the
+    top of a cereal box on the table, or a shelf under it, does not win). Returns
+    ``(height, lo (2,), hi (2,))`` or None when the blob has too few horizontal points.
     """
-    points = index.points_of(voxels)
-    xyz = index.xyz[points]
-    normals = scene.normals[points]
-    if len(points) < 20:
-        return None
     flat = np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))
-    upper = xyz[:, 2] >= 0.3 * xyz[:, 2].max()
-    candidates = xyz[flat & upper]
-    if len(candidates) < 20:
+    z = xyz[flat, 2]
+    if len(z) < 20:
         return None
-    try:
-        _, inliers = fit_plane_ransac(candidates, distance_threshold=0.015, axis=(0, 0, 1), max_angle_deg=10,
-                                      min_inliers=20, random_state=random_state)
-    except NoPlaneFoundError:
-        return None
-    top = candidates[inliers]
+    bins = np.floor(z / _TOP_BIN).astype(np.int64)
+    counts = np.bincount(bins - bins.min())
+    smooth = np.convolve(counts, np.ones(3), mode="same")
+    level = bins.min() + int(np.flatnonzero(smooth >= smooth.max() / 3)[-1])
+    near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
+    top = xyz[flat][near]
     return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
 
 
