@@ -97,7 +97,8 @@ def _evaluate(args) -> int:
     rows = []
     for control in CONTROLS:
         w = results[0]["controls"][control]["weighted"]
-        row = [f"control: {control}", "-", _percent(w["precision"]), _percent(w["recall"]), _percent(w["f"])]
+        label = f"control: {control}" + (" (most frequent class)" if control == "all 0" else "")
+        row = [label, "-", _percent(w["precision"]), _percent(w["recall"]), _percent(w["f"])]
         if paper:
             fig = results[0]["paper"][control]
             row += [fig["precision"], fig["recall"], fig["f"], fig["table"]]
