@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 import math
 import os
+import textwrap
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -119,7 +120,7 @@ def plot_confusion_matrix(
                     ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center", fontsize=7,
                             color="white" if shown[i, j] > limit else "black")
     if title:
-        ax.set_title(title)
+        ax.set_title(textwrap.fill(title, width=int(10 * size), break_long_words=False), fontsize=9)
     fig.tight_layout()
     path = Path(path)
     with atomic_path(path) as tmp:
