@@ -87,3 +87,12 @@ def test_bad_settings_are_refused():
         evaluate_segments(data, features="rgb4", classifier="tree")
     with pytest.raises(InvalidInputError):
         evaluate_segments(data, features="rgb4", split="scene", folds=5)
+
+
+def test_block_scaling_keeps_wide_histograms_from_drowning_shape():
+    data = _dataset()
+    result = evaluate_segments(data, features=("rgb16", "shape"), classifier="svm-rbf", scaling="block",
+                               classifier_options=SMALL_GRID)
+    assert result["scaling"] == "block" and result["result"]["weighted"]["f"] > 0.9
+    with pytest.raises(InvalidInputError, match="scaling"):
+        evaluate_segments(data, features="rgb4", scaling="bins")

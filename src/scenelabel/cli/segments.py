@@ -13,6 +13,7 @@ from scenelabel.experiments.segments import (
     DATASETS,
     DEFAULT_FEATURES,
     FEATURES,
+    SCALINGS,
     RawFeatures,
     evaluate_segments,
     load_segment_dataset,
@@ -50,6 +51,8 @@ def register(commands, group) -> None:
     p.add_argument("--folds", type=int, default=4, help="cross-validation folds (default 4, as the paper)")
     p.add_argument("--split", choices=sorted(SPLITS), default="segment", help="folds over segments or whole scenes")
     p.add_argument("--words", type=int, default=50, help="bag-of-words codebook size K (default 50)")
+    p.add_argument("--scaling", choices=SCALINGS, default="feature",
+                   help="SVM inputs: standardise every feature (default) or every feature family as one block")
     p.add_argument("--jobs", type=int, default=1, help="parallel feature-extraction workers (-1: all cores)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler for the extraction")
     p.add_argument("--seed", type=int, default=0, help="random seed (folds, keypoints, k-means, controls)")
@@ -90,7 +93,7 @@ def _evaluate(args) -> int:
     results = []
     for features, classifier, k in runs:
         results.append(evaluate_segments(dataset, features=features, classifier=classifier, k=k, folds=args.folds,
-                                         split=args.split, n_words=args.words, n_jobs=args.jobs,
+                                         split=args.split, n_words=args.words, scaling=args.scaling, n_jobs=args.jobs,
                                          scheduler=args.scheduler, random_state=args.seed, raw=raw))
     paper = results[0]["paper"] is not None
     header = ["features", "classifier", "P", "R", "F"] + (["paper P", "paper R", "paper F", "paper row"] if paper else [])

@@ -151,15 +151,15 @@ def _bags(raw: RawFeatures, family: FeatureFamily) -> list[np.ndarray]:
     return [v[family.key] for v in values] if family.key else list(values)
 
 
-def _fold_matrix(
+def _fold_blocks(
     raw: RawFeatures,
     names: Sequence[str],
     train: np.ndarray,
     *,
     n_words: int,
     random_state: int,
-) -> np.ndarray:
-    """Feature matrix (S, D) of every segment, with everything learned fitted on ``train`` only."""
+) -> list[np.ndarray]:
+    """One (S, d) block per feature family, with everything learned fitted on ``train`` only."""
     blocks = []
     for name in names:
         for family in FEATURES[name]:
@@ -174,7 +174,22 @@ def _fold_matrix(
                     scaler = MinMaxScaler(clip=True).fit(X[train, :3])
                     X = np.c_[scaler.transform(X[:, :3]), X[:, 3:]]
                 blocks.append(X)
-    return np.concatenate(blocks, axis=1)
+    return blocks
+
+
+def _scale_blocks(blocks: list[np.ndarray], train: np.ndarray) -> np.ndarray:
+    """Centre every block and divide it by its root total variance, both from ``train``.
+
+    Each family then adds about the same to a squared distance whatever its width, and the bins
+    of a histogram keep their relative scale (Chapelle et al. feed raw histograms to the RBF
+    kernel); per-feature standardisation instead blows up nearly constant bins.
+    """
+    out = []
+    for X in blocks:
+        mean = X[train].mean(axis=0)
+        spread = float(np.sqrt(X[train].var(axis=0).sum()))
+        out.append((X - mean) / (spread if spread > 0 else 1.0))
+    return np.concatenate(out, axis=1)
 
 
 def _svm(k: int, n_jobs: int, random_state: int):
@@ -184,6 +199,10 @@ def _svm(k: int, n_jobs: int, random_state: int):
 def _knn(k: int, n_jobs: int, random_state: int):
     return ChiSquaredKNN(n_neighbors=k)
 
+
+# How the SVM's features are scaled: every feature standardised (the default, as Hsu et al.
+# scale every attribute), or every feature family as one block (see _scale_blocks).
+SCALINGS = ("feature", "block")
 
 # Classifiers by name: the paper's RBF C-SVC with grid search, and chi-squared kNN.
 CLASSIFIERS: dict[str, Callable[[int, int, int], Any]] = {"svm-rbf": _svm, "knn-chi2": _knn}
@@ -248,6 +267,7 @@ def evaluate_segments(
     folds: int = 4,
     split: str = "segment",
     n_words: int = 50,
+    scaling: str = "feature",
     n_jobs: int = 1,
     scheduler: str | None = None,
     random_state: int = 0,
@@ -272,6 +292,11 @@ def evaluate_segments(
         Stratified folds over segments (the paper) or folds that keep scenes whole.
     n_words : int, default 50
         Codebook size K of every bag of words (the paper's 50).
+    scaling : {"feature", "block"}, default "feature"
+        SVM input scaling: every feature standardised, or every feature family centred and
+        divided by its root total variance (histogram bins keep their relative scale, and wide
+        families such as the 4096-bin RGB histogram do not drown narrow ones). kNN always sees
+        the unscaled, non-negative features.
     n_jobs : int, default 1
         Parallel feature extraction (and grid-search fits).
     scheduler : str, optional
@@ -300,6 +325,8 @@ def evaluate_segments(
         raise InvalidInputError(f"unknown split {split!r}; known: {', '.join(SPLITS)}")
     if k < 1:
         raise InvalidInputError(f"k must be at least 1, got {k}")
+    if scaling not in SCALINGS:
+        raise InvalidInputError(f"unknown scaling {scaling!r}; known: {', '.join(SCALINGS)}")
     if len(set(dataset.labels.tolist())) < 2:
         raise InvalidInputError(f"{dataset.name}: segment classification needs at least 2 classes present")
     raw = extract_raw_features(dataset, names, n_jobs=n_jobs, scheduler=scheduler, random_state=random_state, cache=raw)
@@ -310,8 +337,12 @@ def evaluate_segments(
     for train, test in progress(SPLITS[split](dataset, folds, random_state=random_state), total=folds, desc="folds"):
         if len(set(y[train].tolist())) < 2:
             raise InvalidInputError("a training fold holds a single class; use fewer folds or split by segment")
-        X = _fold_matrix(raw, names, train, n_words=n_words, random_state=random_state)
+        blocks = _fold_blocks(raw, names, train, n_words=n_words, random_state=random_state)
+        by_block = classifier == "svm-rbf" and scaling == "block"
+        X = _scale_blocks(blocks, train) if by_block else np.concatenate(blocks, axis=1)
         model = CLASSIFIERS[classifier](k, n_jobs, random_state).set_params(**(classifier_options or {}))
+        if by_block:
+            model.set_params(standardize=False)
         model.fit(X[train], y[train])
         predictions["result"][test] = model.predict(X[test])
         for control, make in CONTROLS.items():
@@ -337,6 +368,7 @@ def evaluate_segments(
         "folds": folds,
         "split": split,
         "n_words": n_words,
+        "scaling": scaling if classifier == "svm-rbf" else None,
         "random_state": random_state,
         "result": reports["result"].to_dict(),
         "controls": {c: reports[c].to_dict() for c in CONTROLS},

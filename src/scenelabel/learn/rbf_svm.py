@@ -39,6 +39,9 @@ class RBFSVMGridSearch(ClassifierMixin, BaseEstimator):
         LIBSVM stopping tolerance during the search and for the final fit (the paper's values).
     shrinking : bool, default True
         LIBSVM's shrinking heuristic (on in the paper).
+    standardize : bool, default True
+        Standardise every feature (fitted on the training data) before the SVM; False when the
+        caller has scaled the features already.
     scoring : str, default "accuracy"
         What the search maximises (Hsu et al. use cross-validation accuracy); any scikit-learn
         scorer name.
@@ -77,6 +80,7 @@ class RBFSVMGridSearch(ClassifierMixin, BaseEstimator):
         search_tol: float = 0.1,
         final_tol: float = 1e-4,
         shrinking: bool = True,
+        standardize: bool = True,
         scoring: str = "accuracy",
         n_jobs: int | None = 1,
         random_state=None,
@@ -87,13 +91,14 @@ class RBFSVMGridSearch(ClassifierMixin, BaseEstimator):
         self.search_tol = search_tol
         self.final_tol = final_tol
         self.shrinking = shrinking
+        self.standardize = standardize
         self.scoring = scoring
         self.n_jobs = n_jobs
         self.random_state = random_state
 
     def _pipeline(self, tol: float) -> Pipeline:
         svc = SVC(kernel="rbf", tol=tol, shrinking=self.shrinking, class_weight=None)
-        return Pipeline([("scale", StandardScaler()), ("svc", svc)])
+        return Pipeline([("scale", StandardScaler() if self.standardize else "passthrough"), ("svc", svc)])
 
     def fit(self, X, y):
         """Search (C, gamma) by cross-validation, then fit the final model on all of ``X``."""
