@@ -11,11 +11,13 @@ components), 150 atoms, T = 5; layer 2 = 5 000 patches of 9 600 values, 1 000 at
 Signals are Gaussian noise and atoms random unit vectors (the cost of batch OMP does not
 depend on the content in sparsity mode).
 
-- scenelabel: ``batch_omp`` (dense codes, numba backend and numpy backend).
+- scenelabel: ``batch_omp`` (dense codes, numba backend and numpy backend) given the Gram
+  matrix computed once beforehand (a dictionary's Gram is shared by every call, as in
+  scikit-learn's ``orthogonal_mp_gram``), and once more computing it inside the call.
 - X·D: the float32 product of all signals with the dictionary alone (BLAS, all threads): the
   roofline, since batch OMP must at least compute it.
 - scikit-learn: ``orthogonal_mp_gram`` (float64, its reference precision) on a subset of the
-  signals, Gram and X·D included, scaled per signal.
+  signals, the X·D product of the subset included, the Gram precomputed; scaled per signal.
 - SPAMS (``spams-bin``, where importable): ``spams.omp`` in float64 on all signals (its
   float32 path has been seen returning all-zero codes, which this script checks and reports).
 
@@ -72,13 +74,12 @@ def _agreement(codes: np.ndarray, reference: np.ndarray) -> dict:
     return {"same_support": float(same.mean()), "max_rel_coef_diff_on_same_support": gap}
 
 
-def _sklearn_codes(X: np.ndarray, D: np.ndarray, T: int) -> np.ndarray:
+def _sklearn_codes(X64: np.ndarray, D64: np.ndarray, gram64: np.ndarray, T: int) -> np.ndarray:
     from sklearn.linear_model import orthogonal_mp_gram
 
-    X64, D64 = X.astype(np.float64), D.astype(np.float64)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)
-        return orthogonal_mp_gram(D64 @ D64.T, D64 @ X64.T, n_nonzero_coefs=T).T
+        return orthogonal_mp_gram(gram64, D64 @ X64.T, n_nonzero_coefs=T).T
 
 
 def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> dict:
@@ -97,19 +98,23 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
     np.matmul(X[:100], D.T, out=product[:100])
     add("X·D (roofline)", n, *_median_seconds(lambda: np.matmul(X, D.T, out=product), repeats), "float32 BLAS, all threads")
 
+    gram = D @ D.T
     batch_omp(X[:100], D, n_nonzero_coefs=T)  # numba compile / cache load outside the timing
-    ours = None
     for backend in sorted(BACKENDS, reverse=True):  # numba first
         runs = repeats if backend == "numba" else 1
-        seconds, times = _median_seconds(lambda: batch_omp(X, D, n_nonzero_coefs=T, backend=backend), runs)
-        add(f"scenelabel ({backend})", n, seconds, times, "dense float32 codes" + ("" if runs > 1 else ", 1 run"))
-        if ours is None:
-            ours = batch_omp(X[:n_sk], D, n_nonzero_coefs=T, backend=backend)
+        seconds, times = _median_seconds(lambda: batch_omp(X, D, n_nonzero_coefs=T, gram=gram, backend=backend), runs)
+        add(f"scenelabel ({backend})", n, seconds, times, "dense float32 codes, Gram given" + ("" if runs > 1 else ", 1 run"))
+        if backend == "numba":
+            seconds, times = _median_seconds(lambda: batch_omp(X, D, n_nonzero_coefs=T), runs)
+            add("scenelabel (numba, Gram inside)", n, seconds, times, "as above, computing D·D^T in the call")
+    ours = batch_omp(X[:n_sk], D, n_nonzero_coefs=T, gram=gram)
 
-    sk_seconds, sk_times = _median_seconds(lambda: _sklearn_codes(X[:n_sk], D, T), max(1, min(repeats, 3)))
-    sk_codes = _sklearn_codes(X[:n_sk], D, T)
+    X64, D64 = X[:n_sk].astype(np.float64), D.astype(np.float64)
+    gram64 = D64 @ D64.T
+    sk_seconds, sk_times = _median_seconds(lambda: _sklearn_codes(X64, D64, gram64, T), max(1, min(repeats, 3)))
+    sk_codes = _sklearn_codes(X64, D64, gram64, T)
     add("scikit-learn orthogonal_mp_gram", n_sk, sk_seconds, sk_times,
-        f"float64, run on the first {n_sk} signals (Gram and X·D included), rate per signal")
+        f"float64, on the first {n_sk} signals (their X·D included, Gram precomputed), rate per signal")
     checks = {"scenelabel_vs_sklearn": _agreement(ours, sk_codes)}
 
     spams_info = _run_spams(X, D, T, repeats, n_sk, sk_codes, add)
@@ -132,6 +137,8 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
     print(f"OMP total / X·D = {summary['omp_total_over_xd']:.2f}  (steps beyond X·D: {summary['omp_steps_over_xd']:.2f} x X·D)")
     for key, value in checks.items():
         print(f"codes {key}: {value}")
+    if "spams_float32_nonzero_codes" in spams_info:
+        print(f"SPAMS float32 path: {spams_info['spams_float32_nonzero_codes']} non-zero coefficients on {n_sk} signals")
     return {"case": name, **case, "rows": rows, "summary": summary, "checks": checks, **spams_info}
 
 
@@ -157,12 +164,13 @@ def _run_spams(X, D, T, repeats, n_sk, sk_codes, add) -> dict:
 def environment() -> dict:
     import numba
 
+    batch_omp(np.ones((1, 2), np.float32), np.eye(2, dtype=np.float32), n_nonzero_coefs=1)  # starts numba's threads
     return {
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "cpu_count": os.cpu_count(),
         "numba": numba.__version__,
-        "numba_threading_layer": numba.config.THREADING_LAYER,
+        "numba_threading_layer": numba.threading_layer(),
         "numba_threads": numba.get_num_threads(),
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
         "OPENBLAS_L2_SIZE": os.environ.get("OPENBLAS_L2_SIZE"),

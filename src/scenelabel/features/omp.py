@@ -14,6 +14,8 @@ Conventions follow scikit-learn's ``components_``: signals and atoms are ROWS.
 from __future__ import annotations
 
 import functools
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple
 
 import numpy as np
@@ -43,8 +45,8 @@ __all__ = ["BACKENDS", "OMPCoder", "SparseCodes", "batch_omp", "batch_omp_sparse
 # is linearly dependent on the chosen ones (``Lkk <= eps * G[k, k]``).
 _EPS = float(np.finfo(np.float32).eps)
 
-# Fewest signals per numba work block: each block allocates its work buffers once and runs
-# one GEMM, so blocks should not be tiny.
+# Fewest signals per block when blocks are spread over threads: each block runs one GEMM
+# and allocates its work buffers once, so blocks should not be tiny.
 _MIN_BLOCK = 64
 
 
@@ -89,18 +91,18 @@ def _scatter(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> None:
 # --------------------------------------------------------------------------------------------
 
 
-def _omp_chunk_numpy(Xc, D, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-    """Batch OMP of one chunk of signals, filling the output arrays in place.
+def _omp_steps_numpy(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    """Batch OMP steps of one block of signals, filling the output arrays in place.
 
-    ``Xc`` (n, d) float32 signals, ``D`` (K, d) float32 the dictionary (C order);
-    ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions;
+    ``Xb`` (n, d) float32 signals and ``alpha0 = Xb @ D.T`` (n, K) float32 their
+    correlations; ``gram64``/``gram32`` the (K, K) Gram matrix in both precisions;
     ``max_atoms`` the largest support; ``tol`` the squared-residual target (used when
     ``use_tol``). Outputs: ``indices``/``values`` (n, max_atoms) padded codes, ``counts`` (n,)
     atoms used (-1 for a row with non-finite correlations), ``residuals`` (n,) squared
     residual norms, and ``dense`` (n, K) zeroed codes to scatter into (or 0 rows to skip).
     """
-    alpha0 = Xc @ D.T
-    sqnorm = np.einsum("ij,ij->i", Xc, Xc, dtype=np.float64)
+    n, n_atoms = alpha0.shape
+    sqnorm = np.einsum("ij,ij->i", Xb, Xb, dtype=np.float64)
     residuals[:] = sqnorm
     counts[:] = 0
     finite = np.isfinite(alpha0).all(axis=1)
@@ -289,56 +291,45 @@ if numba is not None:
             lam, top = _argmax_abs(bits)
         return m, max(res, 0.0)
 
-    @numba.njit(parallel=True, cache=True, fastmath=False)
-    def _omp_chunk_kernel(n_blocks, Xc, D, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-        n = Xc.shape[0]
-        n_atoms = D.shape[0]
-        block = (n + n_blocks - 1) // n_blocks
-        for b in numba.prange(n_blocks):
-            start = b * block
-            stop = min(n, start + block)
-            alpha0 = np.empty((stop - start, n_atoms), dtype=np.float32)
-            np.dot(Xc[start:stop], D.T, alpha0)
-            bits0 = alpha0.view(np.int32)
-            chol = np.empty(max_atoms * (max_atoms + 1) // 2)
-            inv = np.empty(max_atoms)
-            alpha = np.empty(n_atoms, dtype=np.float32)
-            bits = alpha.view(np.int32)
-            sel = np.empty(max_atoms, dtype=np.int64)
-            a0 = np.empty(max_atoms)
-            y = np.empty(max_atoms)
-            gamma = np.empty(max_atoms)
-            for i in range(start, stop):
-                m, res = _omp_one(
-                    bits0[i - start], alpha0[i - start], _sqnorm(Xc[i]), gram64, gram32, max_atoms, tol, use_tol,
-                    chol, inv, alpha, bits, sel, a0, y, gamma,
-                )
-                counts[i] = m
-                residuals[i] = res
+    @numba.njit(nogil=True, cache=True, fastmath=False)
+    def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+        """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
+
+        Serial and free of the GIL: blocks run side by side in Python threads.
+        """
+        n, n_atoms = alpha0.shape
+        bits0 = alpha0.view(np.int32)
+        chol = np.empty(max_atoms * (max_atoms + 1) // 2)
+        inv = np.empty(max_atoms)
+        alpha = np.empty(n_atoms, dtype=np.float32)
+        bits = alpha.view(np.int32)
+        sel = np.empty(max_atoms, dtype=np.int64)
+        a0 = np.empty(max_atoms)
+        y = np.empty(max_atoms)
+        gamma = np.empty(max_atoms)
+        for i in range(n):
+            m, res = _omp_one(
+                bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
+                chol, inv, alpha, bits, sel, a0, y, gamma,
+            )
+            counts[i] = m
+            residuals[i] = res
+            for r in range(m):
+                indices[i, r] = sel[r]
+                values[i, r] = gamma[r]
+            if dense.shape[0]:
                 for r in range(m):
-                    indices[i, r] = sel[r]
-                    values[i, r] = gamma[r]
-                if dense.shape[0]:
-                    for r in range(m):
-                        dense[i, sel[r]] = gamma[r]
-
-    @functools.cache
-    def _blas_controller() -> ThreadpoolController:
-        return ThreadpoolController()
-
-    def _omp_chunk_numba(Xc, D, *args):
-        """Batch OMP of one chunk in numba (same contract as :func:`_omp_chunk_numpy`)."""
-        # A few blocks per thread: each computes its own correlations with a single-threaded
-        # GEMM and runs the steps while they are still in cache, so the cores never hand
-        # work back and forth between BLAS threads and the kernel's threads.
-        n_blocks = max(1, min(-(-Xc.shape[0] // _MIN_BLOCK), 4 * numba.get_num_threads()))
-        with _blas_controller().limit(limits=1, user_api="blas"):
-            _omp_chunk_kernel(n_blocks, Xc, D, *args)
+                    dense[i, sel[r]] = gamma[r]
 
 
-BACKENDS: dict[str, Callable] = {"numpy": _omp_chunk_numpy}
+class _Backend(NamedTuple):
+    steps: Callable  # the OMP steps of one block, see _omp_steps_numpy
+    threaded: bool  # releases the GIL: blocks run in parallel threads, one BLAS thread each
+
+
+BACKENDS: dict[str, _Backend] = {"numpy": _Backend(_omp_steps_numpy, threaded=False)}
 if numba is not None:
-    BACKENDS["numba"] = _omp_chunk_numba
+    BACKENDS["numba"] = _Backend(_omp_steps_numba, threaded=True)
 
 
 # --------------------------------------------------------------------------------------------
@@ -355,8 +346,26 @@ def _check_matrix(name: str, a, ndim: int = 2) -> np.ndarray:
     return a
 
 
+def _gram(D32: np.ndarray) -> np.ndarray:
+    """``D D^T`` in float32 BLAS, as float64.
+
+    Small products run on one thread: waking BLAS threads costs more than the product
+    itself, and far more on a loaded machine.
+    """
+    n_atoms, n_features = D32.shape
+    if n_atoms * n_atoms * n_features > 1 << 26:
+        return (D32 @ D32.T).astype(np.float64)
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return (D32 @ D32.T).astype(np.float64)
+
+
+@functools.cache
+def _blas_controller() -> ThreadpoolController:
+    return ThreadpoolController()
+
+
 def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
-    """Validate the arguments; returns (X, D32, G64, G32, max_atoms, tol, use_tol, kernel)."""
+    """Validate the arguments; returns (X, D32, G64, G32, max_atoms, tol, use_tol, backend)."""
     X = _check_matrix("X", X)
     D = _check_matrix("dictionary", dictionary)
     n_atoms, n_features = D.shape
@@ -372,7 +381,7 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     if not np.isfinite(D32).all():
         raise InvalidInputError("dictionary contains NaN or infinite values")
     if gram is None:
-        G64 = (D32 @ D32.T).astype(np.float64)
+        G64 = _gram(D32)
     else:
         G64 = np.array(_check_matrix("gram", gram), dtype=np.float64, order="C")
         if G64.shape != (n_atoms, n_atoms):
@@ -405,38 +414,65 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     return X, D32, G64, G64.astype(np.float32), max_atoms, (0.0 if tol is None else tol), tol is not None, BACKENDS[backend]
 
 
-def _chunks(X, D32, G64, G32, max_atoms, tol, use_tol, kernel, chunk_size, dense=None):
-    """Yield (start, indices, values, counts, residuals) per chunk of signals.
+def _blocks(X, D32, G64, G32, max_atoms, tol, use_tol, backend, chunk_size, dense=None):
+    """Run batch OMP block by block; returns [(start, indices, values, counts, residuals)].
 
-    When ``dense`` (n_signals, n_atoms) zeroed float32 is given, the kernel also writes the
-    codes there.
+    Each block converts its signals to float32, computes their correlations with one GEMM
+    and runs the OMP steps on them while they are in cache. With a threaded backend the
+    blocks run side by side, each on one BLAS thread, so the cores never hand work back and
+    forth between BLAS threads and kernel threads. Blocks are at most ``chunk_size`` signals,
+    which bounds the memory in flight. When ``dense`` (n_signals, n_atoms) zeroed float32 is
+    given the codes are written there and the sparse parts are not kept.
     """
     n = X.shape[0]
-    n_atoms = D32.shape[0]
-    if n_atoms == 1:
+    if D32.shape[0] == 1:
         # BLAS turns a one-column product into a matrix-vector product whose rounding depends
         # on where the row sits; a zero second column keeps each row's result independent of
         # its neighbours. The zero atom is never chosen: its correlation is always 0.
         D32 = np.vstack([D32, np.zeros_like(D32)])
         G64, G32 = np.pad(G64, (0, 1)), np.pad(G32, (0, 1))
+    n_atoms = D32.shape[0]
+    threads = numba.get_num_threads() if backend.threaded else 1
+    block = chunk_size
+    if threads > 1:  # about eight blocks per thread, for balance
+        block = min(chunk_size, max(_MIN_BLOCK, -(-n // (8 * threads))))
+    starts = range(0, n, block)
     no_dense = np.zeros((0, n_atoms), dtype=np.float32)
-    for start in range(0, n, chunk_size):
-        Xc = np.ascontiguousarray(X[start : start + chunk_size], dtype=np.float32)
-        if not Xc.flags.writeable:  # a read-only array would need its own numba compilation
-            Xc = Xc.copy()
-        m = Xc.shape[0]
+    local = threading.local()
+
+    def run(start):
+        Xb = np.ascontiguousarray(X[start : start + block], dtype=np.float32)
+        if not Xb.flags.writeable:  # a read-only array would need its own numba compilation
+            Xb = Xb.copy()
+        m = Xb.shape[0]
+        # One correlation buffer per thread: a fresh large buffer per block would be
+        # page-faulted in again every time.
+        work = getattr(local, "work", None)
+        if work is None:
+            work = local.work = np.empty((min(block, n), n_atoms), dtype=np.float32)
+        alpha0 = np.matmul(Xb, D32.T, out=work[:m])
         indices = np.full((m, max_atoms), -1, dtype=np.int32)
         values = np.zeros((m, max_atoms), dtype=np.float32)
         counts = np.empty(m, dtype=np.int32)
         residuals = np.empty(m, dtype=np.float32)
         out = no_dense if dense is None else dense[start : start + m]
-        kernel(Xc, D32, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals, out)
+        backend.steps(Xb, alpha0, G64, G32, max_atoms, tol, use_tol, indices, values, counts, residuals, out)
         # Non-finite input always reaches the correlations (NaN * 0 is NaN), which the
         # kernels check on their first pass.
         if counts.min(initial=0) < 0:
             bad = start + int(np.argmin(counts))
             raise InvalidInputError(f"X row {bad} contains NaN or infinite values (or overflows float32)")
-        yield start, indices, values, counts, residuals
+        if dense is not None:
+            return None
+        # Trim to the block's widest code at once: in tolerance mode ``max_atoms`` can be as
+        # wide as the dictionary.
+        width = int(counts.max(initial=0))
+        return start, indices[:, :width].copy(), values[:, :width].copy(), counts, residuals
+
+    if threads == 1 or len(starts) == 1:
+        return [run(start) for start in starts]
+    with _blas_controller().limit(limits=1, user_api="blas"), ThreadPoolExecutor(threads) as pool:
+        return list(pool.map(run, starts))
 
 
 def batch_omp(
@@ -501,8 +537,7 @@ def batch_omp(
     args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
     X, D32 = args[0], args[1]
     codes = np.zeros((X.shape[0], D32.shape[0]), dtype=np.float32)
-    for _ in _chunks(*args, chunk_size, dense=codes):
-        pass
+    _blocks(*args, chunk_size, dense=codes)
     return codes
 
 
@@ -532,12 +567,7 @@ def batch_omp_sparse(
     args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
     X, D32 = args[0], args[1]
     n = X.shape[0]
-    # Trim each chunk to its own widest code at once: in tolerance mode ``max_atoms`` can be
-    # as wide as the dictionary.
-    parts = [
-        (start, idx[:, : cnt.max()], val[:, : cnt.max()], cnt, res)
-        for start, idx, val, cnt, res in _chunks(*args, chunk_size)
-    ]
+    parts = _blocks(*args, chunk_size)
     width = max([p[1].shape[1] for p in parts], default=0)
     if len(parts) == 1:
         _, indices, values, counts, residuals = parts[0]
