@@ -21,8 +21,10 @@ depend on the content in sparsity mode).
 - SPAMS (``spams-bin``, where importable): ``spams.omp`` in float64 on all signals (its
   float32 path has been seen returning all-zero codes, which this script checks and reports).
 
-Every time is the median of ``--repeats`` runs. Codes of scikit-learn and SPAMS are checked
-against scenelabel's on the scikit-learn subset.
+Every time is the median of ``--repeats`` runs, as wall time and as CPU time of the whole
+process (all threads): on a machine shared with other jobs the CPU time is the steadier
+measure of the work each method does. Codes of scikit-learn and SPAMS are checked against
+scenelabel's on the scikit-learn subset.
 """
 
 from __future__ import annotations
@@ -53,13 +55,19 @@ QUICK = {
 }
 
 
-def _median_seconds(func, repeats: int) -> tuple[float, list[float]]:
-    times = []
+def _timed(func, repeats: int) -> dict:
+    """Median wall and CPU seconds (all threads of the process) over ``repeats`` runs.
+
+    The CPU time is what the run costs when it gets the cores to itself, so it stays
+    meaningful on a machine shared with other jobs, where wall times swing.
+    """
+    wall, cpu = [], []
     for _ in range(repeats):
-        start = time.perf_counter()
+        start, start_cpu = time.perf_counter(), time.process_time()
         func()
-        times.append(time.perf_counter() - start)
-    return statistics.median(times), times
+        wall.append(time.perf_counter() - start)
+        cpu.append(time.process_time() - start_cpu)
+    return {"seconds": statistics.median(wall), "times": wall, "cpu_seconds": statistics.median(cpu)}
 
 
 def _agreement(codes: np.ndarray, reference: np.ndarray) -> dict:
@@ -90,30 +98,30 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
     D /= np.linalg.norm(D, axis=1, keepdims=True)
     rows: list[dict] = []
 
-    def add(method, signals, seconds, times, note=""):
-        rows.append({"method": method, "signals": signals, "seconds": seconds, "times": times,
-                     "patches_per_second": signals / seconds, "note": note})
+    def add(method, signals, timing, note=""):
+        rows.append({"method": method, "signals": signals, **timing, "patches_per_second": signals / timing["seconds"],
+                     "patches_per_cpu_second": signals / timing["cpu_seconds"], "note": note})
 
     product = np.empty((n, k), dtype=np.float32)
     np.matmul(X[:100], D.T, out=product[:100])
-    add("X·D (roofline)", n, *_median_seconds(lambda: np.matmul(X, D.T, out=product), repeats), "float32 BLAS, all threads")
+    add("X·D (roofline)", n, _timed(lambda: np.matmul(X, D.T, out=product), repeats), "float32 BLAS, all threads")
 
     gram = D @ D.T
     batch_omp(X[:100], D, n_nonzero_coefs=T)  # numba compile / cache load outside the timing
     for backend in sorted(BACKENDS, reverse=True):  # numba first
         runs = repeats if backend == "numba" else 1
-        seconds, times = _median_seconds(lambda: batch_omp(X, D, n_nonzero_coefs=T, gram=gram, backend=backend), runs)
-        add(f"scenelabel ({backend})", n, seconds, times, "dense float32 codes, Gram given" + ("" if runs > 1 else ", 1 run"))
+        timing = _timed(lambda: batch_omp(X, D, n_nonzero_coefs=T, gram=gram, backend=backend), runs)
+        add(f"scenelabel ({backend})", n, timing, "dense float32 codes, Gram given" + ("" if runs > 1 else ", 1 run"))
         if backend == "numba":
-            seconds, times = _median_seconds(lambda: batch_omp(X, D, n_nonzero_coefs=T), runs)
-            add("scenelabel (numba, Gram inside)", n, seconds, times, "as above, computing D·D^T in the call")
+            timing = _timed(lambda: batch_omp(X, D, n_nonzero_coefs=T), runs)
+            add("scenelabel (numba, Gram inside)", n, timing, "as above, computing D·D^T in the call")
     ours = batch_omp(X[:n_sk], D, n_nonzero_coefs=T, gram=gram)
 
     X64, D64 = X[:n_sk].astype(np.float64), D.astype(np.float64)
     gram64 = D64 @ D64.T
-    sk_seconds, sk_times = _median_seconds(lambda: _sklearn_codes(X64, D64, gram64, T), max(1, min(repeats, 3)))
+    timing = _timed(lambda: _sklearn_codes(X64, D64, gram64, T), max(1, min(repeats, 3)))
     sk_codes = _sklearn_codes(X64, D64, gram64, T)
-    add("scikit-learn orthogonal_mp_gram", n_sk, sk_seconds, sk_times,
+    add("scikit-learn orthogonal_mp_gram", n_sk, timing,
         f"float64, on the first {n_sk} signals (their X·D included, Gram precomputed), rate per signal")
     checks = {"scenelabel_vs_sklearn": _agreement(ours, sk_codes)}
 
@@ -122,19 +130,29 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
 
     xd = rows[0]["seconds"]
     numba_row = next(r for r in rows if r["method"] == "scenelabel (numba)")
-    sk_rate = next(r for r in rows if r["method"].startswith("scikit-learn"))["patches_per_second"]
+    sk_row = next(r for r in rows if r["method"].startswith("scikit-learn"))
     spams_row = next((r for r in rows if r["method"].startswith("SPAMS")), None)
+
+    def speedup(other, key):
+        return numba_row[key] / other[key] if other else None
+
     summary = {
-        "speedup_vs_sklearn": numba_row["patches_per_second"] / sk_rate,
-        "speedup_vs_spams": numba_row["patches_per_second"] / spams_row["patches_per_second"] if spams_row else None,
+        "speedup_vs_sklearn": speedup(sk_row, "patches_per_second"),
+        "speedup_vs_spams": speedup(spams_row, "patches_per_second"),
+        "cpu_speedup_vs_sklearn": speedup(sk_row, "patches_per_cpu_second"),
+        "cpu_speedup_vs_spams": speedup(spams_row, "patches_per_cpu_second"),
         "omp_total_over_xd": numba_row["seconds"] / xd,
         "omp_steps_over_xd": (numba_row["seconds"] - xd) / xd,
+        "omp_total_over_xd_cpu": numba_row["cpu_seconds"] / rows[0]["cpu_seconds"],
     }
-    print(f"{'method':<34}{'signals':>9}{'seconds':>10}{'patches/s':>13}{'ours is':>14}  note")
+    print(f"{'method':<33}{'signals':>8}{'wall s':>9}{'patches/s':>12}{'ours is':>9}{'CPU s':>9}{'per CPU-s':>12}{'ours is':>9}  note")
     for r in rows:
-        ratio = numba_row["patches_per_second"] / r["patches_per_second"]
-        print(f"{r['method']:<34}{r['signals']:>9}{r['seconds']:>10.4f}{r['patches_per_second']:>13,.0f}{ratio:>13.2f}x  {r['note']}")
-    print(f"OMP total / X·D = {summary['omp_total_over_xd']:.2f}  (steps beyond X·D: {summary['omp_steps_over_xd']:.2f} x X·D)")
+        wall_ratio = numba_row["patches_per_second"] / r["patches_per_second"]
+        cpu_ratio = numba_row["patches_per_cpu_second"] / r["patches_per_cpu_second"]
+        print(f"{r['method']:<33}{r['signals']:>8}{r['seconds']:>9.4f}{r['patches_per_second']:>12,.0f}{wall_ratio:>8.2f}x"
+              f"{r['cpu_seconds']:>9.4f}{r['patches_per_cpu_second']:>12,.0f}{cpu_ratio:>8.2f}x  {r['note']}")
+    print(f"OMP total / X·D = {summary['omp_total_over_xd']:.2f} wall, {summary['omp_total_over_xd_cpu']:.2f} CPU"
+          f"  (steps beyond X·D: {summary['omp_steps_over_xd']:.2f} x X·D wall)")
     for key, value in checks.items():
         print(f"codes {key}: {value}")
     if "spams_float32_nonzero_codes" in spams_info:
@@ -150,8 +168,8 @@ def _run_spams(X, D, T, repeats, n_sk, sk_codes, add) -> dict:
         return {"spams": f"not installed: {exc}"}
     threads = os.cpu_count() or 1
     X64, D64 = np.asfortranarray(X.T, dtype=np.float64), np.asfortranarray(D.T, dtype=np.float64)
-    seconds, times = _median_seconds(lambda: spams.omp(X64, D64, L=T, numThreads=threads), repeats)
-    add("SPAMS omp", X.shape[0], seconds, times, f"float64 (inputs converted beforehand), numThreads={threads}")
+    timing = _timed(lambda: spams.omp(X64, D64, L=T, numThreads=threads), repeats)
+    add("SPAMS omp", X.shape[0], timing, f"float64 (inputs converted beforehand), numThreads={threads}")
     codes = np.asarray(spams.omp(X64[:, :n_sk], D64, L=T, numThreads=threads).toarray().T)
     f32 = spams.omp(np.asfortranarray(X[:n_sk].T), np.asfortranarray(D.T), L=T, numThreads=threads)
     ours = batch_omp(X[:n_sk], D, n_nonzero_coefs=T)

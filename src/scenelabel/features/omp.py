@@ -2,11 +2,15 @@
 
 Batch OMP (Rubinstein, Zibulevsky and Elad, "Efficient implementation of the K-SVD
 algorithm using Batch Orthogonal Matching Pursuit", CS Technion report, 2008) precomputes
-the Gram matrix ``G = D D^T`` once and the correlations ``alpha0 = X D^T`` of a whole chunk
+the Gram matrix ``G = D D^T`` once and the correlations ``alpha0 = X D^T`` of a whole block
 of signals in one float32 matrix product; after that, each signal's greedy steps touch only
 ``G`` and ``alpha0`` (never the signal itself) and solve the growing least-squares system
-with a progressive Cholesky factorisation. The steps run in a numba kernel, parallel over
-signals, or in a vectorised numpy fallback when numba is absent.
+with a progressive Cholesky factorisation.
+
+The steps run in a numba kernel that releases the GIL, or in a vectorised numpy fallback
+when numba is absent. Work is cut into blocks of signals; with numba the blocks run side by
+side in threads, each computing its own correlations with a one-thread BLAS product and then
+its steps while the correlations are still in cache.
 
 Conventions follow scikit-learn's ``components_``: signals and atoms are ROWS.
 """
@@ -87,7 +91,7 @@ def _scatter(out: np.ndarray, indices: np.ndarray, values: np.ndarray) -> None:
 
 
 # --------------------------------------------------------------------------------------------
-# numpy backend: the OMP steps vectorised over the signals of a chunk that are still active.
+# numpy backend: the OMP steps vectorised over the signals of a block that are still active.
 # --------------------------------------------------------------------------------------------
 
 
@@ -433,9 +437,9 @@ def _blocks(X, D32, G64, G32, max_atoms, tol, use_tol, backend, chunk_size, dens
         G64, G32 = np.pad(G64, (0, 1)), np.pad(G32, (0, 1))
     n_atoms = D32.shape[0]
     threads = numba.get_num_threads() if backend.threaded else 1
-    block = chunk_size
+    block = int(chunk_size)
     if threads > 1:  # about eight blocks per thread, for balance
-        block = min(chunk_size, max(_MIN_BLOCK, -(-n // (8 * threads))))
+        block = min(block, max(_MIN_BLOCK, -(-n // (8 * threads))))
     starts = range(0, n, block)
     no_dense = np.zeros((0, n_atoms), dtype=np.float32)
     local = threading.local()
@@ -490,7 +494,7 @@ def batch_omp(
     Parameters
     ----------
     X : array-like of shape (n_signals, n_features)
-        Signals in rows; converted to float32 one chunk at a time.
+        Signals in rows; converted to float32 one block at a time.
     dictionary : array-like of shape (n_atoms, n_features)
         Unit-norm atoms in rows (scikit-learn's ``components_`` convention).
     n_nonzero_coefs : int, optional
@@ -503,8 +507,8 @@ def batch_omp(
     gram : array-like of shape (n_atoms, n_atoms), optional
         Precomputed ``dictionary @ dictionary.T``; computed (in float32) when omitted.
     chunk_size : int, default 4096
-        Signals per chunk: memory stays at ``chunk_size * (n_features + 2 * n_atoms)``
-        floats besides the output.
+        Most signals per block: the memory in flight stays below
+        ``threads * chunk_size * (n_features + n_atoms)`` floats besides the output.
     backend : {"auto", "numba", "numpy"}, default "auto"
         Kernel for the OMP steps; "auto" is numba when it is importable.
 
@@ -533,6 +537,12 @@ def batch_omp(
 
     The correlations and the residual updates are float32 (the products that dominate the
     cost), the Cholesky factor and coefficients float64.
+
+    With the numba backend the blocks run in ``numba.get_num_threads()`` threads, and BLAS is
+    held to one thread per block for the duration of the call (process-wide, through
+    threadpoolctl). Threads rather than a numba ``prange``: numba's own matrix product is
+    several times slower than numpy's, and alternating numpy's threaded product with a
+    ``prange`` kernel on the same cores lost more to the hand-over than the steps cost.
     """
     args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
     X, D32 = args[0], args[1]
