@@ -380,6 +380,7 @@ def label_scene(
     results: list[BlobResult] = []
     sampler = _Windows(model, scene, model.classes_of(group))
     tabletop = model.classes_of("tabletop")
+    objects: _Windows | None = None  # the tabletop classifiers' windows, made when a table is found
     tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
     centres = grid.centers()
     for voxels in found:
@@ -390,7 +391,7 @@ def label_scene(
         if top is not None:
             height, lo, hi = top
             on_top = _above_top(centres[voxels], height + ground_tolerance, lo, hi)
-            if on_top.any():
+            if on_top.any() and not on_top.all():
                 # Table classifiers learned bare tables: look again with what stands on the top
                 # taken away, and keep the better response.
                 below = index.points_of(voxels[~on_top])
@@ -402,7 +403,7 @@ def label_scene(
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
             mask[voxels[on_top]] = True
-            objects = _Windows(model, scene, tabletop)
+            objects = objects or _Windows(model, scene, tabletop)
             for part in segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask):
                 q = objects.probabilities(xyz[index.points_of(part)], height)
                 results.append(_assign(probs, part, q, "tabletop", height, labels))
@@ -413,7 +414,7 @@ def label_scene(
 
     probs = _floored(probs)
     if image_log_probabilities is None:
-        unary = data_term(np.arange(n_vox), n_vox, np.log(probs), None, alpha=1.0)
+        unary = data_term(np.arange(n_vox), n_vox, np.log(probs))
     else:
         log_p_im = np.asarray(image_log_probabilities, dtype=np.float64)
         if log_p_im.shape != (len(cloud), n_labels):
