@@ -195,6 +195,8 @@ class EvaluationReport:
     weighted_precision, weighted_recall, weighted_f : float
         Support-weighted, F the harmonic mean of the two.
     accuracy : float
+    extra : dict
+        Anything a caller adds (run settings, timings); merged into :meth:`to_dict`.
     """
 
     names: list[str]
