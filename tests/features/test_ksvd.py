@@ -7,8 +7,8 @@ import pytest
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.ksvd import INITS, KSVD, _clear_dictionary, _Donors
-from scenelabel.features.omp import batch_omp
+from scenelabel.features.ksvd import INITS, KSVD, SWEEPS, _clear_dictionary, _Donors, _update_atoms
+from scenelabel.features.omp import batch_omp, batch_omp_sparse
 
 
 def _planted(n, d, n_atoms=150, sparsity=5, noise=0.01, seed=0):
@@ -41,6 +41,32 @@ def test_recovers_planted_atoms_in_64_dimensions():
     X, D = _planted(n=6000, d=64, seed=1)
     model = KSVD(n_components=150, n_nonzero_coefs=5, max_iter=50, random_state=0).fit(X)
     assert _recovered(model.components_, D) >= 0.95
+
+
+@pytest.mark.skipif(len(SWEEPS) < 2, reason="numba not installed")
+def test_sweep_backends_agree():
+    X, _ = _planted(n=800, d=30, n_atoms=40)
+    rng = np.random.default_rng(1)
+    D = rng.standard_normal((40, 30)).astype(np.float32)
+    D /= np.linalg.norm(D, axis=1, keepdims=True)
+    D[7] = -D[3]  # a copy OMP never needs: unused, so replaced by a donor
+    codes = batch_omp_sparse(X, D, n_nonzero_coefs=4)
+    assert not (codes.indices == 7).any() or not (codes.indices == 3).any()
+    results = []
+    for name in sorted(SWEEPS):
+        atoms, values = D.copy(), codes.values.copy()
+        replaced = _update_atoms(X, atoms, codes.indices, values, _Donors(X, codes.residuals), np.random.RandomState(0), sweep=name)
+        results.append((atoms, values, replaced))
+    (a1, v1, r1), (a2, v2, r2) = results
+    np.testing.assert_array_equal(r1, r2)
+    assert r1.any()
+    np.testing.assert_allclose(a1, a2, atol=1e-5)
+    np.testing.assert_allclose(v1, v2, rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(np.linalg.norm(a1, axis=1), 1.0, rtol=1e-5)
+    # The sweep lowers the error of the fixed supports (the codes were optimal for the old D).
+    before = ((X - codes.toarray() @ D) ** 2).sum()
+    after = ((X - codes._replace(values=v1).toarray() @ a1) ** 2).sum()
+    assert after < before
 
 
 def test_fitted_state_and_log():

@@ -27,7 +27,7 @@ from threadpoolctl import threadpool_limits
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.omp import _unit_rows, batch_omp, batch_omp_sparse, numba, validate_data
 
-__all__ = ["INITS", "KSVD"]
+__all__ = ["INITS", "KSVD", "SWEEPS"]
 
 # An atom used by fewer signals than this is replaced after the sweep (Rubinstein's ksvd.m
 # ``use_thresh``): an atom that explains almost nothing is better spent elsewhere.
@@ -120,23 +120,19 @@ class _Donors:
         return None
 
 
-def _update_atoms(X, D, indices, values, donors, rng) -> np.ndarray:
-    """Approximate K-SVD sweep over the atoms in random order; updates D and values in place.
+def _sweep_numpy(X, D, indices, values, slots_of, starts, order) -> np.ndarray:
+    """Approximate K-SVD update of the atoms in ``order``; D and values change in place.
 
-    ``indices``/``values`` (n, width) are the padded sparse codes of ``X``. Returns the mask
-    of unused atoms that were replaced by donor signals.
+    ``indices``/``values`` (n, width) are the padded sparse codes of ``X``;
+    ``slots_of[starts[j]:starts[j + 1]]`` are the flat positions of atom j's coefficients.
+    Returns the mask of atoms that no signal uses (left for the caller to replace).
     """
     n_atoms = D.shape[0]
     width = indices.shape[1]
-    flat = indices.ravel()
-    used = np.nonzero(flat >= 0)[0]
-    # Slots grouped by atom: slots_of[starts[j]:starts[j + 1]] are the code entries of atom j.
-    slots_of = used[np.argsort(flat[used], kind="stable")]
-    starts = np.searchsorted(flat[slots_of], np.arange(n_atoms + 1))
     safe_idx = np.maximum(indices, 0)  # padded slots hold 0, so any atom index will do
     flat_values = values.reshape(-1)
-    replaced = np.zeros(n_atoms, dtype=bool)
-    for j in rng.permutation(n_atoms):
+    unused = np.zeros(n_atoms, dtype=bool)
+    for j in order:
         slots = slots_of[starts[j] : starts[j + 1]]
         rows = slots // width
         g = flat_values[slots]
@@ -150,10 +146,7 @@ def _update_atoms(X, D, indices, values, donors, rng) -> np.ndarray:
             atom = g @ Xr - weights.astype(np.float32) @ D
             norm = float(np.linalg.norm(atom))
         if not rows.size or not norm > 0:
-            new = donors.take()
-            if new is not None:
-                D[j] = new
-                replaced[j] = True
+            unused[j] = True
             continue
         atom /= norm
         # g = E_j^T d: the signals' residuals (atom j left out) projected on the new atom.
@@ -161,6 +154,112 @@ def _update_atoms(X, D, indices, values, donors, rng) -> np.ndarray:
         proj[j] = 0.0
         flat_values[slots] = Xr @ atom - np.einsum("nt,nt->n", val_r, proj[idx_r])
         D[j] = atom
+    return unused
+
+
+SWEEPS: dict[str, Callable] = {"numpy": _sweep_numpy}
+
+if numba is not None:
+
+    # Reassociating a dot product changes only its rounding; it lets the loop vectorise.
+    @numba.njit(cache=True, fastmath={"reassoc"})
+    def _dot(a, b):
+        s = 0.0
+        for k in range(a.shape[0]):
+            s += np.float64(a[k]) * np.float64(b[k])
+        return s
+
+    @numba.njit(cache=True, fastmath=False)
+    def _sweep_numba(X, D, indices, values, slots_of, starts, order):
+        """Same contract as :func:`_sweep_numpy`, touching only the atoms that share signals
+        with the one being updated (their rows of D once each, not all of D)."""
+        n_atoms, d = D.shape
+        width = indices.shape[1]
+        flat_values = values.reshape(-1)
+        unused = np.zeros(n_atoms, dtype=np.bool_)
+        acc = np.empty(d)
+        atom = np.empty(d, dtype=np.float32)
+        weight = np.zeros(n_atoms)
+        proj = np.zeros(n_atoms)
+        seen = np.full(n_atoms, -1, dtype=np.int64)
+        support = np.empty(n_atoms, dtype=np.int64)
+        for step in range(order.shape[0]):
+            j = order[step]
+            lo, hi = starts[j], starts[j + 1]
+            if hi == lo:
+                unused[j] = True
+                continue
+            # acc = E_j g = sum_i g_i x_i - sum_{k != j} weight_k d_k, weight = Gamma_{k,I} g.
+            acc[:] = 0.0
+            n_support = 0
+            for p in range(lo, hi):
+                i = slots_of[p] // width
+                g = np.float64(flat_values[slots_of[p]])
+                xi = X[i]
+                for k in range(d):
+                    acc[k] += g * xi[k]
+                for t in range(width):
+                    a = indices[i, t]
+                    if a >= 0 and a != j:
+                        if seen[a] != step:
+                            seen[a] = step
+                            weight[a] = 0.0
+                            support[n_support] = a
+                            n_support += 1
+                        weight[a] += g * values[i, t]
+            for q in range(n_support):
+                a = support[q]
+                c = weight[a]
+                da = D[a]
+                for k in range(d):
+                    acc[k] -= c * da[k]
+            norm = np.sqrt(_dot(acc, acc))
+            if not norm > 0:
+                unused[j] = True
+                continue
+            for k in range(d):
+                atom[k] = acc[k] / norm
+            # g = E_j^T atom: each signal's residual (atom j left out) projected on the atom.
+            for q in range(n_support):
+                proj[support[q]] = _dot(D[support[q]], atom)
+            for p in range(lo, hi):
+                i = slots_of[p] // width
+                gi = _dot(X[i], atom)
+                for t in range(width):
+                    a = indices[i, t]
+                    if a >= 0 and a != j:
+                        gi -= values[i, t] * proj[a]
+                flat_values[slots_of[p]] = gi
+            D[j] = atom
+        return unused
+
+    SWEEPS["numba"] = _sweep_numba
+
+
+def _update_atoms(X, D, indices, values, donors, rng, sweep="auto") -> np.ndarray:
+    """One approximate K-SVD sweep over the atoms in random order, then the unused atoms
+    replaced by donor signals; D and values change in place. Returns the replaced mask.
+
+    Replacing after the sweep is the same as replacing on the way: an unused atom is in no
+    signal's support, so no other atom's update sees it.
+    """
+    n_atoms = D.shape[0]
+    flat = indices.ravel()
+    used = np.nonzero(flat >= 0)[0]
+    # Slots grouped by atom: slots_of[starts[j]:starts[j + 1]] are the code entries of atom j.
+    slots_of = used[np.argsort(flat[used], kind="stable")]
+    starts = np.searchsorted(flat[slots_of], np.arange(n_atoms + 1))
+    order = rng.permutation(n_atoms)
+    if sweep == "auto":
+        sweep = "numba" if "numba" in SWEEPS else "numpy"
+    unused = SWEEPS[sweep](X, D, indices, values, slots_of, starts, order)
+    replaced = np.zeros(n_atoms, dtype=bool)
+    for j in order[unused[order]]:
+        new = donors.take()
+        if new is None:
+            break
+        D[j] = new
+        replaced[j] = True
     return replaced
 
 
@@ -297,6 +396,9 @@ class KSVD(TransformerMixin, BaseEstimator):
         """Learn the dictionary from training signals ``X`` (n_samples, n_features); returns self."""
         self._check_params()
         X = validate_data(self, X, dtype=np.float32)
+        # One layout for the numba sweep (each layout or a read-only array compiles anew),
+        # and contiguous rows make the gathers cheap.
+        X = np.ascontiguousarray(X) if X.flags.writeable else np.array(X, order="C")
         rng = check_random_state(self.random_state)
         n_features = X.shape[1]
         n_nonzero = min(self.n_nonzero_coefs, self.n_components)
