@@ -25,7 +25,7 @@ from sklearn.utils.validation import check_is_fitted
 from threadpoolctl import threadpool_limits
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.omp import _unit_rows, batch_omp, batch_omp_sparse, numba, validate_data
+from scenelabel.features.omp import batch_omp, batch_omp_sparse, numba, validate_data
 
 __all__ = ["INITS", "KSVD", "SWEEPS"]
 
@@ -44,11 +44,12 @@ def _init_random(X: np.ndarray, n_components: int, rng: np.random.RandomState) -
 
     With fewer non-zero signals than atoms, the remaining atoms are random unit vectors.
     """
-    atoms = _unit_rows(X)
-    pick = rng.permutation(atoms.shape[0])[:n_components]
-    extra = rng.standard_normal((n_components - pick.size, X.shape[1]))
+    norms = np.sqrt(np.einsum("ij,ij->i", X, X, dtype=np.float64))
+    nonzero = np.flatnonzero(norms > 0)
+    rows = nonzero[rng.permutation(nonzero.size)[:n_components]]
+    extra = rng.standard_normal((n_components - rows.size, X.shape[1]))
     extra /= np.maximum(np.linalg.norm(extra, axis=1, keepdims=True), np.finfo(np.float64).tiny)
-    return np.vstack([atoms[pick], extra]).astype(np.float32)
+    return np.vstack([X[rows] / norms[rows, None], extra]).astype(np.float32)
 
 
 def _overcomplete_dct_1d(size: int, n_atoms: int) -> np.ndarray:
