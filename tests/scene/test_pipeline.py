@@ -188,3 +188,19 @@ def test_bad_inputs_are_refused(model):
         label_scene(make_room(np.random.default_rng(1)), model, mode="outdoor")
     with pytest.raises(InvalidInputError):
         label_scene(make_room(np.random.default_rng(1)), model, ground="sideways")
+
+
+def test_table_top_is_the_highest_large_surface():
+    from scenelabel.scene.pipeline import _table_top
+
+    rng = np.random.default_rng(0)
+    up = np.tile([0.0, 0.0, 1.0], (400, 1))
+    # A big top at 0.72 m, a bigger shelf at 0.3 m, a small box top at 0.9 m.
+    z = np.r_[np.full(200, 0.72), np.full(180, 0.3), np.full(20, 0.9)]
+    xyz = np.c_[rng.uniform(0, 1, (400, 2)), z + rng.normal(0, 0.002, 400)]
+    height, lo, hi = _table_top(xyz, up)
+    assert height == pytest.approx(0.72, abs=0.005)
+    assert (lo >= 0).all() and (hi <= 1).all()
+    # One thin layer (a single histogram bin) works too; too few flat points give None.
+    assert _table_top(xyz[:30] * [1, 1, 0], up[:30])[0] == pytest.approx(0.0, abs=1e-9)
+    assert _table_top(xyz[:10], up[:10]) is None

@@ -640,7 +640,8 @@ def _table_top(xyz: np.ndarray, normals: np.ndarray):
         return None
     bins = np.floor(z / _TOP_BIN).astype(np.int64)
     counts = np.bincount(bins - bins.min())
-    smooth = np.convolve(counts, np.ones(3), mode="same")
+    padded = np.pad(counts, 1)
+    smooth = padded[:-2] + padded[1:-1] + padded[2:]
     level = bins.min() + int(np.flatnonzero(smooth >= smooth.max() / 3)[-1])
     near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
     top = xyz[flat][near]
