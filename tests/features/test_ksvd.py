@@ -36,7 +36,6 @@ def test_recovers_planted_atoms():
     assert rmse[-1] < 0.02  # about the noise level (0.01) once the atoms are found
 
 
-@pytest.mark.slow
 def test_recovers_planted_atoms_in_64_dimensions():
     X, D = _planted(n=6000, d=64, seed=1)
     model = KSVD(n_components=150, n_nonzero_coefs=5, max_iter=50, random_state=0).fit(X)
