@@ -21,7 +21,8 @@ depend on the content in sparsity mode).
 - SPAMS (``spams-bin``, where importable): ``spams.omp`` in float64 on all signals (its
   float32 path has been seen returning all-zero codes, which this script checks and reports).
 
-Every time is the median of ``--repeats`` runs, as wall time and as CPU time of the whole
+Every time is the median of ``--repeats`` runs (at most 3 for scikit-learn and SPAMS, which
+are slow), as wall time and as CPU time of the whole
 process (all threads): on a machine shared with other jobs the CPU time is the steadier
 measure of the work each method does. Codes of scikit-learn and SPAMS are checked against
 scenelabel's on the scikit-learn subset.
@@ -168,7 +169,7 @@ def _run_spams(X, D, T, repeats, n_sk, sk_codes, add) -> dict:
         return {"spams": f"not installed: {exc}"}
     threads = os.cpu_count() or 1
     X64, D64 = np.asfortranarray(X.T, dtype=np.float64), np.asfortranarray(D.T, dtype=np.float64)
-    timing = _timed(lambda: spams.omp(X64, D64, L=T, numThreads=threads), repeats)
+    timing = _timed(lambda: spams.omp(X64, D64, L=T, numThreads=threads), max(1, min(repeats, 3)))
     add("SPAMS omp", X.shape[0], timing, f"float64 (inputs converted beforehand), numThreads={threads}")
     codes = np.asarray(spams.omp(X64[:, :n_sk], D64, L=T, numThreads=threads).toarray().T)
     f32 = spams.omp(np.asfortranarray(X[:n_sk].T), np.asfortranarray(D.T), L=T, numThreads=threads)
