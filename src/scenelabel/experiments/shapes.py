@@ -324,9 +324,14 @@ def run_shape_benchmark(
         raise InvalidInputError(f"{root}: {len(splits['train'])} training and {len(splits['test'])} test meshes; need more")
     cache = Path(cache_dir) if cache_dir is not None else Path(".scenelabel-cache") / "shapes"
     grid_settings = {"resolution": int(resolution), "density": density, "random_state": int(random_state)}
+    unknown = set(hmp_options or {}) - set(HMP3D().get_params()) | ({"n_jobs", "scheduler"} & set(hmp_options or {}))
+    if unknown:
+        raise InvalidInputError(f"hmp_options {sorted(unknown)} are not HMP3D parameters this benchmark passes on")
+    # The pooling options are always spelled out, so the API and the CLI share cache keys.
     hmp_params = {
         "n_atoms": tuple(n_atoms), "n_nonzero_coefs": tuple(n_nonzero_coefs), "n_patches": tuple(n_patches),
-        "ksvd_iter": tuple(ksvd_iter), "random_state": int(random_state), **(hmp_options or {}),
+        "ksvd_iter": tuple(ksvd_iter), "random_state": int(random_state), "sign_split": False, "absolute": False,
+        **(hmp_options or {}),
     }
     settings = {
         "dataset": dataset, "root": str(root), **grid_settings, **hmp_params, "svm_c": float(svm_c),
