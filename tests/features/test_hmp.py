@@ -59,8 +59,7 @@ def test_features_shape_and_normalisation(model, grids):
     np.testing.assert_allclose(np.linalg.norm(layer2, axis=1), 1.0, rtol=1e-3)
     # a box and a ball are told apart
     assert np.linalg.norm(features[0] - features[1]) > 0.1
-    for layer, (d1, d2) in zip(range(2), [model.dictionaries_[0]] * 2):
-        atoms = (d1, d2)[layer]
+    for atoms in model.dictionaries_[0]:
         np.testing.assert_allclose(np.linalg.norm(atoms, axis=1), 1.0, rtol=1e-4)
 
 
@@ -154,3 +153,9 @@ def test_bad_input_is_refused(model):
         model.transform(_shell("box", 10))
     with pytest.raises(InvalidInputError, match="n_atoms"):
         HMP3D(n_atoms=(8,)).fit([_shell("box", 10)])
+
+
+def test_worker_processes_give_the_same_features(tmp_path, model, grids):
+    model.save(tmp_path / "hmp")
+    parallel = HMP3D.load(tmp_path / "hmp").set_params(n_jobs=2)
+    np.testing.assert_allclose(parallel.transform(grids), model.transform(grids), atol=1e-6)
