@@ -15,9 +15,10 @@ def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
     out = tmp_path / "demo"
     assert main(["-q", "demo", "--tiny", "-o", str(out), "--seed", "3"]) == 0
     printed = capsys.readouterr().out
-    for stage in ("[1/5]", "[2/5]", "[3/5]", "[4/5]", "[5/5]"):
+    for stage in ("[1/6]", "[2/6]", "[3/6]", "[4/6]", "[5/6]", "[6/6]"):
         assert stage in printed
-    assert "HMP3D + MRF (lambda 3)" in printed and "overall (macro)" in printed and "paper HMP3D" in printed
+    assert "HMP3D + MRF (lambda" in printed and "overall (macro)" in printed and "paper HMP3D" in printed
+    assert "<- chosen" in printed
     report = json.loads((out / "report.json").read_text())
     for key in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda"):
         macro = report["evaluation"][key]["macro"]
@@ -30,6 +31,11 @@ def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
             assert (out / "scenes" / f"{scene['name']}{suffix}").is_file()
     assert (out / "confusion.png").is_file() and (out / "table.txt").is_file()
     assert (out / "model" / "manifest.json").is_file()
+    # The lambda chosen on the validation scenes is stored with the model and used by `label`.
+    from scenelabel.learn.model import SceneModel
+
+    mrf = SceneModel.load(out / "model").params["mrf"]
+    assert mrf["lambda"] == report["evaluation"]["lambda"] and len(mrf["sweep"]) == 8
 
 
 def test_paper_row_is_consistent_with_its_macro_average():

@@ -47,7 +47,7 @@ def register(commands, group) -> None:
     p.add_argument("--voxel-size", type=float, default=None, help="scene grid in metres (default 0.02 floor, 0.01 tabletop)")
     p.add_argument("--no-mrf", action="store_true", help="keep the classifiers' labels (no MRF)")
     p.add_argument("--lambda", dest="lam", type=float, default=None,
-                   help="MRF smoothness lambda (default 3, chosen on validation scenes; the paper's is 50)")
+                   help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)")
     p.set_defaults(handler=_label)
 
     p = commands.add_parser("evaluate", help="per-point precision/recall of a labelled cloud against ground truth",
@@ -123,7 +123,7 @@ def _train(args) -> int:
 def _label(args) -> int:
     from scenelabel.io.clouds import read_cloud
     from scenelabel.learn.model import SceneModel
-    from scenelabel.scene.pipeline import DEFAULT_LAMBDA, label_scene
+    from scenelabel.scene.pipeline import label_scene
 
     cloud = read_cloud(args.scene)
     model = SceneModel.load(args.model)
@@ -135,7 +135,7 @@ def _label(args) -> int:
         up = (0.0, -1.0, 0.0) if mode == "tabletop" and cloud.is_organized else (0.0, 0.0, 1.0)
     _err(f"labelling {args.scene} ({len(cloud)} points) in {mode} mode")
     labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
-                           use_mrf=not args.no_mrf, lam=DEFAULT_LAMBDA if args.lam is None else args.lam, log=_err)
+                           use_mrf=not args.no_mrf, lam=args.lam, log=_err)
     paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud)
     for kind, path in paths.items():
         print(f"{kind}: {path}")

@@ -2,10 +2,13 @@
 
 1. generate training windows of the nine classes from virtual scenes (HMP3D section IV);
 2. learn the HMP3D dictionaries and the calibrated voxel classifiers (sections III, V.A.1);
-3. generate held-out test scenes (other seeds, and a model library seeded differently, so every
+3. choose the MRF's lambda on validation scenes made with the training library (the paper's 50
+   does not carry over, see :func:`~scenelabel.scene.pipeline.label_scene`) and store it in the
+   model;
+4. generate held-out test scenes (other seeds, and a model library seeded differently, so every
    test object's shape parameters are new), capture them as fused RGB-D scans;
-4. label every point with the classifiers alone and with the MRF;
-5. evaluate per point (Table I: per-class precision / recall, macro average with equal class
+5. label every point with the classifiers alone, with the MRF, and with the paper's lambda;
+6. evaluate per point (Table I: per-class precision / recall, macro average with equal class
    weight) and write a report folder: Table I-style table, JSON, confusion-matrix PNG, a PNG
    render and an interactive HTML page per test scene.
 """
@@ -24,7 +27,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.eval.metrics import evaluate_labels
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
 from scenelabel.learn.model import SceneModel
-from scenelabel.scene.pipeline import DEFAULT_LAMBDA, PAPER_LAMBDA, SceneLabeling, label_scene
+from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
 from scenelabel.scene.training import train_scene_model
 from scenelabel.types import PointCloud
 
@@ -66,6 +69,8 @@ class DemoConfig:
         Windows per class the dictionaries learn from.
     test_scenes : (int, int)
         Held-out tabletop and furniture scenes.
+    validation_scenes : (int, int)
+        Tabletop and furniture scenes of the training library on which the MRF's lambda is chosen.
     capture_views : int or None
         Views per test-scene capture (None: the capture's default).
     capture_stride : int
@@ -84,6 +89,7 @@ class DemoConfig:
     per_class: int
     dictionary_windows: int | None
     test_scenes: tuple[int, int]
+    validation_scenes: tuple[int, int]
     capture_views: int | None
     capture_stride: int
     voxel_size: float = 0.02
@@ -94,19 +100,19 @@ CONFIGS: dict[str, DemoConfig] = {
     "default": DemoConfig(
         resolution=32, n_atoms=(48, 192), n_nonzero_coefs=(4, 8), pool_size=4, layer2_patch=3,
         n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=40, dictionary_windows=16,
-        test_scenes=(3, 3), capture_views=8, capture_stride=2,
+        test_scenes=(3, 3), validation_scenes=(2, 2), capture_views=8, capture_stride=2,
     ),
     # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
     "full": DemoConfig(
         resolution=80, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), pool_size=5, layer2_patch=4,
         n_patches=(100_000, 50_000), ksvd_iter=(10, 10), per_class=500, dictionary_windows=100,
-        test_scenes=(7, 7), capture_views=None, capture_stride=1,
+        test_scenes=(7, 7), validation_scenes=(4, 4), capture_views=None, capture_stride=1,
     ),
     # A seconds-long smoke run for tests.
     "tiny": DemoConfig(
         resolution=16, n_atoms=(12, 24), n_nonzero_coefs=(2, 3), pool_size=4, layer2_patch=2,
         n_patches=(3_000, 1_500), ksvd_iter=(2, 2), per_class=4, dictionary_windows=4,
-        test_scenes=(1, 1), capture_views=2, capture_stride=8, voxel_size=0.03,
+        test_scenes=(1, 1), validation_scenes=(1, 0), capture_views=2, capture_stride=8, voxel_size=0.03,
     ),
 }
 
@@ -155,23 +161,33 @@ def run_demo(
     seconds: dict[str, float] = {}
     started = time.perf_counter()
 
-    say(f"[1/5] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
+    say(f"[1/6] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
     t = time.perf_counter()
     samples_dir = generate_training_windows(out / "samples", cfg, seed=seed, n_jobs=n_jobs)
     seconds["samples"] = time.perf_counter() - t
 
-    say(f"[2/5] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
+    say(f"[2/6] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
     t = time.perf_counter()
     model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
-    model_path = model.save(out / "model")
     seconds["training"] = time.perf_counter() - t
 
-    say(f"[3/5] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes (unseen seeds and shapes)")
+    say(f"[3/6] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes of the training library")
+    t = time.perf_counter()
+    validation = make_scenes(cfg.validation_scenes, cfg, library_seed=seed, scene_seed=seed + 7, prefix="validation-")
+    lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
+    for value, (p, r) in sweep.items():
+        say(f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %" + ("  <- chosen" if value == lam else ""))
+    model.params["mrf"] = {"lambda": lam, "epsilon": PAPER_EPSILON, "chosen_on": f"{len(validation)} validation scenes",
+                           "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()}}
+    model_path = model.save(out / "model")
+    seconds["validation"] = time.perf_counter() - t
+
+    say(f"[4/6] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes (unseen seeds and shapes)")
     t = time.perf_counter()
     scenes = make_test_scenes(cfg, seed=seed)
     seconds["test_scenes"] = time.perf_counter() - t
 
-    say("[4/5] labelling the test scenes")
+    say(f"[5/6] labelling the test scenes (MRF lambda {lam:g})")
     t = time.perf_counter()
     truth, plain, smoothed, paper, per_scene = [], [], [], [], []
     for name, cloud in scenes:
@@ -187,13 +203,13 @@ def run_demo(
             f"{labeling.timings['total']:.1f} s")
     seconds["labelling"] = time.perf_counter() - t
 
-    say("[5/5] evaluating")
+    say("[6/6] evaluating")
     names = list(model.label_set.names)
     y_true = np.concatenate(truth)
     without = evaluate_labels(y_true, np.concatenate(plain), names)
     with_mrf = evaluate_labels(y_true, np.concatenate(smoothed), names)
     with_paper_mrf = evaluate_labels(y_true, np.concatenate(paper), names)
-    table = table_one(without, with_mrf, with_paper_mrf)
+    table = table_one(without, with_mrf, with_paper_mrf, lam)
     plot_confusion_matrix(with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes")
     plot_confusion_matrix(without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes")
     seconds["total"] = time.perf_counter() - started
@@ -201,7 +217,8 @@ def run_demo(
         "hmp3d": without.to_dict(),
         "hmp3d_mrf": with_mrf.to_dict(),
         "hmp3d_mrf_paper_lambda": with_paper_mrf.to_dict(),
-        "lambda": DEFAULT_LAMBDA,
+        "lambda": lam,
+        "lambda_sweep_on_validation": model.params["mrf"]["sweep"],
         "paper_lambda": PAPER_LAMBDA,
         "paper_hmp3d_table_i": {k: {"precision": p, "recall": r} for k, (p, r) in PAPER_HMP3D.items()},
     }
@@ -252,26 +269,61 @@ def train_demo_model(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: i
 
 
 def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[tuple[str, PointCloud]]:
-    """Held-out scenes: a library and scene generator seeded apart from the training data.
+    """Held-out scenes: a model library and a scene generator seeded apart from the training data."""
+    return make_scenes(cfg.test_scenes, cfg, library_seed=seed + 1_000_003, scene_seed=seed + 1_000_003)
 
-    Each is captured along a circle around the scene (like the one loop of an RGB-D Scenes v.2
-    video); the clouds carry the true ``label`` per point.
+
+def make_scenes(counts: tuple[int, int], cfg: DemoConfig, *, library_seed: int, scene_seed: int,
+                prefix: str = "") -> list[tuple[str, PointCloud]]:
+    """``counts`` tabletop and furniture scenes, each captured along a circle around it.
+
+    The circle is like the one loop of an RGB-D Scenes v.2 video; the clouds carry the true
+    ``label`` per point.
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.scenes import make_scene
 
-    test_seed = seed + 1_000_003
-    library = ModelLibrary.builtin(seed=test_seed)
-    rng = np.random.default_rng(test_seed)
+    library = ModelLibrary.builtin(seed=library_seed)
+    rng = np.random.default_rng(scene_seed)
     scenes = []
-    for kind, count in zip(("tabletop", "furniture"), cfg.test_scenes):
+    for kind, count in zip(("tabletop", "furniture"), counts):
         for i in range(count):
             scene = make_scene(kind, library, rng)
             shot = capture(scene, n_views=cfg.capture_views, trajectory="circle", stride=cfg.capture_stride,
                            random_state=int(rng.integers(2**31)))
-            scenes.append((f"{kind}{i}", shot.cloud))
+            scenes.append((f"{prefix}{kind}{i}", shot.cloud))
     return scenes
+
+
+LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
+
+
+def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel_size: float,
+                  grid: tuple[float, ...] = LAMBDA_GRID) -> tuple[float, dict[float, tuple[float, float]]]:
+    """The MRF lambda of ``grid`` with the best macro precision + recall on labelled scenes.
+
+    Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence.
+
+    Returns
+    -------
+    lam : float
+    sweep : dict of float -> (precision, recall)
+    """
+    names = list(model.label_set.names)
+    truth, labels = [], {lam: [] for lam in grid}
+    for _, cloud in scenes:
+        labeling = label_scene(cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
+        truth.append(np.asarray(cloud.fields["label"], dtype=np.int64))
+        for lam in grid:
+            labels[lam].append(labeling.with_mrf(lam=lam).labels)
+    y = np.concatenate(truth)
+    sweep = {}
+    for lam in grid:
+        report = evaluate_labels(y, np.concatenate(labels[lam]), names)
+        sweep[lam] = (float(report.macro_precision), float(report.macro_recall))
+    best = max(grid, key=lambda lam: (np.nan_to_num(sum(sweep[lam])), -lam))
+    return best, sweep
 
 
 def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLabeling, truth: np.ndarray) -> dict:
@@ -304,7 +356,7 @@ def _pct(value: float) -> str:
     return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
 
 
-def table_one(without, with_mrf, with_paper_mrf) -> str:
+def table_one(without, with_mrf, with_paper_mrf, lam: float) -> str:
     """Table I layout: rows are the classes and the macro average, columns the methods (P / R %)."""
     reports = (without, with_mrf, with_paper_mrf)
     rows = []
@@ -314,7 +366,7 @@ def table_one(without, with_mrf, with_paper_mrf) -> str:
         rows.append([name, *(_pr(r, name) for r in reports), "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D[name])])
     rows.append(["overall (macro)", *(f"{_pct(r.macro_precision)} / {_pct(r.macro_recall)}" for r in reports),
                  "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"])])
-    header = ["class", "HMP3D alone", f"HMP3D + MRF (lambda {DEFAULT_LAMBDA:g})",
+    header = ["class", "HMP3D alone", f"HMP3D + MRF (lambda {lam:g})",
               f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})", "paper HMP3D, Table I"]
     title = ("Per-point precision / recall (%) on held-out synthetic scenes (ours); "
              "the last column is the paper's HMP3D row on real RGB-D Scenes v.2")

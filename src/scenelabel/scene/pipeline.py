@@ -50,8 +50,8 @@ MODES = ("floor", "tabletop")
 PAPER_ALPHA = 1 / 6
 PAPER_EPSILON = 1 / 4
 PAPER_LAMBDA = 50.0
-# Our lambda: chosen on validation scenes of the training library (see label_scene's Notes).
-DEFAULT_LAMBDA = 3.0
+# Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
+DEFAULT_LAMBDA = 1.5
 
 # Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
 PROBABILITY_FLOOR = 1e-4
@@ -238,7 +238,7 @@ def label_scene(
     image_log_probabilities: np.ndarray | None = None,
     alpha: float = PAPER_ALPHA,
     epsilon: float = PAPER_EPSILON,
-    lam: float = DEFAULT_LAMBDA,
+    lam: float | None = None,
     ground_tolerance: float = 0.02,
     min_blob_voxels: int = 15,
     normals_k: int = 20,
@@ -276,8 +276,10 @@ def label_scene(
     alpha, epsilon : float
         MRF parameters, the paper's 1/6 and 1/4. ``alpha`` weighs the voxel classifiers
         against the image detectors and is used only with ``image_log_probabilities``.
-    lam : float, default 3
-        MRF smoothness weight (the paper's is 50, :data:`PAPER_LAMBDA`; see Notes).
+    lam : float, optional
+        MRF smoothness weight: by default the one stored with the model (chosen on validation
+        scenes, see :func:`scenelabel.experiments.demo.choose_lambda`), else
+        :data:`DEFAULT_LAMBDA`. The paper's is 50 (:data:`PAPER_LAMBDA`); see Notes.
     ground_tolerance : float, default 0.02
         Points within this height of the ground (or support) belong to it, metres.
     min_blob_voxels : int, default 15
@@ -309,12 +311,16 @@ def label_scene(
     The paper's lambda = 50 does not carry over to our voxel grid: with the pairwise weight of
     eq. 3 (normal distances guarded at 0.05) it costs more to cut a small object from the table
     it stands on than all its voxels' evidence gains, and the MRF merges every tabletop object
-    into its support. On four validation scenes generated from the training library (never the
-    demo's test scenes) the per-point macro precision / recall was 97.5 / 89.3 % without the MRF,
-    51.8 / 53.8 % with lambda = 50, 74.4 / 77.0 % with 10, 97.2 / 97.1 % with 3, 97.6 / 96.5 %
-    with 2 and 97.6 / 91.9 % with 0.5; hence 3. The floor's voxels are not MRF nodes (the paper
-    removes the ground plane first).
+    into its support. ``scenelabel demo`` therefore chooses lambda on validation scenes made with
+    the training library (never its test scenes) and stores it in the model. On eight such
+    scenes, with the default demo model, the per-point macro precision / recall was 90.7 / 89.3 %
+    without the MRF, 58.0 / 50.9 % with lambda = 50, 71.3 / 68.7 % with 10, 91.7 / 90.4 % with
+    3, 92.1 / 94.0 % with 1.5, 92.0 / 93.5 % with 1 and 90.8 / 90.8 % with 0.5: hence
+    :data:`DEFAULT_LAMBDA` = 1.5 for models without one. The floor's voxels are not MRF nodes
+    (the paper removes the ground plane first).
     """
+    if lam is None:
+        lam = float(model.params.get("mrf", {}).get("lambda", DEFAULT_LAMBDA))
     if mode not in MODES:
         raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are {', '.join(MODES)}")
     if len(cloud) == 0:
