@@ -37,13 +37,7 @@ def build_parser() -> argparse.ArgumentParser:
         return groups[name]
 
     for name in COMMAND_MODULES:
-        try:
-            module = importlib.import_module(f"scenelabel.cli.{name}")
-        except ModuleNotFoundError as exc:
-            if exc.name == f"scenelabel.cli.{name}":
-                continue  # that area is not built yet
-            raise
-        module.register(commands, group)
+        importlib.import_module(f"scenelabel.cli.{name}").register(commands, group)
     return parser
 
 
