@@ -336,9 +336,18 @@ def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLab
     accuracy = float((labeling.labels == truth).mean())
     accuracy_plain = float((labeling.labels_unary == truth).mean())
     summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain)
-    render_views(cloud, label_set.colors_of(labeling.labels), folder / f"{name}.png", title=f"{name}: HMP3D + MRF")
-    render_views(cloud, label_set.colors_of(truth), folder / f"{name}.truth.png", title=f"{name}: ground truth")
-    write_html_view(cloud, labeling.labels, label_set, folder / f"{name}.html", summary=summary)
+    # The pictures show what stands on the floor and half a metre around it, not the whole floor.
+    xyz = np.asarray(cloud.xyz, dtype=np.float64)
+    standing = xyz[xyz[:, 2] > 0.05]
+    if len(standing):
+        lo, hi = standing[:, :2].min(axis=0) - 0.5, standing[:, :2].max(axis=0) + 0.5
+        view = np.flatnonzero(((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1))
+    else:
+        view = np.arange(len(cloud))
+    shown = cloud.select(view)
+    render_views(shown, label_set.colors_of(labeling.labels[view]), folder / f"{name}.png", title=f"{name}: HMP3D + MRF")
+    render_views(shown, label_set.colors_of(truth[view]), folder / f"{name}.truth.png", title=f"{name}: ground truth")
+    write_html_view(shown, labeling.labels[view], label_set, folder / f"{name}.html", summary=summary)
     write_ply(folder / f"{name}.labelled.ply", cloud.with_fields(label=labeling.labels.astype(np.int32), truth=truth.astype(np.int32)),
               labels=label_set)
     return {"name": name, "n_points": int(len(cloud)), "accuracy": accuracy, "accuracy_without_mrf": accuracy_plain,

@@ -51,7 +51,7 @@ PAPER_ALPHA = 1 / 6
 PAPER_EPSILON = 1 / 4
 PAPER_LAMBDA = 50.0
 # Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
-DEFAULT_LAMBDA = 1.5
+DEFAULT_LAMBDA = 3.0
 
 # Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
 PROBABILITY_FLOOR = 1e-4
@@ -312,11 +312,11 @@ def label_scene(
     eq. 3 (normal distances guarded at 0.05) it costs more to cut a small object from the table
     it stands on than all its voxels' evidence gains, and the MRF merges every tabletop object
     into its support. ``scenelabel demo`` therefore chooses lambda on validation scenes made with
-    the training library (never its test scenes) and stores it in the model. On eight such
-    scenes, with the default demo model, the per-point macro precision / recall was 90.7 / 89.3 %
-    without the MRF, 58.0 / 50.9 % with lambda = 50, 71.3 / 68.7 % with 10, 91.7 / 90.4 % with
-    3, 92.1 / 94.0 % with 1.5, 92.0 / 93.5 % with 1 and 90.8 / 90.8 % with 0.5: hence
-    :data:`DEFAULT_LAMBDA` = 1.5 for models without one. The floor's voxels are not MRF nodes
+    the training library (never its test scenes) and stores it in the model. On its four
+    validation scenes the per-point macro precision / recall was 99.1 / 89.8 % at lambda = 0.5,
+    99.1 / 90.0 % at 1.5, 99.0 / 90.2 % at 3, 88.8 / 83.4 % at 5, 88.7 / 83.5 % at 10 and
+    58.1 / 50.9 % at the paper's 50: hence :data:`DEFAULT_LAMBDA` = 3 for models without one.
+    The floor's voxels are not MRF nodes
     (the paper removes the ground plane first).
     """
     if lam is None:
