@@ -51,8 +51,8 @@ def register(commands, group) -> None:
     p.add_argument("--folds", type=int, default=4, help="cross-validation folds (default 4, as the paper)")
     p.add_argument("--split", choices=sorted(SPLITS), default="segment", help="folds over segments or whole scenes")
     p.add_argument("--words", type=int, default=50, help="bag-of-words codebook size K (default 50)")
-    p.add_argument("--scaling", choices=SCALINGS, default="feature",
-                   help="SVM inputs: standardise every feature (default) or every feature family as one block")
+    p.add_argument("--scaling", choices=SCALINGS, default="block",
+                   help="SVM inputs: scale every feature family as one block (default) or standardise every feature")
     p.add_argument("--jobs", type=int, default=1, help="parallel feature-extraction workers (-1: all cores)")
     p.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler for the extraction")
     p.add_argument("--seed", type=int, default=0, help="random seed (folds, keypoints, k-means, controls)")

@@ -267,7 +267,7 @@ def evaluate_segments(
     folds: int = 4,
     split: str = "segment",
     n_words: int = 50,
-    scaling: str = "feature",
+    scaling: str = "block",
     n_jobs: int = 1,
     scheduler: str | None = None,
     random_state: int = 0,
@@ -292,11 +292,16 @@ def evaluate_segments(
         Stratified folds over segments (the paper) or folds that keep scenes whole.
     n_words : int, default 50
         Codebook size K of every bag of words (the paper's 50).
-    scaling : {"feature", "block"}, default "feature"
-        SVM input scaling: every feature standardised, or every feature family centred and
-        divided by its root total variance (histogram bins keep their relative scale, and wide
-        families such as the 4096-bin RGB histogram do not drown narrow ones). kNN always sees
+    scaling : {"feature", "block"}, default "block"
+        SVM input scaling: every feature family centred and divided by its root total variance
+        (histogram bins keep their relative scale, and wide families such as the 4096-bin RGB
+        histogram do not drown narrow ones), or every feature standardised. kNN always sees
         the unscaled, non-negative features.
+
+        Block scaling is the default because per-feature standardisation inflates nearly empty
+        histogram bins until they swamp the shape and context features: on synthetic tabletop
+        segments the all-features SVM then predicts only the majority class (weighted F 10.7
+        against 87.3 with block scaling, ``docs/segments.md``).
     n_jobs : int, default 1
         Parallel feature extraction (and grid-search fits).
     scheduler : str, optional
