@@ -228,7 +228,8 @@ if numba is not None:
             for j in range(n_atoms):
                 alpha[j] -= g * row[j]
 
-    @numba.njit(cache=True, fastmath=False)
+    # Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
+    @numba.njit(cache=True, fastmath=False, inline="always")
     def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma):
         """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
 
