@@ -116,6 +116,31 @@ def test_chunking_and_sparse_form_agree(backend):
     assert (sparse.residuals <= 20.0 * (1 + 1e-5)).all()
 
 
+@pytest.mark.parametrize("backend", sorted(BACKENDS))
+@pytest.mark.parametrize("mode", ["T=5", "tol"])
+def test_code_does_not_depend_on_neighbours(backend, mode):
+    # Signals that stop at different steps for different reasons side by side in one block
+    # (the numba kernel runs signals in lockstep groups): each code is the one it gets alone.
+    X, D = _random_data(n=37)
+    X[2] = 0  # no atom at all
+    X[5] = 3 * D[7]  # exact after one atom: the next correlation is at round-off level
+    X[11] = D[3] - 2 * D[40]  # exact after two atoms
+    X[13] *= 0.1  # within the tolerance from the start
+    energy = (X.astype(np.float64) ** 2).sum(1)
+    kwargs = {"n_nonzero_coefs": 5} if mode == "T=5" else {"tol": 0.3 * float(np.median(energy))}
+    together = batch_omp_sparse(X, D, backend=backend, **kwargs)
+    if mode == "T=5":
+        assert together.n_nonzero[[2, 5, 11]].tolist() == [0, 1, 2]
+    assert len(set(together.n_nonzero.tolist())) >= 4
+    for i in range(X.shape[0]):
+        alone = batch_omp_sparse(X[i : i + 1], D, backend=backend, **kwargs)
+        assert alone.n_nonzero[0] == together.n_nonzero[i]
+        m = alone.n_nonzero[0]
+        np.testing.assert_array_equal(alone.indices[0, :m], together.indices[i, :m])
+        np.testing.assert_allclose(alone.values[0, :m], together.values[i, :m], rtol=1e-4, atol=1e-6)
+        np.testing.assert_allclose(alone.residuals[0], together.residuals[i], rtol=1e-3, atol=1e-4 * energy[i])
+
+
 def test_backends_agree():
     X, D = _planted_data(n=200)
     a, b = (batch_omp(X, D, n_nonzero_coefs=6, backend=name) for name in ("numpy", "numba"))

@@ -212,119 +212,170 @@ if numba is not None:
         return lam, top
 
     @numba.njit(cache=True, fastmath=False)
-    def _residual_correlations(alpha, a0row, gram32, sel, gamma, m):
-        """alpha = alpha0 - G[support].T gamma, one contiguous Gram row at a time.
+    def _residual_correlations(alpha, a0row, gram32, sel, gamma, g, m):
+        """alpha = alpha0 - G[support].T gamma for signal ``g`` of a group, one Gram row at a time.
 
-        A function of its own: inlined in the step loop, the same loops ran about twice slower.
+        ``sel`` and ``gamma`` are (max_atoms, group). A function of its own: inlined in the
+        step loop, the same loops ran about twice slower.
         """
         n_atoms = alpha.shape[0]
-        g = np.float32(gamma[0])
-        row = gram32[sel[0]]
+        c = np.float32(gamma[0, g])
+        row = gram32[sel[0, g]]
         for j in range(n_atoms):
-            alpha[j] = a0row[j] - g * row[j]
+            alpha[j] = a0row[j] - c * row[j]
         for r in range(1, m):
-            g = np.float32(gamma[r])
-            row = gram32[sel[r]]
+            c = np.float32(gamma[r, g])
+            row = gram32[sel[r, g]]
             for j in range(n_atoms):
-                alpha[j] -= g * row[j]
+                alpha[j] -= c * row[j]
 
-    # Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
     @numba.njit(cache=True, fastmath=False, inline="always")
-    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma):
-        """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
+    def _emit(i, g, m, res, sel, gamma, indices, values, counts, residuals, dense):
+        """Write signal ``g`` of the group (row ``i`` of the block): its first m atoms."""
+        counts[i] = m
+        residuals[i] = res
+        for r in range(m):
+            indices[i, r] = sel[r, g]
+            values[i, r] = gamma[r, g]
+        if dense.shape[0]:
+            for r in range(m):
+                dense[i, sel[r, g]] = gamma[r, g]
 
-        ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
-        non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
-        starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal.
-        """
-        n_atoms = a0row.shape[0]
-        lam, top = _argmax_abs(bits0)
-        if top >= _INF_BITS:
-            return -1, 0.0
-        res = x2
-        m = 0
-        if use_tol and x2 <= tol:
-            return 0, res
-        thresh = _EPS * x2
-        while True:
-            best = np.float64(abs(a0row[lam])) if m == 0 else np.float64(abs(alpha[lam]))
-            if best * best <= thresh:
-                break
-            dup = False
-            for r in range(m):
-                dup |= sel[r] == lam
-            if dup:
-                break
-            # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
-            base = m * (m + 1) // 2
-            ww = 0.0
-            for r in range(m):
-                rb = r * (r + 1) // 2
-                s = gram64[sel[r], lam]
-                for c in range(r):
-                    s -= chol[rb + c] * chol[base + c]
-                s *= inv[r]
-                chol[base + r] = s
-                ww += s * s
-            lkk = gram64[lam, lam] - ww
-            if lkk <= _EPS * gram64[lam, lam]:
-                break
-            chol[base + m] = np.sqrt(lkk)
-            inv[m] = 1.0 / chol[base + m]
-            sel[m] = lam
-            a0[m] = a0row[lam]
-            m += 1
-            # L L^T gamma = alpha0[support]: forward then backward substitution.
-            for r in range(m):
-                rb = r * (r + 1) // 2
-                s = a0[r]
-                for c in range(r):
-                    s -= chol[rb + c] * y[c]
-                y[r] = s * inv[r]
-            for r in range(m - 1, -1, -1):
-                s = y[r]
-                for c in range(r + 1, m):
-                    s -= chol[c * (c + 1) // 2 + r] * gamma[c]
-                gamma[r] = s * inv[r]
-            # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
-            res = x2
-            for r in range(m):
-                res -= gamma[r] * a0[r]
-            if m == max_atoms or (use_tol and res <= tol):
-                break
-            _residual_correlations(alpha, a0row, gram32, sel, gamma, m)
-            lam, top = _argmax_abs(bits)
-        return m, max(res, 0.0)
+    # Signals whose steps run interleaved: one signal's step is a chain of dependent
+    # scalar operations (Gram look-ups, square root, divisions, substitutions), so the core
+    # waits on latencies; _GROUP independent chains side by side keep it busy.
+    _GROUP = 8
 
-    @numba.njit(nogil=True, cache=True, fastmath=False)
+    # error_model="numpy": lanes of stopped signals may divide by zero; their results are
+    # discarded, and no exception check sits in the loops.
+    @numba.njit(nogil=True, cache=True, fastmath=False, error_model="numpy")
     def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
         """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
 
-        Serial and free of the GIL: blocks run side by side in Python threads.
+        Serial and free of the GIL: blocks run side by side in Python threads. Signals go
+        through the steps in groups of ``_GROUP`` in lockstep (all live signals of a group
+        hold the same number of atoms); each signal's arithmetic is the same, in the same
+        order, as one signal alone. The Cholesky factor is packed by rows (row r starts at
+        r (r + 1) / 2), ``inv`` holds the reciprocals of its diagonal.
         """
         n, n_atoms = alpha0.shape
+        G = _GROUP
         bits0 = alpha0.view(np.int32)
-        chol = np.empty(max_atoms * (max_atoms + 1) // 2)
-        inv = np.empty(max_atoms)
-        alpha = np.empty(n_atoms, dtype=np.float32)
+        chol = np.empty((max_atoms * (max_atoms + 1) // 2, G))
+        inv = np.empty((max_atoms, G))
+        alpha = np.empty((G, n_atoms), dtype=np.float32)
         bits = alpha.view(np.int32)
-        sel = np.empty(max_atoms, dtype=np.int64)
-        a0 = np.empty(max_atoms)
-        y = np.empty(max_atoms)
-        gamma = np.empty(max_atoms)
-        for i in range(n):
-            m, res = _omp_one(
-                bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
-                chol, inv, alpha, bits, sel, a0, y, gamma,
-            )
-            counts[i] = m
-            residuals[i] = res
-            for r in range(m):
-                indices[i, r] = sel[r]
-                values[i, r] = gamma[r]
-            if dense.shape[0]:
+        sel = np.zeros((max_atoms, G), dtype=np.int64)
+        a0 = np.zeros((max_atoms, G))
+        y = np.empty((max_atoms, G))
+        gamma = np.zeros((max_atoms, G))
+        x2 = np.zeros(G)
+        res = np.zeros(G)
+        lam = np.zeros(G, dtype=np.int64)
+        live = np.zeros(G, dtype=np.bool_)
+        s = np.empty(G)
+        ww = np.empty(G)
+        for i0 in range(0, n, G):
+            size = min(G, n - i0)
+            n_live = 0
+            for g in range(G):
+                live[g] = False
+                lam[g] = 0
+                if g >= size:
+                    continue
+                i = i0 + g
+                x2[g] = _sqnorm(Xb[i])
+                lam[g], top = _argmax_abs(bits0[i])
+                if top >= _INF_BITS:
+                    counts[i] = -1
+                    residuals[i] = 0.0
+                elif use_tol and x2[g] <= tol:
+                    counts[i] = 0
+                    residuals[i] = x2[g]
+                else:
+                    live[g] = True
+                    n_live += 1
+            m = 0
+            while n_live:
+                # Stop tests that come before the new atom: correlation at round-off level,
+                # atom already chosen.
+                for g in range(size):
+                    if live[g]:
+                        best = np.float64(abs(alpha0[i0 + g, lam[g]])) if m == 0 else np.float64(abs(alpha[g, lam[g]]))
+                        stop = best * best <= _EPS * x2[g]
+                        for r in range(m):
+                            stop |= sel[r, g] == lam[g]
+                        if stop:
+                            live[g] = False
+                            n_live -= 1
+                            _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+                if n_live == 0:
+                    break
+                # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
+                base = m * (m + 1) // 2
+                for g in range(G):
+                    ww[g] = 0.0
                 for r in range(m):
-                    dense[i, sel[r]] = gamma[r]
+                    rb = r * (r + 1) // 2
+                    for g in range(G):
+                        s[g] = gram64[sel[r, g], lam[g]]
+                    for c in range(r):
+                        for g in range(G):
+                            s[g] -= chol[rb + c, g] * chol[base + c, g]
+                    for g in range(G):
+                        v = s[g] * inv[r, g]
+                        chol[base + r, g] = v
+                        ww[g] += v * v
+                for g in range(G):
+                    d = gram64[lam[g], lam[g]]
+                    lkk = d - ww[g]
+                    if live[g] and not lkk > _EPS * d:
+                        live[g] = False
+                        n_live -= 1
+                        _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+                    root = np.sqrt(lkk) if live[g] else 1.0
+                    chol[base + m, g] = root
+                    inv[m, g] = 1.0 / root
+                    sel[m, g] = lam[g]
+                    a0[m, g] = alpha0[i0 + g, lam[g]] if g < size else 0.0
+                if n_live == 0:
+                    break
+                m += 1
+                # L L^T gamma = alpha0[support]: forward then backward substitution.
+                for r in range(m):
+                    rb = r * (r + 1) // 2
+                    for g in range(G):
+                        s[g] = a0[r, g]
+                    for c in range(r):
+                        for g in range(G):
+                            s[g] -= chol[rb + c, g] * y[c, g]
+                    for g in range(G):
+                        y[r, g] = s[g] * inv[r, g]
+                for r in range(m - 1, -1, -1):
+                    for g in range(G):
+                        s[g] = y[r, g]
+                    for c in range(r + 1, m):
+                        cb = c * (c + 1) // 2 + r
+                        for g in range(G):
+                            s[g] -= chol[cb, g] * gamma[c, g]
+                    for g in range(G):
+                        gamma[r, g] = s[g] * inv[r, g]
+                # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
+                for g in range(G):
+                    s[g] = x2[g]
+                for r in range(m):
+                    for g in range(G):
+                        s[g] -= gamma[r, g] * a0[r, g]
+                for g in range(size):
+                    if live[g]:
+                        res[g] = s[g]
+                        if m == max_atoms or (use_tol and s[g] <= tol):
+                            live[g] = False
+                            n_live -= 1
+                            _emit(i0 + g, g, m, max(s[g], 0.0), sel, gamma, indices, values, counts, residuals, dense)
+                        else:
+                            _residual_correlations(alpha[g], alpha0[i0 + g], gram32, sel, gamma, g, m)
+                            lam[g], top = _argmax_abs(bits[g])
 
 
 class _Backend(NamedTuple):
