@@ -143,3 +143,65 @@ def test_bad_inputs_are_refused():
         solve_mrf(unary, pairs, weights, labels_to_try=[5])
     with pytest.raises(InvalidInputError):
         pairwise_weights(np.zeros((2, 3)), np.zeros((3, 3)), np.array([[0, 1]]))
+
+
+def _cut_cost(excess, edge_i, edge_j, cap, rev, x):
+    """Cost of the s-t cut with x = 1 on the sink side, for signed terminal capacities."""
+    terminal = np.where(x == 1, np.maximum(excess, 0), np.maximum(-excess, 0)).sum()
+    xi, xj = x[edge_i], x[edge_j]
+    return terminal + (cap * ((xi == 0) & (xj == 1))).sum() + (rev * ((xi == 1) & (xj == 0))).sum()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_push_to_roots_shifts_every_cut_by_one_constant(seed):
+    from scenelabel.scene.mrf import _push_forest, _push_to_roots
+
+    rng = np.random.default_rng(seed)
+    n = 8
+    pairs = np.array([[a, b] for a, b in itertools.combinations(range(n), 2) if rng.random() < 0.4])
+    i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
+    cap, rev = rng.uniform(0, 2, len(pairs)), rng.uniform(0, 2, len(pairs))
+    excess = rng.normal(0, 3, n)
+    order, parent = _push_forest(n, i, j, 4)
+    assert sorted(order.tolist()) == list(range(n))
+    new_cap, new_rev, new_excess = cap.copy(), rev.copy(), excess.copy()
+    _push_to_roots(order, parent, np.arange(n), np.arange(len(pairs)), i, j, new_cap, new_rev, new_excess)
+    assert (new_cap >= 0).all() and (new_rev >= 0).all()
+    assert not np.allclose(new_excess, excess)  # something was pushed
+    shifts = [
+        _cut_cost(excess, i, j, cap, rev, np.array(x)) - _cut_cost(new_excess, i, j, new_cap, new_rev, np.array(x))
+        for x in itertools.product((0, 1), repeat=n)
+    ]
+    np.testing.assert_allclose(shifts, shifts[0], atol=1e-9)
+
+
+def test_stiff_problems_get_the_same_labels_with_and_without_the_push(monkeypatch):
+    import scenelabel.scene.mrf as mrf
+
+    rng = np.random.default_rng(3)
+    coords = np.stack(np.meshgrid(np.arange(30), np.arange(30), [0], indexing="ij"), -1).reshape(-1, 3)
+    pairs = neighbour_pairs(coords)
+    truth = (coords[:, 0] >= 12).astype(int) + (coords[:, 1] >= 20)
+    unary = rng.uniform(0, 2, (len(coords), 3))
+    unary[np.arange(len(coords)), truth] -= 1.5
+    # Weights about 100 times the unary gaps, except weak ones across the true boundaries (the
+    # concave creases of a real scene).
+    weights = np.where(truth[pairs[:, 0]] == truth[pairs[:, 1]], rng.uniform(100, 300, len(pairs)), 0.5)
+    pushed = solve_mrf(unary, pairs, weights)
+    monkeypatch.setattr(mrf, "_PUSH_MIN_STIFFNESS", np.inf)
+    plain = solve_mrf(unary, pairs, weights)
+    assert pushed.energy_final < pushed.energy_initial
+    np.testing.assert_array_equal(pushed.labels, plain.labels)
+    assert pushed.energy_final == plain.energy_final
+    assert (pushed.labels == truth).mean() > 0.95
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_expansion_with_the_push_reaches_brute_force_optimum(seed):
+    unary, pairs, weights = _chain_problem(seed)
+    weights = weights * 40  # stiff enough for the push to run
+    best = min(
+        mrf_energy(unary, pairs, weights, np.array(labels))
+        for labels in itertools.product(range(3), repeat=len(unary))
+    )
+    assert solve_mrf(unary, pairs, weights, max_cycles=10).energy_final == pytest.approx(best, abs=1e-9)

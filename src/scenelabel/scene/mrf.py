@@ -33,6 +33,13 @@ LAMBDA = 50.0
 MIN_NORMAL_DISTANCE = 0.05
 # Probabilities are floored here before the logarithm so that p = 0 costs a finite amount.
 _LOG_FLOOR = np.log(1e-10)
+# Excess is pushed to region roots before each cut (see _push_to_roots) when the median pair
+# weight is at least this many times the median unary gap: on the benchmark scene that gap ratio
+# is 117 at lambda = 50 (pushing makes the cuts about 3 times faster) and 12 at lambda = 5
+# (pushing makes them about 10 % slower). Either way the moves are the same.
+_PUSH_MIN_STIFFNESS = 30.0
+# Voxels per region of the push forest: 64 to 1024 performed alike on the benchmark scene.
+_PUSH_REGION_SIZE = 256
 
 
 @dataclass
@@ -221,12 +228,14 @@ def _move_terms(unary, i, j, weights, labels, alpha, movable):  # pragma: no cov
     edge_j = np.empty(len(i), dtype=np.int32)
     cap = np.empty(len(i))
     rev = np.empty(len(i))
+    pair_edge = np.full(len(i), -1, dtype=np.int64)  # graph edge of each pair, -1 if it has a fixed end
     m = 0
     for e in range(len(i)):
         a, b = labels[i[e]], labels[j[e]]
         ki, kj = local[i[e]], local[j[e]]
         w = weights[e]
         if ki >= 0 and kj >= 0:
+            pair_edge[e] = m
             edge_i[m] = ki
             edge_j[m] = kj
             cap[m] = w
@@ -247,7 +256,83 @@ def _move_terms(unary, i, j, weights, labels, alpha, movable):  # pragma: no cov
                 keep[kj] += w
             if a != alpha:
                 take[kj] += w
-    return nodes, keep, take, edge_i[:m], edge_j[:m], cap[:m], rev[:m]
+    return nodes, keep, take, edge_i[:m], edge_j[:m], cap[:m], rev[:m], local, pair_edge
+
+
+@numba.njit(cache=True)
+def _push_forest(n, i, j, region_size):  # pragma: no cover - compiled
+    """Breadth-first trees of at most ``region_size`` voxels over the pairs, covering all voxels.
+
+    Returns the voxels tree by tree in breadth-first order, and each voxel's pair to its
+    parent (-1 at the roots).
+    """
+    start = np.zeros(n + 1, dtype=np.int64)
+    for e in range(len(i)):
+        start[i[e] + 1] += 1
+        start[j[e] + 1] += 1
+    for v in range(n):
+        start[v + 1] += start[v]
+    fill = start[:-1].copy()
+    incident = np.empty(2 * len(i), dtype=np.int64)
+    for e in range(len(i)):
+        incident[fill[i[e]]] = e
+        fill[i[e]] += 1
+        incident[fill[j[e]]] = e
+        fill[j[e]] += 1
+    seen = np.zeros(n, dtype=np.bool_)
+    parent_pair = np.full(n, -1, dtype=np.int64)
+    order = np.empty(n, dtype=np.int64)
+    tail = 0
+    for root in range(n):
+        if seen[root]:
+            continue
+        first = head = tail
+        order[tail] = root
+        tail += 1
+        seen[root] = True
+        while head < tail and tail - first < region_size:
+            v = order[head]
+            head += 1
+            for k in range(start[v], start[v + 1]):
+                e = incident[k]
+                u = j[e] if i[e] == v else i[e]
+                if not seen[u] and tail - first < region_size:
+                    seen[u] = True
+                    parent_pair[u] = e
+                    order[tail] = u
+                    tail += 1
+    return order, parent_pair
+
+
+@numba.njit(cache=True)
+def _push_to_roots(order, parent_pair, local, pair_edge, i, j, cap, rev, excess):  # pragma: no cover - compiled
+    """Move each node's terminal excess up its push-forest tree, leaves first, in place.
+
+    ``excess`` is the signed terminal capacity (source minus sink) of the graph nodes; ``cap``
+    and ``rev`` are the residual capacities of edge i -> j and j -> i. Sending f along an edge
+    lowers its capacity by f, raises the reverse one by f and moves f of excess across: a
+    reparametrisation (every cut keeps its cost up to one constant), so the min cuts are the
+    same. Positive and negative excess cancel on the way, and what is left sits at few roots,
+    which spares the max-flow most of its short augmentations when the weights dwarf the
+    unary costs.
+    """
+    for q in range(len(order) - 1, -1, -1):
+        v = order[q]
+        e = parent_pair[v]
+        if e < 0 or local[v] < 0 or pair_edge[e] < 0:
+            continue  # a root, or the voxel or its parent is no node of this move
+        m, child = pair_edge[e], local[v]
+        forward = v == i[e]  # the child is the i end: it sends along i -> j
+        up, down = (cap[m], rev[m]) if forward else (rev[m], cap[m])
+        f = min(max(excess[child], -down), up)
+        if forward:
+            cap[m] -= f
+            rev[m] += f
+        else:
+            rev[m] -= f
+            cap[m] += f
+        excess[child] -= f
+        excess[local[j[e] if forward else i[e]]] += f
 
 
 def _expansion_move(
@@ -258,6 +343,7 @@ def _expansion_move(
     labels: np.ndarray,
     alpha: int,
     movable: np.ndarray,
+    forest: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """One alpha-expansion: the voxels (of ``movable``) that should switch to ``alpha``.
 
@@ -265,17 +351,25 @@ def _expansion_move(
     sink side of the cut). Potts pairs between two variables become graph edges (w both ways
     when their labels agree; i->j w plus -w on x_j's terminal when they differ, the standard
     reparametrisation of E(0,0) = E(0,1) = E(1,0) = w, E(1,1) = 0); pairs with a fixed end
-    fold into the other end's terminal costs.
+    fold into the other end's terminal costs. With ``forest`` (from :func:`_push_forest`) the
+    terminal excess is first pushed toward the tree roots (:func:`_push_to_roots`), which
+    leaves the min cuts unchanged.
     """
-    nodes, keep, take, edge_i, edge_j, cap, rev = _move_terms(unary, i, j, weights, labels, alpha, movable)
+    nodes, keep, take, edge_i, edge_j, cap, rev, local, pair_edge = _move_terms(
+        unary, i, j, weights, labels, alpha, movable
+    )
     if len(nodes) == 0:
         return nodes
+    excess = take - keep  # source minus sink capacity: x = 1 costs take, x = 0 costs keep
+    if forest is not None:
+        _push_to_roots(forest[0], forest[1], local, pair_edge, i, j, cap, rev, excess)
     graph = maxflow.Graph[float](len(nodes), len(edge_i))
     ids = graph.add_nodes(len(nodes))
     graph.add_edges(edge_i, edge_j, cap, rev)
-    floor = np.minimum(keep, take)
-    graph.add_grid_tedges(ids, take - floor, keep - floor)
+    graph.add_grid_tedges(ids, np.maximum(excess, 0.0), np.maximum(-excess, 0.0))
     graph.maxflow()
+    # BK's sink side is the nodes that reach the sink in the final residual graph: the smallest
+    # sink side of all min cuts, so the same voxels switch with or without the push.
     return nodes[graph.get_grid_segments(ids)]
 
 
@@ -357,6 +451,9 @@ def solve_mrf(
     # changed[l]: voxels relabelled since label l was last expanded (all of them before its first).
     changed = {l: everything.copy() for l in order}
     energy = energy_initial = mrf_energy(unary, pairs, weights, labels)
+    forest = None
+    if len(pairs) and np.median(weights) >= _PUSH_MIN_STIFFNESS * np.median(unary - unary.min(axis=1, keepdims=True)):
+        forest = _push_forest(n, i, j, _PUSH_REGION_SIZE)
     cycles = 0
     while cycles < max_cycles:
         cycles += 1
@@ -367,7 +464,7 @@ def solve_mrf(
             first = changed[alpha].all()
             movable = everything if first or retry_rings is None else _dilate(changed[alpha], i, j, retry_rings)
             changed[alpha][:] = False
-            switch = _expansion_move(unary, i, j, weights, labels, alpha, movable)
+            switch = _expansion_move(unary, i, j, weights, labels, alpha, movable, forest)
             if len(switch) == 0:
                 continue
             proposal = labels.copy()
