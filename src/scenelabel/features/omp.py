@@ -103,7 +103,8 @@ def _omp_steps_numpy(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indice
     ``max_atoms`` the largest support; ``tol`` the squared-residual target (used when
     ``use_tol``). Outputs: ``indices``/``values`` (n, max_atoms) padded codes, ``counts`` (n,)
     atoms used (-1 for a row with non-finite correlations), ``residuals`` (n,) squared
-    residual norms, and ``dense`` (n, K) zeroed codes to scatter into (or 0 rows to skip).
+    residual norms, and ``dense`` (n, K) rows to write the dense codes into, whole (or 0
+    rows to skip).
     """
     n, n_atoms = alpha0.shape
     sqnorm = np.einsum("ij,ij->i", Xb, Xb, dtype=np.float64)
@@ -169,6 +170,7 @@ def _omp_steps_numpy(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indice
             alpha -= gamma[:, r, None].astype(np.float32) * gram32[sel[:, r]]
         alpha = np.abs(alpha)
     if dense.shape[0]:
+        dense[:] = 0
         _scatter(dense, indices, values)
 
 
@@ -277,6 +279,10 @@ if numba is not None:
         ww = np.empty(G)
         for i0 in range(0, n, G):
             size = min(G, n - i0)
+            # The caller's dense rows are not zeroed beforehand: zeroing them here, just
+            # before the codes land, spares a serial pass over the whole output.
+            if dense.shape[0]:
+                dense[i0 : i0 + size] = 0
             n_live = 0
             for g in range(G):
                 live[g] = False
@@ -477,8 +483,9 @@ def _blocks(X, D32, G64, G32, max_atoms, tol, use_tol, backend, chunk_size, dens
     and runs the OMP steps on them while they are in cache. With a threaded backend the
     blocks run side by side, each on one BLAS thread, so the cores never hand work back and
     forth between BLAS threads and kernel threads. Blocks are at most ``chunk_size`` signals,
-    which bounds the memory in flight. When ``dense`` (n_signals, n_atoms) zeroed float32 is
-    given the codes are written there and the sparse parts are not kept.
+    which bounds the memory in flight. When ``dense`` (n_signals, n_atoms) float32 is given
+    the codes are written there (every row whole, zeros included) and the sparse parts are
+    not kept.
     """
     n = X.shape[0]
     if D32.shape[0] == 1:
@@ -598,7 +605,7 @@ def batch_omp(
     """
     args = _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend)
     X, D32 = args[0], args[1]
-    codes = np.zeros((X.shape[0], D32.shape[0]), dtype=np.float32)
+    codes = np.empty((X.shape[0], D32.shape[0]), dtype=np.float32)  # every row is written
     _blocks(*args, chunk_size, dense=codes)
     return codes
 
