@@ -373,6 +373,19 @@ def _expansion_move(
     return nodes[graph.get_grid_segments(ids)]
 
 
+def _stiffness(unary: np.ndarray, weights: np.ndarray, sample: int = 10_000) -> float:
+    """Median pair weight over the median gap between a voxel's costs and its cheapest one.
+
+    Both medians are taken on an evenly strided sample of about ``sample`` values (a full
+    median over V x L costs more than a cheap move).
+    """
+    gaps = unary[:: max(1, len(unary) * unary.shape[1] // sample)]
+    gaps = gaps - gaps.min(axis=1, keepdims=True)
+    gap = np.median(gaps)
+    weight = np.median(weights[:: max(1, len(weights) // sample)])
+    return float(weight / gap) if gap > 0 else np.inf
+
+
 def _dilate(mask: np.ndarray, i: np.ndarray, j: np.ndarray, rings: int) -> np.ndarray:
     """``mask`` grown by ``rings`` steps along the pairs (i, j)."""
     for _ in range(rings):
@@ -424,7 +437,12 @@ def solve_mrf(
     A move is kept only when it lowers the energy, so the energy never increases. A label is
     skipped when no voxel changed since it was last expanded (its move would change nothing);
     the run ends when every label is skipped or after ``max_cycles``. Each move's graph is
-    built in one compiled pass over the pairs; the max-flow is PyMaxflow's.
+    built in one compiled pass over the pairs; the max-flow is PyMaxflow's. When the pair
+    weights are at least 30 times the unary gaps (medians; the paper's lambda = 50 on 2 cm
+    voxels), each move's terminal excess is first pushed up breadth-first trees of 256
+    voxels: an exact reparametrisation that leaves the moves unchanged and makes the cuts
+    about three times faster there (Boykov-Kolmogorov max-flow is slow when every node has a
+    tiny terminal capacity and huge edges, as it saturates one terminal per augmentation).
     """
     started = time.perf_counter()
     unary = np.ascontiguousarray(unary, dtype=np.float64)
@@ -452,7 +470,7 @@ def solve_mrf(
     changed = {l: everything.copy() for l in order}
     energy = energy_initial = mrf_energy(unary, pairs, weights, labels)
     forest = None
-    if len(pairs) and np.median(weights) >= _PUSH_MIN_STIFFNESS * np.median(unary - unary.min(axis=1, keepdims=True)):
+    if len(pairs) and _stiffness(unary, weights) >= _PUSH_MIN_STIFFNESS:
         forest = _push_forest(n, i, j, _PUSH_REGION_SIZE)
     cycles = 0
     while cycles < max_cycles:
