@@ -35,8 +35,8 @@ MIN_NORMAL_DISTANCE = 0.05
 _LOG_FLOOR = np.log(1e-10)
 # Excess is pushed to region roots before each cut (see _push_to_roots) when the median pair
 # weight is at least this many times the median unary gap: on the benchmark scene that gap ratio
-# is 117 at lambda = 50 (pushing makes the cuts about 3 times faster) and 12 at lambda = 5
-# (pushing makes them about 10 % slower). Either way the moves are the same.
+# is 119 at lambda = 50 (pushing makes the cuts about 3 times faster) and 12 at lambda = 5
+# (pushing made a solve slower: 1.24 s against 0.96 s). Either way the moves are the same.
 _PUSH_MIN_STIFFNESS = 30.0
 # Voxels per region of the push forest: 64 to 1024 performed alike on the benchmark scene.
 _PUSH_REGION_SIZE = 256
