@@ -207,7 +207,11 @@ def mrf_energy(unary: np.ndarray, pairs: np.ndarray, weights: np.ndarray, labels
 
 @numba.njit(cache=True)
 def _move_terms(unary, i, j, weights, labels, alpha, movable):  # pragma: no cover - compiled
-    """Nodes, terminal costs and edges of one alpha-expansion's binary problem (one pass)."""
+    """Nodes, terminal costs and edges of one alpha-expansion's binary problem (one pass).
+
+    Also returns each voxel's node (-1 when fixed) and each pair's edge (-1 when an end is
+    fixed), which :func:`_push_to_roots` walks by.
+    """
     n = len(labels)
     local = np.full(n, -1, dtype=np.int64)
     count = 0
