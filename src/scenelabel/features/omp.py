@@ -231,6 +231,105 @@ if numba is not None:
             for j in range(n_atoms):
                 alpha[j] -= c * row[j]
 
+    # Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
+    @numba.njit(cache=True, fastmath=False, inline="always")
+    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2):
+        """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
+
+        ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
+        non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
+        starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal. ``sel2``/``gamma2``
+        are ``sel``/``gamma`` seen as one-lane groups (max_atoms, 1).
+        """
+        n_atoms = a0row.shape[0]
+        lam, top = _argmax_abs(bits0)
+        if top >= _INF_BITS:
+            return -1, 0.0
+        res = x2
+        m = 0
+        if use_tol and x2 <= tol:
+            return 0, res
+        thresh = _EPS * x2
+        while True:
+            best = np.float64(abs(a0row[lam])) if m == 0 else np.float64(abs(alpha[lam]))
+            if best * best <= thresh:
+                break
+            dup = False
+            for r in range(m):
+                dup |= sel[r] == lam
+            if dup:
+                break
+            # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
+            base = m * (m + 1) // 2
+            ww = 0.0
+            for r in range(m):
+                rb = r * (r + 1) // 2
+                s = gram64[sel[r], lam]
+                for c in range(r):
+                    s -= chol[rb + c] * chol[base + c]
+                s *= inv[r]
+                chol[base + r] = s
+                ww += s * s
+            lkk = gram64[lam, lam] - ww
+            if lkk <= _EPS * gram64[lam, lam]:
+                break
+            chol[base + m] = np.sqrt(lkk)
+            inv[m] = 1.0 / chol[base + m]
+            sel[m] = lam
+            a0[m] = a0row[lam]
+            m += 1
+            # L L^T gamma = alpha0[support]: forward then backward substitution.
+            for r in range(m):
+                rb = r * (r + 1) // 2
+                s = a0[r]
+                for c in range(r):
+                    s -= chol[rb + c] * y[c]
+                y[r] = s * inv[r]
+            for r in range(m - 1, -1, -1):
+                s = y[r]
+                for c in range(r + 1, m):
+                    s -= chol[c * (c + 1) // 2 + r] * gamma[c]
+                gamma[r] = s * inv[r]
+            # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
+            res = x2
+            for r in range(m):
+                res -= gamma[r] * a0[r]
+            if m == max_atoms or (use_tol and res <= tol):
+                break
+            _residual_correlations(alpha, a0row, gram32, sel2, gamma2, 0, m)
+            lam, top = _argmax_abs(bits)
+        return m, max(res, 0.0)
+
+    @numba.njit(cache=True, fastmath=False)
+    def _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+        """:func:`_omp_steps_numba` one signal after the other (for long codes)."""
+        n, n_atoms = alpha0.shape
+        bits0 = alpha0.view(np.int32)
+        chol = np.empty(max_atoms * (max_atoms + 1) // 2)
+        inv = np.empty(max_atoms)
+        alpha = np.empty(n_atoms, dtype=np.float32)
+        bits = alpha.view(np.int32)
+        sel = np.empty(max_atoms, dtype=np.int64)
+        a0 = np.empty(max_atoms)
+        y = np.empty(max_atoms)
+        gamma = np.empty(max_atoms)
+        sel2, gamma2 = sel.reshape((max_atoms, 1)), gamma.reshape((max_atoms, 1))
+        for i in range(n):
+            m, res = _omp_one(
+                bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
+                chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2,
+            )
+            counts[i] = m
+            residuals[i] = res
+            for r in range(m):
+                indices[i, r] = sel[r]
+                values[i, r] = gamma[r]
+            if dense.shape[0]:
+                dense[i] = 0
+                for r in range(m):
+                    dense[i, sel[r]] = gamma[r]
+
+
     @numba.njit(cache=True, fastmath=False, inline="always")
     def _emit(i, g, m, res, sel, gamma, indices, values, counts, residuals, dense):
         """Write signal ``g`` of the group (row ``i`` of the block): its first m atoms."""
@@ -245,19 +344,23 @@ if numba is not None:
 
     # Signals whose steps run interleaved: one signal's step is a chain of dependent
     # scalar operations (Gram look-ups, square root, divisions, substitutions), so the core
-    # waits on latencies; _GROUP independent chains side by side keep it busy.
+    # waits on latencies; _GROUP independent chains side by side keep it busy. A group runs
+    # until its longest code is done, so only short codes are grouped: with up to
+    # _GROUP_MAX_ATOMS atoms the lengths cannot differ much, while in tolerance mode
+    # (lengths from 0 to hundreds) the lockstep work on finished lanes took up to about
+    # twice the time of one signal at a time.
     _GROUP = 8
+    _GROUP_MAX_ATOMS = 16
 
     # error_model="numpy": lanes of stopped signals may divide by zero; their results are
     # discarded, and no exception check sits in the loops.
-    @numba.njit(nogil=True, cache=True, fastmath=False, error_model="numpy")
-    def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-        """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
+    @numba.njit(cache=True, fastmath=False, error_model="numpy")
+    def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+        """:func:`_omp_steps_numba` for short codes.
 
-        Serial and free of the GIL: blocks run side by side in Python threads. Signals go
-        through the steps in groups of ``_GROUP`` in lockstep (all live signals of a group
-        hold the same number of atoms); each signal's arithmetic is the same, in the same
-        order, as one signal alone. The Cholesky factor is packed by rows (row r starts at
+        Signals go through the steps in groups of ``_GROUP`` in lockstep (all live signals
+        of a group hold the same number of atoms); each signal's arithmetic is the same, in
+        the same order, as in :func:`_omp_steps_single`. The Cholesky factor is packed by rows (row r starts at
         r (r + 1) / 2), ``inv`` holds the reciprocals of its diagonal.
         """
         n, n_atoms = alpha0.shape
@@ -382,6 +485,17 @@ if numba is not None:
                         else:
                             _residual_correlations(alpha[g], alpha0[i0 + g], gram32, sel, gamma, g, m)
                             lam[g], top = _argmax_abs(bits[g])
+
+    @numba.njit(nogil=True, cache=True)
+    def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+        """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
+
+        Serial and free of the GIL: blocks run side by side in Python threads.
+        """
+        if max_atoms <= _GROUP_MAX_ATOMS:
+            _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
+        else:
+            _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
 
 
 class _Backend(NamedTuple):
