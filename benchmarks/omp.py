@@ -22,7 +22,7 @@ depend on the content in sparsity mode).
   float32 path has been seen returning all-zero codes, which this script checks and reports).
 
 Every time is the median of ``--repeats`` runs (at most 3 for scikit-learn and SPAMS, which
-are slow), as wall time and as CPU time of the whole
+are slow) after two untimed warm-up runs of the same call (for every method), as wall time and as CPU time of the whole
 process (all threads): on a machine shared with other jobs the CPU time is the steadier
 measure of the work each method does. Codes of scikit-learn and SPAMS are checked against
 scenelabel's on the scikit-learn subset.
@@ -56,12 +56,21 @@ QUICK = {
 }
 
 
+# Untimed runs before the timed ones, for every method alike: the first full-size calls of a
+# process pay one-time costs (the allocator maps fresh memory for a large output twice before
+# it reuses it: about 20 ms of page faults for layer 1's 30 MB of dense codes).
+WARMUP = 2
+
+
 def _timed(func, repeats: int) -> dict:
     """Median wall and CPU seconds (all threads of the process) over ``repeats`` runs.
 
     The CPU time is what the run costs when it gets the cores to itself, so it stays
-    meaningful on a machine shared with other jobs, where wall times swing.
+    meaningful on a machine shared with other jobs, where wall times swing. ``WARMUP``
+    untimed runs come first.
     """
+    for _ in range(WARMUP):
+        func()
     wall, cpu = [], []
     for _ in range(repeats):
         start, start_cpu = time.perf_counter(), time.process_time()

@@ -7,7 +7,8 @@ of signals in one float32 matrix product; after that, each signal's greedy steps
 ``G`` and ``alpha0`` (never the signal itself) and solve the growing least-squares system
 with a progressive Cholesky factorisation.
 
-The steps run in a numba kernel that releases the GIL, or in a vectorised numpy fallback
+The steps run in a numba kernel that releases the GIL (short codes in lockstep groups of
+signals, whose independent chains of scalar work overlap), or in a vectorised numpy fallback
 when numba is absent. Work is cut into blocks of signals; with numba the blocks run side by
 side in threads, each computing its own correlations with a one-thread BLAS product and then
 its steps while the correlations are still in cache.
