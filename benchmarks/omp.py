@@ -203,7 +203,7 @@ def environment() -> dict:
         "OPENBLAS_CORETYPE": os.environ.get("OPENBLAS_CORETYPE"),
         "OPENBLAS_L2_SIZE": os.environ.get("OPENBLAS_L2_SIZE"),
         "blas": [
-            {k: lib.get(k) for k in ("internal_api", "version", "architecture", "num_threads", "filepath")}
+            {k: lib.get(k) for k in ("internal_api", "version", "architecture", "num_threads")}
             for lib in threadpool_info()
             if lib.get("user_api") == "blas"
         ],
