@@ -39,13 +39,15 @@ def test_missing_dataset_is_refused(tmp_path):
 
 def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
     root = data_path("pcl-mosd")
+    from scenelabel.features.hmp import HMP3D
     from scenelabel.scene.training import train_scene_model
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.samples import generate_samples
 
     generate_samples(["soda_can", "cereal_box"], 4, tmp_path / "samples", library=ModelLibrary.builtin(0), resolution=16)
-    model = train_scene_model(tmp_path / "samples", n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3,
-                              layer2_patch=2, n_patches=(2000, 500), ksvd_iter=(2, 2))
+    hmp = HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
+                n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0)
+    model = train_scene_model(tmp_path / "samples", hmp=hmp)
     result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False)
     scene = result["scenes"][0]
     assert scene["scene"] == "test/test0"

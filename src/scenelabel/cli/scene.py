@@ -108,13 +108,13 @@ def _vector(text: str) -> tuple[float, float, float]:
 
 
 def _train(args) -> int:
+    from scenelabel.features.hmp import HMP3D
     from scenelabel.scene.training import train_scene_model
 
-    model = train_scene_model(
-        args.samples, classes=args.classes, n_atoms=args.atoms, n_nonzero_coefs=args.sparsity, n_patches=args.patches,
-        ksvd_iter=args.ksvd_iter, pool_size=args.pool_size, layer2_patch=args.layer2_patch,
-        dictionary_windows=args.dictionary_windows, C=args.C, random_state=args.seed, n_jobs=args.jobs, log=_err,
-    )
+    hmp = HMP3D(n_atoms=args.atoms, n_nonzero_coefs=args.sparsity, n_patches=args.patches, ksvd_iter=args.ksvd_iter,
+                pool_size=args.pool_size, layer2_patch=args.layer2_patch, random_state=args.seed, n_jobs=args.jobs)
+    model = train_scene_model(args.samples, classes=args.classes, hmp=hmp, dictionary_windows=args.dictionary_windows,
+                              C=args.C, random_state=args.seed, log=_err)
     model.save(args.output)
     print(f"model with {len(model.classes)} classes ({', '.join(model.classes)}) written to {args.output}")
     return 0

@@ -26,6 +26,7 @@ import numpy as np
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.metrics import evaluate_labels
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
+from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
 from scenelabel.scene.training import train_scene_model
@@ -261,11 +262,11 @@ def generate_training_windows(samples_dir: Path, cfg: DemoConfig, *, seed: int, 
 def train_demo_model(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1,
                      log: Callable[[str], None] | None = None) -> SceneModel:
     """The demo's scene model from its training windows."""
-    return train_scene_model(
-        samples_dir, n_atoms=cfg.n_atoms, n_nonzero_coefs=cfg.n_nonzero_coefs, pool_size=cfg.pool_size,
-        layer2_patch=cfg.layer2_patch, n_patches=cfg.n_patches, ksvd_iter=cfg.ksvd_iter,
-        dictionary_windows=cfg.dictionary_windows, random_state=seed, n_jobs=n_jobs, log=log,
-    )
+    hmp = HMP3D(n_atoms=cfg.n_atoms, n_nonzero_coefs=cfg.n_nonzero_coefs, pool_size=cfg.pool_size,
+                layer2_patch=cfg.layer2_patch, n_patches=cfg.n_patches, ksvd_iter=cfg.ksvd_iter,
+                random_state=seed, n_jobs=n_jobs)
+    return train_scene_model(samples_dir, hmp=hmp, dictionary_windows=cfg.dictionary_windows, random_state=seed,
+                             log=log)
 
 
 def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[tuple[str, PointCloud]]:

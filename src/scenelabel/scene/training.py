@@ -14,6 +14,7 @@ import time
 from typing import Callable, Sequence
 
 import numpy as np
+from sklearn.base import clone
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.hmp import HMP3D
@@ -32,20 +33,11 @@ def train_scene_model(
     samples_dir: str | os.PathLike,
     *,
     classes: Sequence[str] | None = None,
-    attributes: Sequence[Sequence[str]] = (("normal",),),
-    n_atoms: tuple[int, int] = (150, 1000),
-    n_nonzero_coefs: tuple[int, int] = (5, 10),
-    patch_size: int = 5,
-    pool_size: int = 5,
-    layer2_patch: int = 4,
-    pyramid: tuple[int, ...] = (1, 2, 3),
-    n_patches: tuple[int, int] = (100_000, 50_000),
-    ksvd_iter: tuple[int, int] = (10, 10),
+    hmp: HMP3D | None = None,
     dictionary_windows: int | None = None,
     C: float = 1.0,
     calibration_cv: int = 3,
     random_state: int | None = 0,
-    n_jobs: int = 1,
     log: Callable[[str], None] | None = None,
 ) -> SceneModel:
     """Learn HMP3D dictionaries and one calibrated linear SVM per class.
@@ -56,17 +48,18 @@ def train_scene_model(
         A folder written by :func:`~scenelabel.synth.samples.generate_samples`.
     classes : sequence of str, optional
         Classes to train (default: every class in the folder).
-    attributes, n_atoms, n_nonzero_coefs, patch_size, pool_size, layer2_patch, pyramid, n_patches, ksvd_iter
-        HMP3D parameters (paper defaults: normals, M1 = 150, M2 = 1000, T = 5 / 10, 5^3 patches,
-        4^3 layer-2 patches, pyramid 1-2-3); see :class:`~scenelabel.features.hmp.HMP3D`.
+    hmp : HMP3D, optional
+        The unfitted feature extractor whose dictionaries are learned here (it is cloned, not
+        changed). Default: ``HMP3D(random_state=random_state)`` with the paper's settings
+        (normals, M1 = 150, M2 = 1000, T = 5 / 10, 5^3 patches, 4^3 layer-2 patches, pyramid
+        1-2-3). Its ``n_jobs`` sets the worker processes.
     dictionary_windows : int, optional
         Windows per class the dictionaries learn from (default: all; positives first). Learning
         is unsupervised, so any windows serve.
     C, calibration_cv : float, int
         Voxel classifier parameters (see :class:`~scenelabel.learn.voxel_classifier.VoxelClassifier`).
     random_state : int or None
-    n_jobs : int
-        Worker processes for HMP3D.
+        Seeds the choice of dictionary windows and the classifiers' calibration folds.
     log : callable, optional
         Receives a line per stage.
 
@@ -93,22 +86,10 @@ def train_scene_model(
     del everything
     resolution = _common_resolution(samples_dir, sets)
 
-    hmp = HMP3D(
-        attributes=tuple(tuple(a) for a in attributes),
-        n_atoms=tuple(n_atoms),
-        n_nonzero_coefs=tuple(n_nonzero_coefs),
-        patch_size=patch_size,
-        pool_size=pool_size,
-        layer2_patch=layer2_patch,
-        pyramid=tuple(pyramid),
-        n_patches=tuple(n_patches),
-        ksvd_iter=tuple(ksvd_iter),
-        random_state=random_state,
-        n_jobs=n_jobs,
-    )
+    hmp = HMP3D(random_state=random_state) if hmp is None else clone(hmp)
     rng = np.random.default_rng(random_state)
     pool = [g for name in classes for g in _dictionary_windows(sets[name], dictionary_windows, rng)]
-    say(f"learning HMP3D dictionaries (M1={n_atoms[0]}, M2={n_atoms[1]}) on {len(pool)} windows")
+    say(f"learning HMP3D dictionaries (M1={hmp.n_atoms[0]}, M2={hmp.n_atoms[1]}) on {len(pool)} windows")
     t = time.perf_counter()
     hmp.fit(pool)
     say(f"  dictionaries: {time.perf_counter() - t:.1f} s")
