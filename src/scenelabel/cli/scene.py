@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
+from scenelabel.cli._options import int_pair
 from scenelabel.errors import InvalidInputError
 
 
@@ -18,10 +19,10 @@ def register(commands, group) -> None:
                                         "linear SVM per class from the windows `scenelabel synth samples` wrote.")
     p.add_argument("--samples", required=True, type=Path, help="samples folder")
     p.add_argument("-o", "--output", required=True, type=Path, help="model folder to write")
-    p.add_argument("--atoms", type=_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000)")
-    p.add_argument("--sparsity", type=_pair, default=(5, 10), help="OMP non-zeros T1,T2 (default 5,10)")
-    p.add_argument("--patches", type=_pair, default=(100_000, 50_000), help="training patches per layer")
-    p.add_argument("--ksvd-iter", type=_pair, default=(10, 10), help="K-SVD iterations per layer")
+    p.add_argument("--atoms", type=int_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000)")
+    p.add_argument("--sparsity", type=int_pair, default=(5, 10), help="OMP non-zeros T1,T2 (default 5,10)")
+    p.add_argument("--patches", type=int_pair, default=(100_000, 50_000), help="training patches per layer")
+    p.add_argument("--ksvd-iter", type=int_pair, default=(10, 10), help="K-SVD iterations per layer")
     p.add_argument("--pool-size", type=int, default=5, help="layer-1 pooling cell in voxels (default 5)")
     p.add_argument("--layer2-patch", type=int, default=4, help="layer-2 patch in pooled cells (default 4)")
     p.add_argument("--dictionary-windows", type=int, default=None, help="windows per class for the dictionaries")
@@ -87,14 +88,6 @@ def register(commands, group) -> None:
     p.add_argument("--out", type=Path, default=Path("benchmarks/results/scenes_mosd.json"), help="JSON of the results")
     p.add_argument("--no-mrf", action="store_true")
     p.set_defaults(handler=_bench_scenes)
-
-
-def _pair(text: str) -> tuple[int, int]:
-    try:
-        a, b = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two integers like 150,1000, got {text!r}") from None
-    return a, b
 
 
 def _vector(text: str) -> tuple[float, float, float]:

@@ -3,11 +3,11 @@
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
+from scenelabel.cli._options import int_pair
 from scenelabel.errors import InvalidInputError
-from scenelabel.io.atomic import write_text_atomic
+from scenelabel.eval.report import write_json
 
 # Dataset name -> its folder under the shared data.
 _DATA_FOLDERS = {"psb": "psb", "modelnet": "modelnet10-subset"}
@@ -24,10 +24,10 @@ def register(commands, group) -> None:
     p.add_argument("--dataset", required=True, choices=sorted(_DATA_FOLDERS))
     p.add_argument("--root", type=Path, help="dataset folder (default: ../shared/data/<psb|modelnet10-subset>)")
     p.add_argument("--resolution", type=int, default=80, help="voxels along the longest side (default 80, the paper's)")
-    p.add_argument("--atoms", type=_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)")
-    p.add_argument("--sparsity", type=_pair, default=(5, 10), help="OMP non-zeros per layer (default 5,10)")
-    p.add_argument("--patches", type=_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)")
-    p.add_argument("--ksvd-iter", type=_pair, default=(10, 5), help="K-SVD iterations per layer (default 10,5)")
+    p.add_argument("--atoms", type=int_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)")
+    p.add_argument("--sparsity", type=int_pair, default=(5, 10), help="OMP non-zeros per layer (default 5,10)")
+    p.add_argument("--patches", type=int_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)")
+    p.add_argument("--ksvd-iter", type=int_pair, default=(10, 5), help="K-SVD iterations per layer (default 10,5)")
     p.add_argument("--density", type=float, help="surface samples per unit area (default 4 * resolution^2)")
     p.add_argument("--svm-c", type=float, default=1.0, help="LinearSVC C (default 1)")
     p.add_argument("--sign-split", action="store_true", help="pool positive and negative code parts separately")
@@ -38,14 +38,6 @@ def register(commands, group) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("-o", "--output", type=Path, help="results JSON (default shapes-<dataset>.json)")
     p.set_defaults(handler=_run)
-
-
-def _pair(text: str) -> tuple[int, int]:
-    try:
-        a, b = (int(v) for v in text.split(","))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two integers 'layer1,layer2', got {text!r}") from None
-    return a, b
 
 
 def default_root(dataset: str, cwd: Path | None = None) -> Path:
@@ -89,6 +81,6 @@ def _run(args: argparse.Namespace) -> int:
     )
     print(format_table(result))
     output = args.output if args.output is not None else Path(f"shapes-{args.dataset}.json")
-    write_text_atomic(output, json.dumps(result, indent=2, default=str) + "\n")
+    write_json(output, result)
     print(f"results written to {output}")
     return 0
