@@ -249,7 +249,6 @@ if numba is not None:
         starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal. ``sel2``/``gamma2``
         are ``sel``/``gamma`` seen as one-lane groups (max_atoms, 1).
         """
-        n_atoms = a0row.shape[0]
         lam, top = _argmax_abs(bits0)
         if top >= _INF_BITS:
             return -1, 0.0
