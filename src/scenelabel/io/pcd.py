@@ -26,6 +26,7 @@ import lzf
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io._limits import MAX_ELEMENTS, MAX_ROW_BYTES
 from scenelabel.io.atomic import write_bytes_atomic
 from scenelabel.types import PointCloud
 
@@ -44,6 +45,8 @@ _COLOURS = ("rgb", "rgba")
 # PointCloud) so that writing it back restores the file's layout.
 _HEADER_ATTR = "_pcd_header"
 _MAX_HEADER = 1 << 20
+# LZF writes at most 264 bytes for a 3-byte back-reference, so no block expands more than 88-fold.
+_LZF_EXPANSION = 88
 
 
 @dataclass(frozen=True)
@@ -167,6 +170,8 @@ def _header_from_entries(path: Path, entries: dict[str, list[str]]) -> PCDHeader
             raise FormatError(path, f"field {name!r} has unsupported TYPE {t} with SIZE {s} (expected I/U 1,2,4,8 or F 4,8)")
         if c < 1:
             raise FormatError(path, f"field {name!r} has COUNT {c}; expected at least 1")
+    if sum(s * c for s, c in zip(sizes, counts)) > MAX_ROW_BYTES:
+        raise FormatError(path, f"SIZE x COUNT make points of over {MAX_ROW_BYTES} bytes; expected fewer")
     named = [f for f in fields if f != "_"]
     if len(set(named)) != len(named):
         raise FormatError(path, f"FIELDS repeat a name: {' '.join(fields)}")
@@ -181,13 +186,15 @@ def _header_from_entries(path: Path, entries: dict[str, list[str]]) -> PCDHeader
     points = _single(path, "POINTS", integers("POINTS")) if "POINTS" in entries else width * height
     if width is None:
         width, height = points, 1
+    if max(points, width * height) > MAX_ELEMENTS:
+        raise FormatError(path, f"POINTS {points} / WIDTH x HEIGHT {width} x {height} exceed the limit of {MAX_ELEMENTS} points")
     viewpoint = entries.get("VIEWPOINT", [str(v) for v in _DEFAULT_VIEWPOINT])
     try:
         viewpoint = tuple(float(v) for v in viewpoint)
     except ValueError:
         viewpoint = ()
-    if len(viewpoint) != 7:
-        raise FormatError(path, "VIEWPOINT must hold 7 numbers (tx ty tz qw qx qy qz)")
+    if len(viewpoint) != 7 or not np.isfinite(viewpoint).all():
+        raise FormatError(path, "VIEWPOINT must hold 7 finite numbers (tx ty tz qw qx qy qz)")
     version = (entries.get("VERSION") or ["0.7"])[0]
     return PCDHeader(version, fields, sizes, types, counts, width, height, viewpoint, points, data)
 
@@ -286,6 +293,14 @@ def _read_compressed(path: Path, header: PCDHeader, body: memoryview) -> list[np
     point_size = header.point_size
     if raw_size % point_size:
         raise FormatError(path, f"uncompressed size {raw_size} is not a whole number of {point_size}-byte points")
+    # Checked before lzf allocates raw_size bytes: neither the header nor LZF can account for more.
+    promised = max(header.points, header.width * header.height) * point_size
+    if raw_size > promised or raw_size > _LZF_EXPANSION * compressed_size:
+        raise FormatError(
+            path,
+            f"corrupt binary_compressed data: it claims {raw_size} uncompressed bytes, the header promises {promised} "
+            f"and {compressed_size} compressed bytes hold at most {_LZF_EXPANSION * compressed_size}",
+        )
     n = _choose_count(path, header, raw_size // point_size, True)
     try:
         raw = lzf.decompress(bytes(body[8 : 8 + compressed_size]), raw_size) if raw_size else b""
@@ -317,19 +332,17 @@ def _read_ascii(path: Path, header: PCDHeader, body: memoryview) -> list[np.ndar
     n = _choose_count(path, header, rows, True)
     table = values.reshape(rows, width)[:n]
     exact_ints = any(d.kind in "iu" and d.itemsize == 8 for d in header.dtypes)
-    tokens = np.array(text.split()).reshape(rows, width)[:n] if exact_ints else None
+    # A list of str, not a numpy string array, whose width would be that of the longest token.
+    tokens = text.split() if exact_ints else None
     columns, start = [], 0
     for name, dtype, count in zip(header.fields, header.dtypes, header.counts):
         block = table[:, start : start + count]
         if dtype.kind in "iu":
             if tokens is not None and dtype.itemsize == 8:  # float64 cannot hold every 64-bit integer
-                try:
-                    block = tokens[:, start : start + count].astype(dtype)
-                except (ValueError, OverflowError):
-                    raise FormatError(path, f"field {name!r} holds a value that is not a {dtype.name}") from None
+                block = _exact_integers(path, name, dtype, tokens, width, start, count, n)
             else:
                 info = np.iinfo(dtype)
-                if not (np.all(block == np.round(block)) and block.min() >= info.min and block.max() <= info.max):
+                if not np.all((block == np.round(block)) & (block >= info.min) & (block <= info.max)):
                     raise FormatError(path, f"field {name!r} holds a value that is not a {dtype.name}")
                 block = block.astype(dtype)
         elif name in _COLOURS and dtype.itemsize == 4:
@@ -339,6 +352,21 @@ def _read_ascii(path: Path, header: PCDHeader, body: memoryview) -> list[np.ndar
         columns.append(block if count > 1 else block[:, 0])
         start += count
     return columns
+
+
+def _exact_integers(path: Path, name: str, dtype: np.dtype, tokens: list[str], width: int, start: int, count: int, n: int) -> np.ndarray:
+    """The (n, count) block of a 64-bit integer field, parsed from its text tokens."""
+    info = np.iinfo(dtype)
+    block = np.empty((n, count), dtype=dtype)
+    for k in range(count):
+        try:
+            values = [int(t) for t in tokens[start + k : n * width : width]]
+        except ValueError:
+            values = None
+        if values is None or not all(info.min <= v <= info.max for v in values):
+            raise FormatError(path, f"field {name!r} holds a value that is not a {dtype.name}")
+        block[:, k] = values
+    return block
 
 
 def _ascii_packed_colour(block: np.ndarray) -> np.ndarray:
