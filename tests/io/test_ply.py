@@ -98,7 +98,7 @@ _HEADER = b"ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty 
 @pytest.mark.parametrize(
     "content, match",
     [
-        (_HEADER + b"1 2 3\n", "early end"),
+        (_HEADER + b"1 2 3\n", "truncated"),
         (_HEADER + b"1 2 3\n4 5 x\n", "malformed"),
         (_HEADER + b"1 2 3\n4 5 nan\n", "NaN or infinite"),
         (_HEADER.replace(b"vertex 2", b"vertex 0"), "empty cloud"),
@@ -120,7 +120,7 @@ def test_truncated_binary_ply(tmp_path):
     write_ply(tmp_path / "c.ply", labelled_cloud())
     blob = (tmp_path / "c.ply").read_bytes()
     (tmp_path / "t.ply").write_bytes(blob[:-10])
-    with pytest.raises(FormatError, match="t.ply.*early end-of-file"):
+    with pytest.raises(FormatError, match="t.ply.*truncated"):
         read_ply(tmp_path / "t.ply")
 
 

@@ -7,13 +7,13 @@ import json
 from pathlib import Path
 
 import numpy as np
-import plyfile
 
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.geometry.voxelize import voxelize
 from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
 from scenelabel.io.mesh import MESH_SUFFIXES, load_mesh
 from scenelabel.io.pcd import DATA_KINDS, read_pcd_header
+from scenelabel.io.ply import PLY_TYPES, read_ply_header
 from scenelabel.types import PointCloud
 
 _HISTOGRAM_FIELDS = ("label", "segment", "instance")
@@ -85,12 +85,11 @@ def _file_fields(path: Path, cloud: PointCloud) -> tuple[str, list[dict]]:
         header = read_pcd_header(path)
         fields = [{"name": n, "type": f"{t}{s}", "count": c} for n, t, s, c in zip(header.fields, header.types, header.sizes, header.counts)]
         return f"PCD (DATA {header.data}, VERSION {header.version})", fields
-    if suffix == ".ply":
-        document = plyfile.PlyData.read(str(path), mmap="c")
-        vertex = document["vertex"].data.dtype
-        fields = [{"name": n, "type": f"{_TYPE_CODES[vertex[n].kind]}{vertex[n].itemsize}", "count": 1} for n in vertex.names if vertex[n].kind != "O"]
-        encoding = "ascii" if document.text else f"binary_{'little' if document.byte_order in '<=' else 'big'}_endian"
-        return f"PLY ({encoding})", fields
+    if suffix == ".ply":  # the header only: read_cloud has read and checked the data
+        header = read_ply_header(path)
+        types = [(p.name, np.dtype(PLY_TYPES[p.type])) for p in header.element("vertex").properties if p.length_type is None]
+        fields = [{"name": n, "type": f"{_TYPE_CODES[t.kind]}{t.itemsize}", "count": 1} for n, t in types]
+        return f"PLY ({header.format})", fields
     names = ["x", "y", "z"] + (["intensity"] if "intensity" in cloud.fields else []) + (["r", "g", "b"] if cloud.rgb is not None else [])
     return "text columns", [{"name": n, "type": "text", "count": 1} for n in names]
 
@@ -110,14 +109,9 @@ def cloud_info(path: Path) -> dict:
         "bounds": _bounds(cloud.xyz),
         "histograms": {n: _histogram(cloud.fields[n]) for n in _HISTOGRAM_FIELDS if n in cloud.fields and cloud.fields[n].dtype.kind in "iu"},
     }
-    if path.suffix.lower() == ".ply" and _ply_face_count(path):
+    if path.suffix.lower() == ".ply" and getattr(read_ply_header(path).element("face"), "count", 0):
         info["mesh"] = _mesh_summary(path)
     return info
-
-
-def _ply_face_count(path: Path) -> int:
-    document = plyfile.PlyData.read(str(path), mmap="c")
-    return document["face"].count if "face" in document else 0
 
 
 def _mesh_summary(path: Path) -> dict:

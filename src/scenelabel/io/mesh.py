@@ -3,6 +3,9 @@
 OFF has its own fast reader that also accepts the malformed ModelNet40 header, where the counts
 follow ``OFF`` on the same line (``OFF3514 3546 0``); the other formats go through trimesh, and a
 multi-part scene (OBJ groups, GLB nodes) is merged into one mesh with its node transforms applied.
+A PLY header is checked (:func:`scenelabel.io.ply.read_ply_header`) before trimesh sees the file,
+and every mesh is checked after loading: three finite coordinates per vertex, three indices per
+face, each naming an existing vertex.
 """
 
 from __future__ import annotations
@@ -15,6 +18,8 @@ import numpy as np
 import trimesh
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io._limits import check_count, library_errors
+from scenelabel.io.ply import read_ply_header
 from scenelabel.types import PointCloud
 
 MESH_SUFFIXES = (".off", ".obj", ".stl", ".ply", ".glb", ".gltf")
@@ -47,6 +52,9 @@ def _read_off(path: Path) -> trimesh.Trimesh:
         nv, nf = (int(v) for v in lines[0].split()[:2])
     except (IndexError, ValueError):
         raise FormatError(path, "OFF header lacks the vertex and face counts") from None
+    # the shortest vertex or face line is two characters ("0\n")
+    check_count(path, "vertices", nv, available=len(text), bytes_each=2)
+    check_count(path, "faces", nf, available=len(text), bytes_each=2)
     if len(lines) < 1 + nv + nf:
         raise FormatError(path, f"truncated: OFF header promises {nv} vertices and {nf} faces, the file has {len(lines) - 1} lines")
     vertex_lines, face_lines = lines[1 : 1 + nv], lines[1 + nv : 1 + nv + nf]
@@ -73,10 +81,15 @@ def _off_faces(path: Path, lines: list[str], nv: int) -> tuple[np.ndarray, np.nd
     first = lines[0].split()
     k = int(first[0]) if first[0].isdigit() else -1
     values = _numbers(path, lines, "faces")
+    if not np.isfinite(values).all():
+        raise FormatError(path, "OFF faces hold NaN or infinite values")
     colors = None
     if k >= 3 and values.size == len(lines) * (k + 1) and (values[:: k + 1] == k).all():
         # every face has k corners and nothing else: one block
-        blocks = [(values.reshape(len(lines), k + 1)[:, 1:].astype(np.int64), np.arange(len(lines)))]
+        corners = values.reshape(len(lines), k + 1)[:, 1:]
+        if not ((corners == np.round(corners)) & (np.abs(corners) < 2**62)).all():  # int64 would wrap
+            raise FormatError(path, "OFF faces hold vertex indices that are not integers")
+        blocks = [(corners.astype(np.int64), np.arange(len(lines)))]
     else:  # mixed polygon sizes or per-face colours: line by line
         blocks, colour_rows = [], []
         for i, line in enumerate(lines):
@@ -85,7 +98,7 @@ def _off_faces(path: Path, lines: list[str], nv: int) -> tuple[np.ndarray, np.nd
                 k = int(row[0])
                 polygon = np.array(row[1 : 1 + k], dtype=np.int64)
                 colour_rows.append([float(v) for v in row[1 + k : 4 + k]])
-            except ValueError:
+            except (ValueError, OverflowError):
                 raise FormatError(path, f"bad OFF face line {line[:60]!r}") from None
             if k < 3 or len(polygon) != k:
                 raise FormatError(path, f"bad OFF face line {line[:60]!r}: expected a count >= 3 then that many indices")
@@ -110,16 +123,15 @@ def _as_uint8_colors(colors: np.ndarray) -> np.ndarray:
 
 
 def _read_with_trimesh(path: Path) -> trimesh.Trimesh:
-    try:
+    if path.suffix.lower() == ".ply":
+        read_ply_header(path)
+    with library_errors(path, "cannot read mesh"):
         loaded = trimesh.load(str(path), process=False)
-    except Exception as exc:  # trimesh's loaders raise arbitrary types on bad input
-        problem = " ".join(str(exc).split()) or type(exc).__name__
-        raise FormatError(path, f"cannot read mesh: {problem[:200]}") from None
-    if isinstance(loaded, trimesh.Scene):
-        parts = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
-        if not parts:
-            raise FormatError(path, "the file holds no triangle mesh")
-        loaded = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
+        if isinstance(loaded, trimesh.Scene):
+            parts = [g for g in loaded.dump() if isinstance(g, trimesh.Trimesh)] if loaded.geometry else []
+            if not parts:
+                raise FormatError(path, "the file holds no triangle mesh")
+            loaded = parts[0] if len(parts) == 1 else trimesh.util.concatenate(parts)
     if not isinstance(loaded, trimesh.Trimesh):
         raise FormatError(path, f"the file holds a {type(loaded).__name__}, not a triangle mesh")
     return loaded
@@ -160,15 +172,27 @@ def load_mesh(path: str | os.PathLike, *, unit_scale: float = 1.0, up_axis: str 
     if not path.is_file():
         raise FormatError(path, "no such file")
     mesh = _read_off(path) if suffix == ".off" else _read_with_trimesh(path)
-    if len(mesh.faces) == 0 or len(mesh.vertices) == 0:
-        raise FormatError(path, "empty mesh: no faces")
-    if not np.isfinite(mesh.vertices).all():
-        raise FormatError(path, "mesh vertices have NaN or infinite coordinates")
+    _check_mesh(path, mesh)
     transform = np.eye(4)
     transform[:3, :3] = (_Y_UP_TO_Z_UP if up_axis == "y" else np.eye(3)) * unit_scale
     if not np.array_equal(transform, np.eye(4)):
         mesh.apply_transform(transform)
     return mesh
+
+
+def _check_mesh(path: Path, mesh: trimesh.Trimesh) -> None:
+    """Refuse what trimesh accepts but cannot compute with: short vertices, faces naming missing vertices."""
+    vertices, faces = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    if len(faces) == 0 or len(vertices) == 0:
+        raise FormatError(path, "empty mesh: no faces")
+    if vertices.ndim != 2 or vertices.shape[1] != 3:
+        raise FormatError(path, "mesh vertices do not all hold three coordinates (x y z)")
+    if not np.isfinite(vertices).all():
+        raise FormatError(path, "mesh vertices have NaN or infinite coordinates")
+    if faces.ndim != 2 or faces.shape[1] != 3 or faces.dtype.kind not in "iu":
+        raise FormatError(path, "mesh faces are not triangles of vertex indices")
+    if faces.min() < 0 or faces.max() >= len(vertices):
+        raise FormatError(path, f"mesh faces index vertices outside 0..{len(vertices) - 1}")
 
 
 def _point_colors(mesh: trimesh.Trimesh, face: np.ndarray, barycentric: np.ndarray) -> np.ndarray | None:

@@ -5,17 +5,23 @@ write them: ``x y z`` -> ``xyz``; ``red green blue`` -> ``rgb`` (``alpha`` -> ``
 ``nx ny nz`` (or ``normal_x ...``) -> ``normals``; every other scalar property (``label``,
 ``segment``, ``scalar_intensity`` ...) -> ``fields[name]`` with its dtype. Faces and other
 elements are ignored: meshes are read by :mod:`scenelabel.io.mesh`.
+
+The header is parsed and checked here first (:func:`read_ply_header`): every element count
+against the bytes that follow and the ceilings of :mod:`scenelabel.io._limits`, so that no
+declared size reaches ``plyfile`` or trimesh unchecked.
 """
 
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import plyfile
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io._limits import MAX_ROW_BYTES, check_count, library_errors
 from scenelabel.io.atomic import atomic_path
 from scenelabel.types import LabelSet, PointCloud
 
@@ -24,6 +30,111 @@ _SCAN_RGB = ("scan_red", "scan_green", "scan_blue")
 _NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
 # PLY has no 64-bit integers: those fields are narrowed to 32 bits when their values fit.
 _NARROW = {np.dtype(np.int64): np.dtype(np.int32), np.dtype(np.uint64): np.dtype(np.uint32)}
+# PLY type names (both spellings) -> numpy type codes.
+PLY_TYPES = {
+    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
+    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
+    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+}
+PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
+_MAX_HEADER = 1 << 20
+
+
+@dataclass(frozen=True)
+class PlyProperty:
+    """One property of a PLY element: its name, value type and, for a list, the type of its length."""
+
+    name: str
+    type: str
+    length_type: str | None = None
+
+
+@dataclass(frozen=True)
+class PlyElementHeader:
+    """One element of a PLY header: its name, declared row count and properties."""
+
+    name: str
+    count: int
+    properties: tuple[PlyProperty, ...]
+
+    def min_row_bytes(self, fmt: str) -> int:
+        """The fewest bytes one row can take: fixed sizes and list lengths in binary, a value and a space per property in ascii."""
+        if fmt == "ascii":
+            return 2 * len(self.properties)
+        return sum(np.dtype(PLY_TYPES[p.length_type or p.type]).itemsize for p in self.properties)
+
+
+@dataclass(frozen=True)
+class PlyHeader:
+    """A checked PLY header: ``format`` (one of :data:`PLY_FORMATS`) and its elements in file order."""
+
+    format: str
+    elements: tuple[PlyElementHeader, ...]
+
+    def element(self, name: str) -> PlyElementHeader | None:
+        """The element called ``name``, or None."""
+        return next((e for e in self.elements if e.name == name), None)
+
+
+def read_ply_header(path: str | os.PathLike) -> PlyHeader:
+    """Read and check the header of a PLY file, without reading its data.
+
+    Raises
+    ------
+    FormatError
+        The file is missing, is not PLY, has an unknown format or type, an element with rows but
+        no properties, or declares more rows than its data can hold (or than
+        :data:`~scenelabel.io._limits.MAX_ELEMENTS`).
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a PLY file")
+    if not path.is_file():
+        raise FormatError(path, "no such file")
+    with open(path, "rb") as f:
+        blob = f.read(_MAX_HEADER)
+    end = blob.find(b"end_header")
+    stop = blob.find(b"\n", end)
+    if not blob.startswith(b"ply") or end < 0 or stop < 0:
+        raise FormatError(path, "not a PLY file: expected 'ply' and a header ending in end_header")
+    try:
+        lines = [line.split() for line in blob[:end].decode("ascii").splitlines()]
+    except UnicodeDecodeError:
+        raise FormatError(path, "not a PLY file: the header holds non-text bytes") from None
+    fmt, elements = _parse_header_lines(path, lines)
+    available = path.stat().st_size - (stop + 1)
+    for element in elements:
+        row = element.min_row_bytes(fmt)
+        if row > MAX_ROW_BYTES:
+            raise FormatError(path, f"element {element.name!r} has rows of over {MAX_ROW_BYTES} bytes")
+        # ascii: the last value of the file needs no separator after it
+        check_count(path, f"{element.name!r} rows", element.count, available=available + (fmt == "ascii"), bytes_each=row)
+        if element.count and not element.properties:  # rows of 0 bytes: plyfile would divide by zero
+            raise FormatError(path, f"element {element.name!r} declares {element.count} rows but no properties")
+        available -= element.count * row
+    return PlyHeader(fmt, tuple(elements))
+
+
+def _parse_header_lines(path: Path, lines: list[list[str]]) -> tuple[str, list[PlyElementHeader]]:
+    fmt, elements, properties = None, [], []
+    for words in lines[1:]:
+        if not words or words[0] in ("comment", "obj_info"):
+            continue
+        key, args = words[0], words[1:]
+        if key == "format" and len(args) == 2 and args[0] in PLY_FORMATS and fmt is None:
+            fmt = args[0]
+        elif key == "element" and len(args) == 2 and args[1].lstrip("-").isdigit():
+            properties = []
+            elements.append((args[0], int(args[1]), properties))
+        elif key == "property" and elements and len(args) == 2 and args[0] in PLY_TYPES:
+            properties.append(PlyProperty(args[1], args[0]))
+        elif key == "property" and elements and len(args) == 4 and args[0] == "list" and args[1] in PLY_TYPES and args[2] in PLY_TYPES:
+            properties.append(PlyProperty(args[3], args[2], args[1]))
+        else:
+            raise FormatError(path, f"malformed PLY header line {' '.join(words)[:60]!r}")
+    if fmt is None:
+        raise FormatError(path, f"PLY header has no format line; expected one of {', '.join(PLY_FORMATS)}")
+    return fmt, [PlyElementHeader(name, count, tuple(props)) for name, count, props in elements]
 
 
 def _colour_to_uint8(values: np.ndarray) -> np.ndarray:
@@ -59,17 +170,10 @@ def read_ply(path: str | os.PathLike) -> PointCloud:
         or NaN/inf coordinates.
     """
     path = Path(path)
-    if path.is_dir():
-        raise FormatError(path, "is a directory, expected a PLY file")
-    if not path.is_file():
-        raise FormatError(path, "no such file")
-    try:
-        data = plyfile.PlyData.read(str(path), mmap="c")  # memory-mapped binary: 1000x faster than a stream
-    except (plyfile.PlyParseError, ValueError, TypeError, EOFError, IndexError, UnicodeDecodeError, MemoryError) as exc:
-        problem = " ".join(str(exc).split()) or type(exc).__name__
-        raise FormatError(path, f"malformed PLY: {problem[:200]}") from None
-    if "vertex" not in data:
+    if read_ply_header(path).element("vertex") is None:
         raise FormatError(path, "PLY file has no vertex element")
+    with library_errors(path, "malformed PLY"):
+        data = plyfile.PlyData.read(str(path), mmap="c")  # memory-mapped binary: 1000x faster than a stream
     vertices = data["vertex"].data
     if len(vertices) == 0:
         raise FormatError(path, "empty cloud: the PLY file holds no vertices")
