@@ -136,9 +136,12 @@ def test_errors(tmp_path):
     with pytest.raises(FormatError, match="not a number"):
         read_trajectory(tmp_path / "nan.log")
     (tmp_path / "broken.png").write_bytes(b"\x89PNG\r\n\x1a\nnot really")
-    with pytest.raises(FormatError, match="broken.png.*cannot decode"):
+    with pytest.raises(FormatError, match="broken.png.*corrupt PNG"):
         read_depth(tmp_path / "broken.png")
     write_color(tmp_path / "rgb.png", np.zeros((4, 4, 3), dtype=np.uint8))
+    (tmp_path / "cut.png").write_bytes((tmp_path / "rgb.png").read_bytes()[:40])
+    with pytest.raises(FormatError, match="cut.png.*cannot decode"):
+        read_color(tmp_path / "cut.png")
     with pytest.raises(FormatError, match="channels"):
         read_depth(tmp_path / "rgb.png")
     write_depth(tmp_path / "small.png", np.ones((4, 4)))

@@ -17,6 +17,8 @@ import cv2
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io._images import image_dimensions
+from scenelabel.io._limits import MAX_CAMERA_VALUE, MAX_IMAGE_PIXELS, MAX_JSON_BYTES, check_image_size, check_json_text, library_errors
 from scenelabel.io.atomic import write_bytes_atomic, write_text_atomic
 from scenelabel.types import CameraIntrinsics, PointCloud, RGBDFrame
 
@@ -38,18 +40,49 @@ def read_intrinsics(path: str | os.PathLike) -> CameraIntrinsics:
 
     The file holds ``width``, ``height`` and ``intrinsic_matrix``, the 3 x 3 matrix K as 9
     numbers in column-major order (``fx 0 0 0 fy 0 cx cy 1``).
+
+    Raises
+    ------
+    FormatError
+        The file is over 1 MiB or nested deeply, is not JSON (``NaN`` and ``Infinity`` are
+        refused), lacks a key, or holds sizes that are not whole positive pixel counts (at most
+        :data:`~scenelabel.io._limits.MAX_IMAGE_PIXELS` in all) or matrix entries that are not
+        finite numbers within :data:`~scenelabel.io._limits.MAX_CAMERA_VALUE`.
     """
     path = _existing_file(path)
+    if path.stat().st_size > MAX_JSON_BYTES:
+        raise FormatError(path, f"{path.stat().st_size} bytes; a camera JSON is under {MAX_JSON_BYTES}")
     try:
-        data = json.loads(path.read_text(encoding="utf-8"))
+        text = path.read_text(encoding="utf-8")
+    except UnicodeDecodeError:
+        raise FormatError(path, "not a camera JSON: the file is not UTF-8 text") from None
+    check_json_text(path, text)
+    try:
+        data = json.loads(text, parse_constant=_refuse_constant)
         matrix = np.asarray(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
-        width, height = int(data["width"]), int(data["height"])
-    except (ValueError, KeyError, TypeError, UnicodeDecodeError) as exc:
+        width, height = data["width"], data["height"]
+    except (ValueError, KeyError, TypeError) as exc:
         raise FormatError(path, f"not an Open3D camera JSON (width, height, 9-number intrinsic_matrix): {exc}") from None
+    width, height = _pixels(path, "width", width), _pixels(path, "height", height)
+    if width * height > MAX_IMAGE_PIXELS:
+        raise FormatError(path, f"{width} x {height} pixels, over the limit of {MAX_IMAGE_PIXELS}")
     fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
-    if width <= 0 or height <= 0 or not (fx > 0 and fy > 0) or not np.isfinite(matrix).all():
-        raise FormatError(path, f"invalid intrinsics: {width} x {height}, fx={fx}, fy={fy}")
+    if not (np.isfinite(matrix).all() and np.abs(matrix).max() <= MAX_CAMERA_VALUE and fx > 0 and fy > 0):
+        raise FormatError(path, f"invalid intrinsics: fx={fx}, fy={fy}; expected finite positive focal lengths under {MAX_CAMERA_VALUE:g}")
     return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
+
+
+def _refuse_constant(name: str):
+    raise ValueError(f"{name} is not a number")
+
+
+def _pixels(path: Path, key: str, value) -> int:
+    """A width or height from JSON: a positive whole number (``640`` or ``640.0``)."""
+    if isinstance(value, float) and value.is_integer():
+        value = int(value)
+    if isinstance(value, bool) or not isinstance(value, int) or not 0 < value <= MAX_IMAGE_PIXELS:
+        raise FormatError(path, f"{key} must be a positive whole number of pixels, got {json.dumps(value)[:40]}")
+    return value
 
 
 def write_intrinsics(path: str | os.PathLike, intrinsics: CameraIntrinsics) -> None:
@@ -117,14 +150,20 @@ def write_trajectory(path: str | os.PathLike, poses: Sequence[np.ndarray]) -> No
 
 def _imread(path) -> np.ndarray:
     path = _existing_file(path)
-    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    blob = path.read_bytes()
+    check_image_size(path, *image_dimensions(path, blob), len(blob))
+    with library_errors(path, "cannot decode the image"):
+        image = cv2.imdecode(np.frombuffer(blob, dtype=np.uint8), cv2.IMREAD_UNCHANGED)
     if image is None:
         raise FormatError(path, "cannot decode the image (unsupported, corrupt or truncated)")
     return image
 
 
 def read_color(path: str | os.PathLike) -> np.ndarray:
-    """Read a colour image (PNG, JPG, TIFF, PPM ...) as RGB.
+    """Read a colour image (PNG, JPEG, TIFF, BMP, PPM / PGM) as RGB.
+
+    The header's size is checked against the file before decoding (see
+    :func:`~scenelabel.io._limits.check_image_size`).
 
     Returns
     -------
