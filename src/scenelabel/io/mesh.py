@@ -3,8 +3,8 @@
 OFF has its own fast reader that also accepts the malformed ModelNet40 header, where the counts
 follow ``OFF`` on the same line (``OFF3514 3546 0``); the other formats go through trimesh, and a
 multi-part scene (OBJ groups, GLB nodes) is merged into one mesh with its node transforms applied.
-A PLY header is checked (:func:`scenelabel.io.ply.read_ply_header`) before trimesh sees the file,
-and every mesh is checked after loading: three finite coordinates per vertex, three indices per
+A PLY header (:func:`scenelabel.io.ply.read_ply_header`) and the chunk lengths of a GLB are
+checked before trimesh sees the file, and every mesh is checked after loading: three finite coordinates per vertex, three indices per
 face, each naming an existing vertex.
 """
 
@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import os
 import re
+import struct
 from pathlib import Path
 
 import numpy as np
@@ -122,9 +123,26 @@ def _as_uint8_colors(colors: np.ndarray) -> np.ndarray:
     return np.clip(np.rint(colors), 0, 255).astype(np.uint8)
 
 
+def _check_glb_chunks(path: Path) -> None:
+    """Refuse GLB chunk lengths that run past the end of the file: trimesh reads (allocates) each one whole."""
+    size = path.stat().st_size
+    with open(path, "rb") as f:
+        offset = 12  # magic, version, total length
+        f.seek(offset)
+        while len(head := f.read(8)) == 8:
+            (length,) = struct.unpack("<I", head[:4])
+            if offset + 8 + length > size:
+                raise FormatError(path, f"truncated GLB: a chunk of {length} bytes at offset {offset}, the file holds {size}")
+            offset += 8 + length
+            f.seek(offset)
+
+
 def _read_with_trimesh(path: Path) -> trimesh.Trimesh:
-    if path.suffix.lower() == ".ply":
+    suffix = path.suffix.lower()
+    if suffix == ".ply":
         read_ply_header(path)
+    elif suffix == ".glb":
+        _check_glb_chunks(path)
     with library_errors(path, "cannot read mesh"):
         loaded = trimesh.load(str(path), process=False)
         if isinstance(loaded, trimesh.Scene):
