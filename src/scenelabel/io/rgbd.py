@@ -61,7 +61,7 @@ def read_intrinsics(path: str | os.PathLike) -> CameraIntrinsics:
         data = json.loads(text, parse_constant=_refuse_constant)
         matrix = np.asarray(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         width, height = data["width"], data["height"]
-    except (ValueError, KeyError, TypeError) as exc:
+    except (ValueError, KeyError, TypeError, OverflowError) as exc:  # OverflowError: an integer beyond float64
         raise FormatError(path, f"not an Open3D camera JSON (width, height, 9-number intrinsic_matrix): {exc}") from None
     width, height = _pixels(path, "width", width), _pixels(path, "height", height)
     if width * height > MAX_IMAGE_PIXELS:
