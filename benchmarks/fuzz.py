@@ -32,6 +32,7 @@ import tempfile
 import threading
 import time
 import traceback
+import warnings
 from collections import Counter
 from pathlib import Path
 
@@ -150,7 +151,9 @@ def _tiny_model(path: Path) -> Path:
         grids.append(VoxelGrid(np.zeros(3), 0.01, (12, 12, 12), coords, {"normal": (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)}))
     hmp = HMP3D(n_atoms=(6, 8), n_nonzero_coefs=(2, 2), patch_size=3, pool_size=3, layer2_patch=2, n_patches=(500, 100), ksvd_iter=(1, 1), random_state=0).fit(grids)
     X, y = hmp.transform(grids), np.arange(8) % 2
-    classifiers = {"box": VoxelClassifier(random_state=0).fit(X, y), "slab": VoxelClassifier(random_state=0).fit(X, 1 - y)}
+    with warnings.catch_warnings():  # random windows: the calibration falls back to the prior, as it should
+        warnings.simplefilter("ignore", RuntimeWarning)
+        classifiers = {"box": VoxelClassifier(random_state=0).fit(X, y), "slab": VoxelClassifier(random_state=0).fit(X, 1 - y)}
     model = SceneModel(hmp, classifiers, LabelSet.from_names(["box", "slab"]), {"box": [0.12] * 3, "slab": [0.5, 0.5, 0.1]},
                        {"box": "tabletop", "slab": "furniture"}, 12, ("normal",))
     return model.save(path)
@@ -282,7 +285,6 @@ def _run_one(target: str, path: Path) -> None:
 
 def _worker(conn, scratch: str) -> None:
     import resource
-    import warnings
 
     import scenelabel.cli.files  # noqa: F401  (imports before the limit: they are not the input's memory)
     import scenelabel.learn.model  # noqa: F401
