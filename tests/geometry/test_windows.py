@@ -54,8 +54,35 @@ def test_point_lands_in_expected_voxel_after_yaw():
     assert grid.point_voxel[4] == -1
     got = grid.coords[grid.point_voxel[:4]].tolist()
     assert got == expected
-    np.testing.assert_allclose(grid.attributes["normal"], np.tile([1, 0, 0], (4, 1)), atol=1e-6)
+    # In the box frame, and turned away from the box's bottom centre: the second point lies on
+    # the -x side of it, so its normal flips.
+    np.testing.assert_allclose(grid.attributes["normal"][grid.point_voxel[:4]], [[1, 0, 0], [-1, 0, 0], [1, 0, 0], [1, 0, 0]],
+                               atol=1e-6)
     np.testing.assert_allclose(grid.attributes["rgb"][:, 0], 1.0)
+
+
+def test_window_normals_get_their_signs_from_the_window_not_the_input():
+    # A cylinder's side with normals of random sign, and its top facing down: the window turns
+    # the side outward and the top up, so both signs of the input give the same voxels.
+    rng = np.random.default_rng(3)
+    angle = rng.uniform(0, 2 * np.pi, 500)
+    side = np.c_[0.05 * np.cos(angle), 0.05 * np.sin(angle), rng.uniform(0.0, 0.1, 500)]
+    outward = np.c_[np.cos(angle), np.sin(angle), np.zeros(500)]
+    top = np.c_[rng.uniform(-0.03, 0.03, (200, 2)), np.full(200, 0.1)]
+    xyz = np.r_[side, top]
+    box = Box(center=[0, 0, 0.06], size=[0.14, 0.14, 0.12], yaw=0.7)
+    signs = rng.choice([-1.0, 1.0], 700)[:, None]
+    given = np.r_[outward, np.tile([0.0, 0.0, -1.0], (200, 1))]
+    a = voxelize_window(PointCloud(xyz, normals=given), box, resolution=20)
+    b = voxelize_window(PointCloud(xyz, normals=given * signs), box, resolution=20)
+    np.testing.assert_allclose(a.attributes["normal"], b.attributes["normal"], atol=1e-6)
+    top_voxels = np.unique(a.point_voxel[500:])
+    side_only = np.setdiff1d(np.unique(a.point_voxel[:500]), top_voxels)
+    assert (a.attributes["normal"][top_voxels, 2] > 0).all()
+    local = box.to_local(xyz)
+    for voxel in side_only:
+        centre = local[a.point_voxel == voxel].mean(axis=0)
+        assert a.attributes["normal"][voxel, :2] @ centre[:2] > 0
 
 
 def test_same_class_windows_share_shape_and_empty_windows_work():

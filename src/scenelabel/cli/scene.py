@@ -81,12 +81,18 @@ def register(commands, group) -> None:
     p = bench.add_parser("scenes", help="label real scenes with the synthetic-only model and score them",
                          description="Label the real Kinect table-top scenes of mOSD with a model trained on synthetic "
                                      "data only (tabletop mode) and score per point how well table and objects are told apart.")
-    p.add_argument("--dataset", choices=("mosd",), default="mosd")
+    p.add_argument("--dataset", choices=("mosd", "synth"), default="mosd",
+                   help="mosd: the real Kinect table-top frames; synth: fresh synthetic scenes with seeds and shapes "
+                        "apart from all training, captured with varied settings, positions and colours only")
     p.add_argument("--root", type=Path, default=Path("../shared/data/pcl-mosd"), help="dataset folder")
     p.add_argument("--model", type=Path, default=None,
                    help="model folder (default: the demo's model in scenelabel-demo/model, trained when absent)")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/scenes_mosd.json"), help="JSON of the results")
-    p.add_argument("--no-mrf", action="store_true")
+    p.add_argument("--out", type=Path, default=None,
+                   help="JSON of the results (default benchmarks/results/scenes_<dataset>.json)")
+    p.add_argument("--no-mrf", action="store_true", help="mosd only: score the classifiers without the MRF")
+    p.add_argument("--scenes", type=int_pair, default=(20, 20), help="synth only: tabletop,furniture scene counts "
+                                                                      "(default 20,20)")
+    p.add_argument("--seed", type=int, default=None, help="synth only: scene seed (default: the benchmark's own)")
     p.set_defaults(handler=_bench_scenes)
 
 
@@ -196,9 +202,16 @@ def _demo(args) -> int:
 
 
 def _bench_scenes(args) -> int:
+    out = args.out or Path(f"benchmarks/results/scenes_{args.dataset}.json")
+    if args.dataset == "synth":
+        from scenelabel.experiments.synth_bench import BENCH_SEED, run_synth_benchmark
+
+        run_synth_benchmark(model=args.model, counts=args.scenes, seed=BENCH_SEED if args.seed is None else args.seed,
+                            out=out, log=print)
+        return 0
     from scenelabel.experiments.mosd import run_mosd_benchmark
 
-    run_mosd_benchmark(args.root, model=args.model, out=args.out, use_mrf=not args.no_mrf, log=print)
+    run_mosd_benchmark(args.root, model=args.model, out=out, use_mrf=not args.no_mrf, log=print)
     return 0
 
 

@@ -29,8 +29,8 @@ from scenelabel.eval.report import format_table, plot_confusion_matrix, write_js
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
+from scenelabel.experiments.synth_bench import BenchScene, format_objects, label_bench_scenes, make_bench_scenes, score_scenes
 from scenelabel.scene.training import train_scene_model
-from scenelabel.types import PointCloud
 
 # Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
 PAPER_HMP3D = {
@@ -72,10 +72,8 @@ class DemoConfig:
         Held-out tabletop and furniture scenes.
     validation_scenes : (int, int)
         Tabletop and furniture scenes of the training library on which the MRF's lambda is chosen.
-    capture_views : int or None
-        Views per test-scene capture (None: the capture's default).
-    capture_stride : int
-        Pixel stride of the test captures.
+    stride_factor : int
+        Multiplies the pixel stride drawn for each validation and test capture (1: the drawn 1-2).
     voxel_size : float
         Scene grid of segmentation and MRF, metres.
     """
@@ -91,8 +89,7 @@ class DemoConfig:
     dictionary_windows: int | None
     test_scenes: tuple[int, int]
     validation_scenes: tuple[int, int]
-    capture_views: int | None
-    capture_stride: int
+    stride_factor: int
     voxel_size: float = 0.02
 
 
@@ -101,19 +98,19 @@ CONFIGS: dict[str, DemoConfig] = {
     "default": DemoConfig(
         resolution=32, n_atoms=(48, 192), n_nonzero_coefs=(4, 8), pool_size=4, layer2_patch=3,
         n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=40, dictionary_windows=16,
-        test_scenes=(3, 3), validation_scenes=(2, 2), capture_views=8, capture_stride=2,
+        test_scenes=(3, 3), validation_scenes=(2, 2), stride_factor=1,
     ),
     # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
     "full": DemoConfig(
         resolution=80, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), pool_size=5, layer2_patch=4,
         n_patches=(100_000, 50_000), ksvd_iter=(10, 10), per_class=500, dictionary_windows=100,
-        test_scenes=(7, 7), validation_scenes=(4, 4), capture_views=None, capture_stride=1,
+        test_scenes=(7, 7), validation_scenes=(4, 4), stride_factor=1,
     ),
     # A seconds-long smoke run for tests.
     "tiny": DemoConfig(
         resolution=16, n_atoms=(12, 24), n_nonzero_coefs=(2, 3), pool_size=4, layer2_patch=2,
         n_patches=(3_000, 1_500), ksvd_iter=(2, 2), per_class=4, dictionary_windows=4,
-        test_scenes=(1, 1), validation_scenes=(1, 0), capture_views=2, capture_stride=8, voxel_size=0.03,
+        test_scenes=(1, 1), validation_scenes=(1, 0), stride_factor=8, voxel_size=0.03,
     ),
 }
 
@@ -174,7 +171,8 @@ def run_demo(
 
     say(f"[3/6] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes of the training library")
     t = time.perf_counter()
-    validation = make_scenes(cfg.validation_scenes, cfg, library_seed=seed, scene_seed=seed + 7, prefix="validation-")
+    validation = make_bench_scenes(cfg.validation_scenes, seed=seed + 7, library_seed=seed, prefix="validation-",
+                                   stride_factor=cfg.stride_factor)
     lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
     for value, (p, r) in sweep.items():
         say(f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %" + ("  <- chosen" if value == lam else ""))
@@ -190,27 +188,18 @@ def run_demo(
 
     say(f"[5/6] labelling the test scenes (MRF lambda {lam:g})")
     t = time.perf_counter()
-    truth, plain, smoothed, paper, per_scene = [], [], [], [], []
-    for name, cloud in scenes:
-        labeling = label_scene(cloud, model, mode="floor", voxel_size=cfg.voxel_size)
-        y = np.asarray(cloud.fields["label"], dtype=np.int64)
-        truth.append(y)
-        plain.append(labeling.labels_unary)
-        smoothed.append(labeling.labels)
-        paper.append(labeling.with_mrf(lam=PAPER_LAMBDA).labels)
-        per_scene.append(_scene_report(out / "scenes", name, cloud, labeling, y))
-        say(f"  {name}: {len(cloud)} points, {len(labeling.blobs)} blobs, "
-            f"accuracy {per_scene[-1]['accuracy_without_mrf']:.3f} -> {per_scene[-1]['accuracy']:.3f} with the MRF, "
-            f"{labeling.timings['total']:.1f} s")
+    predictions, labelings = label_bench_scenes(model, scenes, voxel_size=cfg.voxel_size, log=say)
+    predictions["hmp3d_mrf_paper_lambda"] = [labeling.with_mrf(lam=PAPER_LAMBDA).labels for labeling in labelings]
+    per_scene = [_scene_report(out / "scenes", scene, labeling) for scene, labeling in zip(scenes, labelings)]
     seconds["labelling"] = time.perf_counter() - t
 
     say("[6/6] evaluating")
     names = list(model.label_set.names)
-    y_true = np.concatenate(truth)
-    without = evaluate_labels(y_true, np.concatenate(plain), names)
-    with_mrf = evaluate_labels(y_true, np.concatenate(smoothed), names)
-    with_paper_mrf = evaluate_labels(y_true, np.concatenate(paper), names)
-    table = table_one(without, with_mrf, with_paper_mrf, lam)
+    y_true = np.concatenate([scene.labels for scene in scenes])
+    without, with_mrf, with_paper_mrf = (evaluate_labels(y_true, np.concatenate(predictions[m]), names)
+                                         for m in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda"))
+    scores = score_scenes(scenes, {m: predictions[m] for m in ("hmp3d", "hmp3d_mrf")}, names, model.label_set.background)
+    table = table_one(without, with_mrf, with_paper_mrf, lam) + "\n\n" + format_objects(scores, names, TABLE_ORDER)
     plot_confusion_matrix(with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes")
     plot_confusion_matrix(without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes")
     seconds["total"] = time.perf_counter() - started
@@ -218,6 +207,7 @@ def run_demo(
         "hmp3d": without.to_dict(),
         "hmp3d_mrf": with_mrf.to_dict(),
         "hmp3d_mrf_paper_lambda": with_paper_mrf.to_dict(),
+        "objects_and_scenes": {m: {k: v for k, v in r.items() if k != "points"} for m, r in scores["methods"].items()},
         "lambda": lam,
         "lambda_sweep_on_validation": model.params["mrf"]["sweep"],
         "paper_lambda": PAPER_LAMBDA,
@@ -269,38 +259,31 @@ def train_demo_model(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: i
                              log=log)
 
 
-def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[tuple[str, PointCloud]]:
-    """Held-out scenes: a model library and a scene generator seeded apart from the training data."""
-    return make_scenes(cfg.test_scenes, cfg, library_seed=seed + 1_000_003, scene_seed=seed + 1_000_003)
+def ensure_demo_model(demo_dir: str | os.PathLike = "scenelabel-demo", *, log: Callable[[str], None] | None = None) -> Path:
+    """The demo's model folder ``demo_dir/model``, trained first (default configuration) when absent."""
+    model = Path(demo_dir) / "model"
+    if not (model / "manifest.json").is_file():
+        say = log or (lambda message: None)
+        say(f"no model given and none in {model}: training the demo model (synthetic data only)")
+        cfg = CONFIGS["default"]
+        samples = generate_training_windows(Path(demo_dir) / "samples", cfg, seed=0)
+        train_demo_model(samples, cfg, seed=0, log=say).save(model)
+    return model
 
 
-def make_scenes(counts: tuple[int, int], cfg: DemoConfig, *, library_seed: int, scene_seed: int,
-                prefix: str = "") -> list[tuple[str, PointCloud]]:
-    """``counts`` tabletop and furniture scenes, each captured along a circle around it.
+def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[BenchScene]:
+    """Held-out scenes: a model library and scene streams seeded apart from the training data.
 
-    The circle is like the one loop of an RGB-D Scenes v.2 video; the clouds carry the true
-    ``label`` per point.
+    Made like the benchmark's (:func:`~scenelabel.experiments.synth_bench.make_bench_scenes`):
+    capture settings drawn per scene, positions and colours only.
     """
-    from scenelabel.synth.capture import capture
-    from scenelabel.synth.models import ModelLibrary
-    from scenelabel.synth.scenes import make_scene
-
-    library = ModelLibrary.builtin(seed=library_seed)
-    rng = np.random.default_rng(scene_seed)
-    scenes = []
-    for kind, count in zip(("tabletop", "furniture"), counts):
-        for i in range(count):
-            scene = make_scene(kind, library, rng)
-            shot = capture(scene, n_views=cfg.capture_views, trajectory="circle", stride=cfg.capture_stride,
-                           random_state=int(rng.integers(2**31)))
-            scenes.append((f"{prefix}{kind}{i}", shot.cloud))
-    return scenes
+    return make_bench_scenes(cfg.test_scenes, seed=seed + 1_000_003, stride_factor=cfg.stride_factor)
 
 
 LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
 
 
-def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel_size: float,
+def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float,
                   grid: tuple[float, ...] = LAMBDA_GRID) -> tuple[float, dict[float, tuple[float, float]]]:
     """The MRF lambda of ``grid`` with the best macro precision + recall on labelled scenes.
 
@@ -312,13 +295,12 @@ def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel
     sweep : dict of float -> (precision, recall)
     """
     names = list(model.label_set.names)
-    truth, labels = [], {lam: [] for lam in grid}
-    for _, cloud in scenes:
-        labeling = label_scene(cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
-        truth.append(np.asarray(cloud.fields["label"], dtype=np.int64))
+    labels = {lam: [] for lam in grid}
+    for scene in scenes:
+        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
         for lam in grid:
             labels[lam].append(labeling.with_mrf(lam=lam).labels)
-    y = np.concatenate(truth)
+    y = np.concatenate([scene.labels for scene in scenes])
     sweep = {}
     for lam in grid:
         report = evaluate_labels(y, np.concatenate(labels[lam]), names)
@@ -327,16 +309,17 @@ def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel
     return best, sweep
 
 
-def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLabeling, truth: np.ndarray) -> dict:
+def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> dict:
     """Write one test scene's PNG (prediction and truth), HTML page and labelled PLY; return its figures."""
     from scenelabel.eval.render import render_views, write_html_view
     from scenelabel.io.ply import write_ply
 
+    name, cloud, truth = scene.name, scene.cloud, scene.labels
     label_set = labeling.label_set
     summary = labeling.summary()
     accuracy = float((labeling.labels == truth).mean())
     accuracy_plain = float((labeling.labels_unary == truth).mean())
-    summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain)
+    summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain, capture=asdict(scene.settings))
     # The pictures show what stands on the floor and half a metre around it, not the whole floor.
     xyz = np.asarray(cloud.xyz, dtype=np.float64)
     standing = xyz[xyz[:, 2] > 0.05]
@@ -351,7 +334,8 @@ def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLab
     write_html_view(shown, labeling.labels[view], label_set, folder / f"{name}.html", summary=summary)
     write_ply(folder / f"{name}.labelled.ply", cloud.with_fields(label=labeling.labels.astype(np.int32), truth=truth.astype(np.int32)),
               labels=label_set)
-    return {"name": name, "n_points": int(len(cloud)), "accuracy": accuracy, "accuracy_without_mrf": accuracy_plain,
+    return {"name": name, "n_points": int(len(cloud)), "capture": asdict(scene.settings), "accuracy": accuracy,
+            "accuracy_without_mrf": accuracy_plain,
             "energy_initial": labeling.energy_initial, "energy_final": labeling.energy_final,
             "seconds": summary["seconds"], "blobs": summary["blobs"]}
 

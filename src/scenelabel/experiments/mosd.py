@@ -189,17 +189,12 @@ def run_mosd_benchmark(
     demo's default configuration) when it is not there.
     """
     from scenelabel.eval.report import format_table, write_json
-    from scenelabel.experiments.demo import CONFIGS, generate_training_windows, train_demo_model
+    from scenelabel.experiments.demo import ensure_demo_model
 
     say = log or (lambda message: None)
     mosd_scenes(root)  # fail early, before any training, when the data is absent
     if model is None:
-        model = Path(demo_dir) / "model"
-        if not (Path(model) / "manifest.json").is_file():
-            say(f"no model given and none in {model}: training the demo model (synthetic data only)")
-            cfg = CONFIGS["default"]
-            samples = generate_training_windows(Path(demo_dir) / "samples", cfg, seed=0)
-            train_demo_model(samples, cfg, seed=0, log=say).save(model)
+        model = ensure_demo_model(demo_dir, log=say)
     scene_model = SceneModel.load(model)
     say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'})")
     result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, log=say)

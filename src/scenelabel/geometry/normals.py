@@ -10,6 +10,12 @@ from scipy.spatial import cKDTree
 from scenelabel.errors import InvalidInputError
 from scenelabel.types import PointCloud
 
+SCENE_NORMALS_K = 20
+"""Neighbours of the normals the scene labeller estimates, and of those of its training windows."""
+
+HORIZONTAL_COS = float(np.cos(np.radians(20.0)))
+"""A surface whose normal lies within 20 degrees of vertical counts as horizontal."""
+
 # Points per batch of covariance + eigen-decomposition: bounds the (chunk, k, 3) neighbour
 # array to a few tens of MB at k = 30.
 _CHUNK = 1 << 16
@@ -101,6 +107,38 @@ def estimate_normals(
         chunk_normals[facing < 0] *= -1
         normals[rows] = chunk_normals
     return normals
+
+
+def orient_outward(xyz: np.ndarray, normals: np.ndarray, reference: np.ndarray) -> np.ndarray:
+    """Normals turned to point away from ``reference``; those of horizontal surfaces point up.
+
+    Parameters
+    ----------
+    xyz : ndarray, shape (N, 3)
+        Points, in a frame with +z up.
+    normals : ndarray, shape (N, 3)
+        Unit normals of any sign (NaN rows stay NaN).
+    reference : ndarray, shape (3,)
+        A point inside or below the object, such as the bottom centre of a classifier window.
+
+    Returns
+    -------
+    ndarray, shape (N, 3), float32
+
+    Notes
+    -----
+    A scan without its sensor positions gives normals whose sign is arbitrary wherever the
+    surface is not horizontal, and a voxel's mean normal then cancels to nothing. This rule
+    needs no sensor: it depends on the geometry and the reference alone, so training windows
+    and labelled windows get the same signs whatever made their normals. It is outward for
+    convex objects; inner walls (a bowl's, a mug's) point outward too, unlike a sensor's view.
+    """
+    normals = np.asarray(normals, dtype=np.float32)
+    away = np.asarray(xyz, dtype=np.float64) - np.asarray(reference, dtype=np.float64).reshape(1, 3)
+    facing = np.einsum("ij,ij->i", normals.astype(np.float64), away)
+    flat = np.abs(normals[:, 2]) >= HORIZONTAL_COS
+    flip = np.where(flat, normals[:, 2] < 0, facing < 0)
+    return np.where(flip[:, None], -normals, normals)
 
 
 def _orientation_targets(n: int, viewpoint, view_origins) -> np.ndarray | None:

@@ -13,6 +13,7 @@ from typing import Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.geometry.normals import orient_outward
 from scenelabel.geometry.voxelize import ATTRIBUTES, voxelize
 from scenelabel.types import PointCloud, VoxelGrid
 
@@ -136,7 +137,8 @@ def voxelize_window(
     Parameters
     ----------
     cloud : PointCloud
-        World-coordinate points; normals, when present, are rotated into the box frame.
+        World-coordinate points; normals, when present, are rotated into the box frame and
+        turned away from the box's bottom centre (:func:`~scenelabel.geometry.normals.orient_outward`).
     box : Box
         The window.
     resolution : int, default 80
@@ -161,12 +163,18 @@ def voxelize_window(
     point_voxel = np.full(len(cloud), -1, dtype=np.int64)
     if len(inside) == 0:
         return VoxelGrid(origin, voxel_size, shape, np.zeros((0, 3), np.int32), _empty_attributes(cloud, attributes), point_voxel)
+    normals = None
+    if cloud.normals is not None:
+        # Signs from the window's own geometry (see orient_outward), not from whatever sensor
+        # or estimator made the normals, so that training and scene windows agree.
+        bottom_centre = np.array([0.0, 0.0, -box.size[2] / 2])
+        normals = orient_outward(local, cloud.normals[inside] @ box.rotation.astype(np.float32), bottom_centre)
     # Hand voxelize the voxel centres: its attribute averaging is reused while the voxel of
     # each point is decided here, exactly, including points on the far faces.
     snapped = PointCloud(
         origin + (ijk + 0.5) * voxel_size,
         rgb=None if cloud.rgb is None else cloud.rgb[inside],
-        normals=None if cloud.normals is None else cloud.normals[inside] @ box.rotation.astype(np.float32),
+        normals=normals,
     )
     grid = voxelize(snapped, voxel_size=voxel_size, origin=origin, shape=shape, attributes=attributes)
     point_voxel[inside] = grid.point_voxel

@@ -35,7 +35,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.geometry.normals import estimate_normals
+from scenelabel.geometry.normals import SCENE_NORMALS_K, estimate_normals, orient_outward
 from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import voxelize
@@ -241,7 +241,7 @@ def label_scene(
     lam: float | None = None,
     ground_tolerance: float = 0.02,
     min_blob_voxels: int = 15,
-    normals_k: int = 20,
+    normals_k: int = SCENE_NORMALS_K,
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
 ) -> SceneLabeling:
@@ -389,8 +389,13 @@ def label_scene(
     objects: _Windows | None = None  # the tabletop classifiers' windows, made when a table is found
     tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
     centres = grid.centers()
+    # Without a sensor position the estimated normals' signs are arbitrary off the horizontal;
+    # the MRF's convexity term needs them outward, so each blob turns its own (see orient_outward).
+    outward = sensor is None and bool(missing.any())
     for voxels in found:
         points = index.points_of(voxels)
+        if outward:
+            normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
         p = sampler.probabilities(xyz[points], 0.0)
         top = _table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
@@ -404,15 +409,19 @@ def label_scene(
                 hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-        result = _assign(probs, voxels, p, group, 0.0, labels)
+        result = _assign(probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0))
         results.append(result)
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
             mask[voxels[on_top]] = True
             objects = objects or _Windows(model, scene, tabletop)
             for part in segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask):
-                q = objects.probabilities(xyz[index.points_of(part)], height)
-                results.append(_assign(probs, part, q, "tabletop", height, labels))
+                points = index.points_of(part)
+                if outward:
+                    normals[points] = _turned_outward(xyz[points], normals[points], height)
+                q = objects.probabilities(xyz[points], height)
+                slid = objects.slide(xyz[points], centres[part, :2], height)
+                results.append(_assign(probs, part, q, "tabletop", height, labels, slid))
     if mode == "tabletop" and "table" in labels.names:
         support = (on_support >= 0.5) & (above < 0.5)
         probs[support] = _one_hot(int(support.sum()), n_labels, labels.id_of("table"))
@@ -431,7 +440,7 @@ def label_scene(
     # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
     # background and take no part in the MRF (in tabletop mode the support is the table and does).
     nodes = np.flatnonzero(above >= 0.5) if mode == "floor" else np.arange(n_vox)
-    voxel_normals = grid.attributes["normal"]
+    voxel_normals = _mean_normals(normals, point_voxel, n_vox) if outward else grid.attributes["normal"]
     final, energy_initial, energy_final = initial, None, None
     if use_mrf:
         final, energy_initial, energy_final = _solve(grid.coords, voxel_normals, unary, nodes, initial, lam, epsilon)
@@ -590,6 +599,64 @@ class _Windows:
         jobs = np.asarray(jobs)
         return {name: float(self.model.class_probability(name, features=features[jobs == name]).max()) for name in classes}
 
+    def slide(self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float) -> dict[str, np.ndarray]:
+        """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
+
+        A blob wider than one object of a class (touching objects, an object against a larger
+        one) may hold several things: that class's window slides over it on a grid of a third
+        of the window's side, along the blob's principal axes, at two yaws, standing on the
+        support, as the paper's detectors slide over images. Each voxel of the blob takes the
+        best response of the windows centred within an object's half-footprint of it (the
+        window side / 2.3, the footprint's half-diagonal), or of the nearest window.
+
+        Returns
+        -------
+        dict of str -> ndarray, shape (len(voxel_xy),)
+            Only the classes that slid; the others keep the single centred window's response.
+        """
+        centre, yaws = _placements(points[:, :2])
+        axis = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
+        frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
+        local = (points[:, :2] - centre) @ frame
+        lo, hi = local.min(axis=0), local.max(axis=0)
+        jobs, grids, positions = [], [], {}
+        for name in self.classes:
+            size = self.model.window_sizes[name]
+            side = float(size[0])
+            if ((hi - lo) <= side).all():
+                continue
+            step = side / 3
+            u = np.arange(lo[0], hi[0] + step / 2, step)
+            v = np.arange(lo[1], hi[1] + step / 2, step)
+            grid_uv = np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
+            # Keep positions with some of the blob under them (not the empty corners of a bend).
+            near = ((grid_uv[:, None, :] - local[None, :: max(1, len(local) // 2000), :]) ** 2).sum(-1).min(axis=1)
+            grid_uv = grid_uv[near <= step**2]
+            world = centre + grid_uv @ frame.T
+            positions[name] = world
+            for xy in world:
+                offsets = self.xyz[:, :2] - xy
+                nearby = self.cloud.select(np.flatnonzero(np.einsum("ij,ij->i", offsets, offsets) <= self.reach[name] ** 2))
+                under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
+                height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
+                for yaw in yaws:
+                    box = Box((xy[0], xy[1], support_height + min(height, size[2]) / 2), size, yaw)
+                    grids.append(voxelize_window(nearby, box, resolution=self.model.resolution,
+                                                 attributes=self.model.voxel_attributes))
+                    jobs.append(name)
+        if not grids:
+            return {}
+        features = self.model.features(grids)
+        jobs = np.asarray(jobs)
+        out = {}
+        for name, world in positions.items():
+            p = self.model.class_probability(name, features=features[jobs == name]).reshape(len(world), len(yaws)).max(axis=1)
+            d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
+            claim = d2 <= (float(self.model.window_sizes[name][0]) / 2.3) ** 2
+            best = np.where(claim, p[None, :], -1.0).max(axis=1)
+            out[name] = np.where(best >= 0, best, p[np.argmin(d2, axis=1)])
+        return out
+
 
 def _above_top(xyz: np.ndarray, height: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Mask of positions above ``height`` within the x/y box ``lo``-``hi`` (what stands on a top)."""
@@ -602,11 +669,33 @@ def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
     return np.sort(np.unique(grid.point_voxel, return_index=True)[1])
 
 
-def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet) -> BlobResult:
-    """Write a blob's label distribution into its voxels and describe the blob."""
-    dist = combine_probabilities(p, labels)
-    probs[voxels] = dist
-    return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height)
+def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet,
+            slid: dict[str, np.ndarray] | None = None) -> BlobResult:
+    """Write a blob's label distribution into its voxels and describe the blob.
+
+    ``slid`` gives per-voxel responses of the classes whose windows slid over the blob; the
+    blob's label is then its voxels' most common one, and its ``probabilities`` the best
+    response of each class.
+    """
+    if not slid:
+        dist = combine_probabilities(p, labels)
+        probs[voxels] = dist
+        return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height)
+    per_voxel = {name: slid.get(name, np.full(len(voxels), value)) for name, value in p.items()}
+    dists = combine_probabilities_per_voxel(per_voxel, labels, len(voxels))
+    probs[voxels] = dists
+    label = int(np.bincount(np.argmax(dists, axis=1), minlength=len(labels)).argmax())
+    return BlobResult(voxels, group, {name: float(np.max(v)) for name, v in per_voxel.items()}, labels.names[label], height)
+
+
+def combine_probabilities_per_voxel(p: dict[str, np.ndarray], labels: LabelSet, n: int) -> np.ndarray:
+    """:func:`combine_probabilities` for ``n`` regions at once: ``p`` maps classes to (n,) arrays."""
+    weights = np.zeros((n, len(labels)))
+    weights[:, labels.background] = 1.0
+    for name, values in p.items():
+        values = np.clip(np.asarray(values, dtype=np.float64), 1e-9, 1 - 1e-9)
+        weights[:, labels.id_of(name)] = values / (1 - values)
+    return weights / weights.sum(axis=1, keepdims=True)
 
 
 def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
@@ -624,12 +713,7 @@ def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
         ``odds(c) / (1 + sum odds)`` for the classes in ``p``, ``1 / (1 + sum odds)`` for the
         background, 0 elsewhere (see :func:`label_scene`'s Notes).
     """
-    weights = np.zeros(len(labels))
-    weights[labels.background] = 1.0
-    for name, value in p.items():
-        value = float(np.clip(value, 1e-9, 1 - 1e-9))
-        weights[labels.id_of(name)] = value / (1 - value)
-    return weights / weights.sum()
+    return combine_probabilities_per_voxel({name: np.array([value]) for name, value in p.items()}, labels, 1)[0]
 
 
 def _table_top(xyz: np.ndarray, normals: np.ndarray):
@@ -652,6 +736,19 @@ def _table_top(xyz: np.ndarray, normals: np.ndarray):
     near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
     top = xyz[flat][near]
     return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
+
+
+def _turned_outward(xyz: np.ndarray, normals: np.ndarray, support_height: float) -> np.ndarray:
+    """A blob's normals turned away from its bottom centre on the support (levelled frame)."""
+    lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
+    return orient_outward(xyz, normals, np.r_[(lo + hi) / 2, support_height])
+
+
+def _mean_normals(normals: np.ndarray, point_voxel: np.ndarray, n_voxels: int) -> np.ndarray:
+    """Renormalised mean normal per voxel, shape (V, 3), float32 (zero where they cancel)."""
+    sums = np.stack([np.bincount(point_voxel, weights=normals[:, k], minlength=n_voxels) for k in range(3)], axis=1)
+    norm = np.linalg.norm(sums, axis=1, keepdims=True)
+    return np.divide(sums, norm, out=np.zeros_like(sums), where=norm > 0).astype(np.float32)
 
 
 def _one_hot(n: int, n_labels: int, label: int) -> np.ndarray:

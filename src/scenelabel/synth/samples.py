@@ -21,13 +21,14 @@ import json
 import math
 import time
 import zipfile
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Iterable, Sequence
 
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.geometry.normals import SCENE_NORMALS_K, estimate_normals
 from scenelabel.geometry.windows import Box, voxelize_window, window_shape
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 from scenelabel.parallel import parallel_map
@@ -37,7 +38,7 @@ from scenelabel.synth.scenes import PlacedObject, VirtualScene, make_scene, scen
 from scenelabel.types import CameraIntrinsics, PointCloud, VoxelGrid
 
 FORMAT = "scenelabel.samples"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: normals estimated from the captured points, as the labeller estimates them
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
 WINDOW_MARGIN = 0.15
@@ -176,11 +177,21 @@ def _crop(cloud: PointCloud, region: np.ndarray) -> PointCloud:
     return cloud.select(((cloud.xyz >= region[0]) & (cloud.xyz <= region[1])).all(axis=1))
 
 
+def _as_scanned(cloud: PointCloud) -> PointCloud:
+    """The capture's exact face normals replaced by the labeller's estimate from the noisy points.
+
+    A real scan has no exact normals: the classifiers must learn the normals the labeller will
+    compute (same estimator and neighbours, :data:`~scenelabel.geometry.normals.SCENE_NORMALS_K`).
+    Their signs are set per window by :func:`~scenelabel.geometry.windows.voxelize_window`.
+    """
+    return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K))
+
+
 def _scene_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
     """The cloud each planned window is cut from: one capture per scene."""
     region = _reach(np.array([p[1] for p in plan]), np.asarray(task.size))
     fused = capture(scene, stride=task.stride, random_state=rng, region=region).cloud
-    return [_crop(fused, region)] * len(plan)
+    return [_as_scanned(_crop(fused, region))] * len(plan)
 
 
 def _window_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
@@ -188,8 +199,8 @@ def _window_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng
     clouds = []
     for _, center, _, _ in plan:
         region = _reach(center[None], np.asarray(task.size))
-        clouds.append(_crop(capture(scene, stride=task.stride, random_state=rng, target=center, region=region).cloud,
-                            region))
+        clouds.append(_as_scanned(_crop(capture(scene, stride=task.stride, random_state=rng, target=center,
+                                                region=region).cloud, region)))
     return clouds
 
 

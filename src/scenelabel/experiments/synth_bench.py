@@ -1,0 +1,306 @@
+"""Fresh synthetic scenes that nothing was tuned on, labelled and scored per point, per object, per scene.
+
+``scenelabel bench scenes --dataset synth``. The scenes are made from a model library and scene
+streams seeded apart from every seed that training and validation use (:data:`BENCH_SEED`), and
+each is captured with its own settings drawn at random (:func:`draw_capture_settings`: 3-8
+views on a circle or at random, pixel stride 1 or 2, Gaussian or Kinect depth noise of random
+strength). The labeller gets only what a real scan carries: positions and colours. The
+generator's exact normals and its ``label`` / ``instance`` fields are kept apart as the truth.
+
+Three views of the result, because an average can hide a scene where everything vanished:
+
+- Table I form: per-class per-point precision / recall and their macro average, all scenes pooled;
+- per object: the share of objects whose points are mostly (more than half) given their own class;
+- per scene: each class's recall in each scene where it is present, and the worst of them.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Callable, Sequence
+
+import numpy as np
+
+from scenelabel.errors import InvalidInputError
+from scenelabel.types import PointCloud
+
+BENCH_SEED = 7_340_033
+"""Seeds the benchmark's model library and scene streams. The demo and the default model use
+seeds below 2 000 000 (training ``seed``, validation ``seed + 7``, test
+``seed + 1 000 003``), so these scenes share neither shapes nor layouts with any of them."""
+
+KINDS = ("tabletop", "furniture")
+OBJECT_FOUND = 0.5
+"""An object is found when more than this share of its points get its class."""
+
+
+@dataclass(frozen=True)
+class CaptureSettings:
+    """How one benchmark scene is captured (see :func:`scenelabel.synth.capture.capture`)."""
+
+    n_views: int
+    trajectory: str
+    stride: int
+    noise: str  # "gaussian" (isotropic, ``noise_sigma``) or "kinect" (depth-dependent, along the ray)
+    noise_sigma: float
+
+
+def draw_capture_settings(rng: np.random.Generator) -> CaptureSettings:
+    """Random capture settings: 3-8 views, circle or random trajectory, stride 1-2, noise kind and level."""
+    return CaptureSettings(
+        n_views=int(rng.integers(3, 9)),
+        trajectory=str(rng.choice(["circle", "random"])),
+        stride=int(rng.integers(1, 3)),
+        noise=str(rng.choice(["gaussian", "kinect"])),
+        noise_sigma=float(rng.uniform(0.001, 0.004)),
+    )
+
+
+@dataclass
+class BenchScene:
+    """A captured scene stripped to what a scan carries, with its truth kept apart.
+
+    Attributes
+    ----------
+    name : str
+    kind : str
+    cloud : PointCloud
+        Positions and colours only.
+    labels : ndarray, shape (N,), int64
+        True class id per point (the built-in label set).
+    instances : ndarray, shape (N,), int64
+        True object id per point (0: floor and other background).
+    settings : CaptureSettings
+    """
+
+    name: str
+    kind: str
+    cloud: PointCloud
+    labels: np.ndarray
+    instances: np.ndarray
+    settings: CaptureSettings
+
+
+def make_bench_scenes(counts: tuple[int, int], *, seed: int = BENCH_SEED, library_seed: int | None = None,
+                      prefix: str = "", stride_factor: int = 1) -> list[BenchScene]:
+    """``counts`` tabletop and furniture scenes, each with its own random capture settings.
+
+    Parameters
+    ----------
+    counts : (int, int)
+        Tabletop and furniture scenes.
+    seed : int
+        Seeds the scene layouts and captures; scene ``i`` of a kind has its own stream, so the
+        first scenes are the same whatever the counts.
+    library_seed : int, optional
+        Seeds the procedural model library (default ``seed``: unseen shapes).
+    prefix : str
+        Put before each scene's name.
+    stride_factor : int
+        Multiplies each drawn pixel stride (quick runs and tests; 1 for the benchmark).
+    """
+    from scenelabel.synth.capture import capture
+    from scenelabel.synth.models import ModelLibrary
+    from scenelabel.synth.scenes import make_scene
+
+    if min(counts) < 0:
+        raise InvalidInputError(f"scene counts must be >= 0, got {counts}")
+    library = ModelLibrary.builtin(seed=seed if library_seed is None else library_seed)
+    scenes = []
+    for k, (kind, count) in enumerate(zip(KINDS, counts)):
+        for i in range(count):
+            rng = np.random.default_rng([seed, k, i])
+            settings = draw_capture_settings(rng)
+            scene = make_scene(kind, library, rng)
+            settings = replace(settings, stride=settings.stride * stride_factor)
+            shot = capture(scene, n_views=settings.n_views, trajectory=settings.trajectory, stride=settings.stride,
+                           noise_sigma=settings.noise_sigma, depth_noise=settings.noise == "kinect",
+                           random_state=rng).cloud
+            scenes.append(BenchScene(f"{prefix}{kind}{i}", kind, PointCloud(shot.xyz, rgb=shot.rgb),
+                                     np.asarray(shot.fields["label"], np.int64),
+                                     np.asarray(shot.fields["instance"], np.int64), settings))
+    return scenes
+
+
+def object_recall(labels: np.ndarray, instances: np.ndarray, predicted: np.ndarray) -> list[dict]:
+    """Per true object (instance > 0, distractors included): its class id, points, and the share given its class."""
+    out = []
+    for instance in np.unique(instances[instances > 0]):
+        mine = instances == instance
+        cls = int(np.bincount(labels[mine]).argmax())
+        share = float((predicted[mine] == cls).mean())
+        out.append({"instance": int(instance), "class": cls, "points": int(mine.sum()), "share": share})
+    return out
+
+
+def scene_class_recall(labels: np.ndarray, predicted: np.ndarray, names: Sequence[str], background: int) -> dict:
+    """Recall of each object class present in one scene (background left out)."""
+    out = {}
+    for cls in np.unique(labels):
+        if cls != background:
+            out[names[cls]] = float((predicted[labels == cls] == cls).mean())
+    return out
+
+
+def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.ndarray]],
+                 names: Sequence[str], background: int) -> dict:
+    """Table I, per-object and per-scene figures of several labellings of the same scenes.
+
+    Parameters
+    ----------
+    scenes : sequence of BenchScene
+    predictions : dict of str -> list of ndarray
+        Per method (``"hmp3d"``, ``"hmp3d_mrf"``, ...), the predicted class id per point of each scene.
+    names : sequence of str
+        The model's label names by id; the truth's ids must mean the same.
+    background : int
+    """
+    from scenelabel.eval.metrics import evaluate_labels
+
+    truth = np.concatenate([s.labels for s in scenes])
+    result: dict = {"methods": {}}
+    for method, preds in predictions.items():
+        report = evaluate_labels(truth, np.concatenate(preds), list(names))
+        objects, per_scene = [], []
+        for scene, pred in zip(scenes, preds):
+            found = [o for o in object_recall(scene.labels, scene.instances, pred) if o["class"] != background]
+            recall = scene_class_recall(scene.labels, pred, names, background)
+            objects.extend(found)
+            per_scene.append({"scene": scene.name, "class_recall": recall,
+                              "worst_class": min(recall, key=recall.get) if recall else None,
+                              "worst_recall": min(recall.values()) if recall else float("nan"),
+                              "objects_found": sum(o["share"] > OBJECT_FOUND for o in found), "objects": len(found)})
+        by_class = {}
+        for cls in sorted({o["class"] for o in objects}):
+            mine = [o for o in objects if o["class"] == cls]
+            by_class[names[cls]] = {"objects": len(mine), "found": sum(o["share"] > OBJECT_FOUND for o in mine)}
+        worst = min(per_scene, key=lambda s: np.nan_to_num(s["worst_recall"], nan=2.0)) if per_scene else None
+        result["methods"][method] = {
+            "points": report.to_dict(),
+            "objects": {"total": len(objects), "found": sum(o["share"] > OBJECT_FOUND for o in objects),
+                        "by_class": by_class},
+            "scenes": per_scene,
+            "worst_scene": worst,
+            "scenes_with_a_class_below_half": sum(s["worst_recall"] < 0.5 for s in per_scene),
+        }
+    return result
+
+
+def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float | None = None,
+                       log: Callable[[str], None] | None = None) -> tuple[dict[str, list[np.ndarray]], list]:
+    """Label each scene (floor mode) with and without the MRF; the labellings are returned too."""
+    from scenelabel.scene.pipeline import label_scene
+
+    say = log or (lambda message: None)
+    predictions: dict[str, list[np.ndarray]] = {"hmp3d": [], "hmp3d_mrf": []}
+    labelings = []
+    for scene in scenes:
+        started = time.perf_counter()
+        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size)
+        predictions["hmp3d"].append(labeling.labels_unary)
+        predictions["hmp3d_mrf"].append(labeling.labels)
+        labelings.append(labeling)
+        recall = scene_class_recall(scene.labels, labeling.labels, model.label_set.names, model.label_set.background)
+        say(f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, stride {scene.settings.stride}, "
+            f"{scene.settings.noise} noise): {len(scene.cloud)} points, "
+            + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
+            + f" recall ({time.perf_counter() - started:.1f} s)")
+    return predictions, labelings
+
+
+METHOD_TITLES = {"hmp3d": "HMP3D alone", "hmp3d_mrf": "HMP3D + MRF"}
+
+
+def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> str:
+    """Table I (per-class P / R %), then :func:`format_objects`."""
+    from scenelabel.eval.report import format_table
+
+    methods = list(result["methods"])
+    rows = []
+    for name in [n for n in order if n in names]:
+        cells = []
+        for method in methods:
+            per_class = result["methods"][method]["points"]["per_class"]
+            i = list(names).index(name)
+            cells.append(f"{_pct(per_class['precision'][i])} / {_pct(per_class['recall'][i])}")
+        rows.append([name, *cells])
+    rows.append(["overall (macro)", *(f"{_pct(result['methods'][m]['points']['macro']['precision'])} / "
+                                      f"{_pct(result['methods'][m]['points']['macro']['recall'])}" for m in methods)])
+    return "\n".join(["Per-point precision / recall (%)",
+                      format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]), "",
+                      format_objects(result, names, order)])
+
+
+def format_objects(result: dict, names: Sequence[str], order: Sequence[str]) -> str:
+    """The per-object table (objects of each class found) and the worst scene of each method."""
+    from scenelabel.eval.report import format_table
+
+    methods = list(result["methods"])
+    classes = [n for n in order if any(n in result["methods"][m]["objects"]["by_class"] for m in methods)]
+    rows = []
+    for name in classes:
+        cells = []
+        for method in methods:
+            c = result["methods"][method]["objects"]["by_class"].get(name, {"objects": 0, "found": 0})
+            cells.append(f"{c['found']} / {c['objects']}")
+        rows.append([name, *cells])
+    rows.append(["all objects", *(_share(result["methods"][m]["objects"]) for m in methods)])
+    lines = [f"Objects given their own class on more than {100 * OBJECT_FOUND:.0f} % of their points",
+             format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]), ""]
+    for method in methods:
+        m = result["methods"][method]
+        worst = m["worst_scene"]
+        if worst is not None:
+            lines.append(f"{METHOD_TITLES.get(method, method)}: worst scene {worst['scene']} ({worst['worst_class']} "
+                         f"{_pct(worst['worst_recall']).strip()} % recall); {m['scenes_with_a_class_below_half']} of "
+                         f"{len(m['scenes'])} scenes have a class below 50 % recall")
+    return "\n".join(lines)
+
+
+def _share(objects: dict) -> str:
+    total = objects["total"]
+    return f"{objects['found']} / {total} ({_pct(objects['found'] / total if total else float('nan'))} %)"
+
+
+def _pct(value) -> str:
+    return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
+
+
+def run_synth_benchmark(
+    *,
+    model: str | os.PathLike | None = None,
+    counts: tuple[int, int] = (20, 20),
+    seed: int = BENCH_SEED,
+    out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
+    demo_dir: str | os.PathLike = "scenelabel-demo",
+    log: Callable[[str], None] | None = print,
+) -> dict:
+    """``scenelabel bench scenes --dataset synth``: make fresh scenes, label, print and write the figures.
+
+    Without ``model`` the demo's model in ``demo_dir/model`` is used (trained first when absent).
+    """
+    from scenelabel.eval.report import write_json
+    from scenelabel.experiments.demo import TABLE_ORDER, ensure_demo_model
+    from scenelabel.learn.model import SceneModel
+
+    say = log or (lambda message: None)
+    model_path = ensure_demo_model(demo_dir, log=say) if model is None else Path(model)
+    scene_model = SceneModel.load(model_path)
+    started = time.perf_counter()
+    say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
+    scenes = make_bench_scenes(counts, seed=seed)
+    say(f"labelling them with {model_path} (positions and colours only)")
+    predictions, _ = label_bench_scenes(scene_model, scenes, log=say)
+    result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
+    result.update(model=os.fspath(model_path), seed=seed, counts=list(counts),
+                  settings={s.name: asdict(s.settings) for s in scenes},
+                  seconds=round(time.perf_counter() - started, 1))
+    table = format_results(result, scene_model.label_set.names, TABLE_ORDER)
+    say(f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:")
+    say(table)
+    write_json(out, result)
+    say(f"results: {out}")
+    return result

@@ -1,0 +1,72 @@
+"""The fresh-scene benchmark: scenes stripped to what a scan carries, and its three views of the result."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from scenelabel.experiments.synth_bench import (
+    BENCH_SEED,
+    BenchScene,
+    CaptureSettings,
+    draw_capture_settings,
+    format_results,
+    make_bench_scenes,
+    object_recall,
+    score_scenes,
+)
+from scenelabel.types import PointCloud
+
+NAMES = ("background", "bowl", "table")
+SETTINGS = CaptureSettings(3, "circle", 1, "gaussian", 0.002)
+
+
+def test_capture_settings_cover_the_ranges_asked_for():
+    drawn = [draw_capture_settings(np.random.default_rng(i)) for i in range(200)]
+    assert {s.n_views for s in drawn} == set(range(3, 9))
+    assert {s.trajectory for s in drawn} == {"circle", "random"}
+    assert {s.stride for s in drawn} == {1, 2}
+    assert {s.noise for s in drawn} == {"gaussian", "kinect"}
+    assert all(0.001 <= s.noise_sigma <= 0.004 for s in drawn)
+
+
+def test_bench_scenes_carry_positions_and_colours_only():
+    scene = make_bench_scenes((1, 0), stride_factor=8)[0]
+    assert scene.kind == "tabletop" and scene.name == "tabletop0"
+    assert scene.cloud.normals is None and scene.cloud.fields == {}
+    assert scene.cloud.rgb is not None
+    assert len(scene.labels) == len(scene.instances) == len(scene.cloud)
+    assert (scene.instances > 0).any() and set(np.unique(scene.labels)) > {0}
+    # Scene i of a kind has its own stream: the same whatever the counts.
+    again = make_bench_scenes((2, 0), stride_factor=8)[0]
+    np.testing.assert_array_equal(again.cloud.xyz, scene.cloud.xyz)
+    assert BENCH_SEED > 2_000_000  # apart from the demo's training, validation and test seeds
+
+
+def _scene(name, labels, instances):
+    labels, instances = np.asarray(labels), np.asarray(instances)
+    return BenchScene(name, "tabletop", PointCloud(np.zeros((len(labels), 3))), labels, instances, SETTINGS)
+
+
+def test_objects_are_found_by_majority_and_distractors_left_out():
+    labels = np.array([1, 1, 1, 2, 2, 0, 0])
+    instances = np.array([5, 5, 5, 6, 6, 7, 0])  # instance 7 is a distractor (background class)
+    found = object_recall(labels, instances, np.array([1, 1, 0, 0, 0, 0, 0]))
+    assert [(o["instance"], o["class"]) for o in found] == [(5, 1), (6, 2), (7, 0)]
+    np.testing.assert_allclose([o["share"] for o in found], [2 / 3, 0.0, 1.0])
+
+
+def test_scores_report_the_worst_scene_beside_the_pooled_figures():
+    good = _scene("good", [1, 1, 2, 2, 0], [1, 1, 2, 2, 0])
+    bad = _scene("bad", [1, 1, 2, 2, 0], [1, 1, 2, 2, 0])
+    predictions = {"hmp3d": [np.array([1, 1, 2, 2, 0]), np.array([0, 0, 2, 2, 0])]}
+    result = score_scenes([good, bad], predictions, NAMES, 0)
+    method = result["methods"]["hmp3d"]
+    assert method["objects"]["total"] == 4 and method["objects"]["found"] == 3
+    assert method["objects"]["by_class"]["bowl"] == {"objects": 2, "found": 1}
+    assert method["worst_scene"]["scene"] == "bad" and method["worst_scene"]["worst_class"] == "bowl"
+    assert method["worst_scene"]["worst_recall"] == 0.0
+    assert method["scenes_with_a_class_below_half"] == 1
+    assert method["points"]["per_class"]["recall"][1] == 0.5
+    text = format_results(result, NAMES, ("bowl", "table", "background"))
+    assert "worst scene bad (bowl 0.0 % recall); 1 of 2 scenes" in text
+    assert "3 / 4 ( 75.0 %)" in text
