@@ -12,6 +12,7 @@ from typing import Iterable, Mapping
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.schema import Int, List, Obj, Str
 
 
 @dataclass
@@ -247,9 +248,24 @@ class LabelSet:
         return {"names": list(self.names), "colors": np.asarray(self.colors).tolist(), "background": self.background}
 
     @classmethod
-    def from_dict(cls, data: Mapping) -> "LabelSet":
-        """Inverse of :meth:`to_dict`."""
-        return cls(tuple(data["names"]), np.asarray(data["colors"], dtype=np.uint8), int(data["background"]))
+    def from_dict(cls, data: Mapping, where: str = "label_set") -> "LabelSet":
+        """Inverse of :meth:`to_dict`; ``data`` is checked against :data:`LABEL_SET_SCHEMA` first.
+
+        Raises
+        ------
+        InvalidInputError
+            Naming the field (prefixed with ``where``) that is missing or malformed.
+        """
+        LABEL_SET_SCHEMA.check(data, where)
+        return cls(tuple(data["names"]), np.asarray(data["colors"], dtype=np.uint8), data["background"])
+
+
+# The JSON form of a LabelSet (its ids are label values: at most 65536 classes).
+LABEL_SET_SCHEMA = Obj({
+    "names": List(Str(min_len=1, max_len=200), 1, 1 << 16),
+    "colors": List(List(Int(0, 255), 3, 3), 1, 1 << 16),
+    "background": Int(0, (1 << 16) - 1),
+})
 
 
 @dataclass

@@ -22,6 +22,7 @@ from sklearn.utils.validation import check_array, check_is_fitted, validate_data
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.io.modelfile import load_model, save_model
+from scenelabel.schema import Int, Num, Obj, Optional, Str
 
 MODEL_KIND = "BagOfWords"
 MODEL_VERSION = 1
@@ -37,6 +38,15 @@ def _minibatch(n_clusters: int, max_iter: int, seed: int) -> MiniBatchKMeans:
 
 # Clustering strategies: full Lloyd k-means (the paper's "until convergence") or mini-batches.
 CLUSTERERS: dict[str, Callable[[int, int, int], BaseEstimator]] = {"kmeans": _kmeans, "minibatch": _minibatch}
+
+# The saved parameters of a codebook, checked before it is rebuilt from them.
+PARAMS_SCHEMA = Obj({
+    "n_clusters": Int(1, 1 << 24),
+    "sample_fraction": Num(0.0, 1.0),
+    "algorithm": Str(choices=tuple(CLUSTERERS)),
+    "max_iter": Int(1, 1 << 30),
+    "random_state": Optional(Int()),
+})
 
 
 def _is_bags(X) -> bool:
@@ -154,9 +164,11 @@ class BagOfWords(TransformerMixin, BaseEstimator):
     @classmethod
     def load(cls, path: str | os.PathLike) -> "BagOfWords":
         """Read a codebook written by :meth:`save`."""
-        model = load_model(path, kind=MODEL_KIND, max_kind_version=MODEL_VERSION)
+        model = load_model(path, kind=MODEL_KIND, max_kind_version=MODEL_VERSION, params_schema=PARAMS_SCHEMA)
         bow = cls(**model.params)
-        bow.cluster_centers_ = model.arrays["cluster_centers"]
+        bow.cluster_centers_ = model.array("cluster_centers", (bow.n_clusters, None), np.float64)
+        if len(model.arrays) != 1:
+            raise model.error(f"arrays {sorted(model.arrays)}, expected only 'cluster_centers'")
         bow.n_features_in_ = bow.cluster_centers_.shape[1]
         bow.n_iter_ = 0  # not recorded: a loaded codebook is only used to transform
         return bow

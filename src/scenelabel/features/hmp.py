@@ -21,12 +21,13 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 from numba import njit, prange
 
-from scenelabel.errors import InvalidInputError, ModelFileError
+from scenelabel.errors import InvalidInputError
 from scenelabel.features.ksvd import KSVD
 from scenelabel.features.omp import batch_omp
 from scenelabel.features.pooling import GridMaxPool, PyramidMaxPool, l2_normalize
 from scenelabel.io.modelfile import load_model, save_model
 from scenelabel.parallel import parallel_map
+from scenelabel.schema import Bool, Int, List, Obj, Optional, Str
 from scenelabel.types import VoxelGrid
 
 __all__ = ["HMP3D", "ATTRIBUTE_CHANNELS", "INTENSITY_ATTRIBUTES"]
@@ -51,6 +52,31 @@ _PARAMS = (
     "attributes", "n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
     "sign_split", "absolute", "n_patches", "ksvd_iter", "random_state", "n_jobs", "scheduler",
 )
+
+
+
+def _layer_pair(hi: int) -> List:
+    return List(Int(1, hi), 2, 2)
+
+
+# The saved parameters, checked before a model is built from them. The bounds are far beyond any
+# useful setting and keep derived sizes (patch_size^3 * channels, M1 * M2 ...) of sane magnitude.
+PARAMS_SCHEMA = Obj({
+    "attributes": List(List(Str(choices=tuple(ATTRIBUTE_CHANNELS)), 1, len(ATTRIBUTE_CHANNELS)), 1, 16),
+    "n_atoms": _layer_pair(1 << 20),
+    "n_nonzero_coefs": _layer_pair(1 << 12),
+    "patch_size": Int(1, 64),
+    "pool_size": Int(1, 64),
+    "layer2_patch": Int(1, 64),
+    "pyramid": List(Int(1, 16), 1, 8),
+    "sign_split": Bool(),
+    "absolute": Bool(),
+    "n_patches": _layer_pair(1 << 40),
+    "ksvd_iter": _layer_pair(1 << 20),
+    "random_state": Optional(Int()),
+    "n_jobs": Optional(Int()),
+    "scheduler": Optional(Str()),
+})
 
 
 @njit(parallel=True, cache=True)
@@ -462,9 +488,7 @@ class HMP3D:
     @classmethod
     def load(cls, path: str | os.PathLike) -> "HMP3D":
         """Read a model written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
-        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION)
-        if set(data.params) != set(_PARAMS):
-            raise ModelFileError(f"{path}: HMP3D parameters {sorted(data.params)} are not the expected {sorted(_PARAMS)}")
+        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
         params = dict(data.params)
         for name in ("n_atoms", "n_nonzero_coefs", "pyramid", "n_patches", "ksvd_iter"):
             params[name] = tuple(params[name])
@@ -473,21 +497,14 @@ class HMP3D:
         try:
             encoders = model._new_encoders()
         except InvalidInputError as exc:
-            raise ModelFileError(f"{path}: invalid HMP3D parameters ({exc})") from None
+            raise data.error(f"invalid HMP3D parameters ({exc})") from None
         for i, encoder in enumerate(encoders):
             for layer in range(2):
-                name = f"set{i}_layer{layer + 1}"
-                if name not in data.arrays:
-                    raise ModelFileError(f"{path}: missing dictionary {name!r}")
-                dictionary = data.arrays[name]
-                expected = (
-                    encoder.patch_size**3 * encoder.n_channels if layer == 0 else encoder.layer2_patch**3 * encoder.code_widths[0]
-                )
-                if dictionary.ndim != 2 or dictionary.shape[1] != expected or dictionary.dtype != np.float32:
-                    raise ModelFileError(f"{path}: dictionary {name!r} has shape {dictionary.shape}, expected (M, {expected}) float32")
-                _set_layer(encoder, layer, dictionary, int(params["n_nonzero_coefs"][layer]))
+                width = encoder.patch_size**3 * encoder.n_channels if layer == 0 else encoder.layer2_patch**3 * encoder.code_widths[0]
+                dictionary = data.array(f"set{i}_layer{layer + 1}", (params["n_atoms"][layer], width), np.float32)
+                _set_layer(encoder, layer, dictionary, params["n_nonzero_coefs"][layer])
         if len(data.arrays) != 2 * len(encoders):
-            raise ModelFileError(f"{path}: {len(data.arrays)} dictionaries for {len(encoders)} attribute sets")
+            raise data.error(f"{len(data.arrays)} dictionaries for {len(encoders)} attribute sets")
         model._encoders = encoders
         model.dictionaries_ = [(e.layers[0][0], e.layers[1][0]) for e in encoders]
         return model

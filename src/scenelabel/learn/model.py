@@ -16,11 +16,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from scenelabel.errors import InvalidInputError, ModelFileError, ScenelabelError
-from scenelabel.io.atomic import atomic_path
+from scenelabel.errors import InvalidInputError
+from scenelabel.geometry.voxelize import ATTRIBUTES
 from scenelabel.io.modelfile import load_model, save_model
 from scenelabel.learn.voxel_classifier import VoxelClassifier
-from scenelabel.types import LabelSet, VoxelGrid
+from scenelabel.schema import Int, List, MapOf, Num, Null, Obj, OneOf, Optional, Str
+from scenelabel.types import LABEL_SET_SCHEMA, LabelSet, VoxelGrid
 
 KIND = "SceneModel"
 KIND_VERSION = 1
@@ -29,6 +30,27 @@ HMP_FOLDER = "hmp3d"
 # HMP3D section V.A: furniture stands on the ground; tabletop objects lie on a table or coffee table.
 GROUPS = ("furniture", "tabletop")
 SUPPORT_CLASSES = ("table", "coffee_table")
+
+# The manifest's parameters, checked before a model is built from them. Cross-field rules (the
+# same classes everywhere, one feature length) are checked by SceneModel itself and by load.
+PARAMS_SCHEMA = Obj({
+    "label_set": LABEL_SET_SCHEMA,
+    "window_sizes": MapOf(List(Num(1e-3, 100.0), 3, 3)),
+    "groups": MapOf(Str(choices=GROUPS)),
+    "resolution": Int(1, 4096),
+    "voxel_attributes": List(Str(choices=tuple(ATTRIBUTES)), 1, len(ATTRIBUTES)),
+    # Training provenance is free-form; the one entry the pipeline reads back is typed.
+    "params": Obj({}, optional={"mrf": Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)},
+                  extra=True),
+    "classifier_params": MapOf(Obj({
+        "C": Num(0.0),
+        "class_weight": OneOf((Str(choices=("balanced",)), MapOf(Num(0.0)), Null())),
+        "calibration_cv": Int(0, 1 << 20),
+        "max_iter": Int(1, 1 << 40),
+        "random_state": Optional(Int()),
+    })),
+    "hmp3d_folder": Str(min_len=1, max_len=255),
+})
 
 
 @dataclass
@@ -114,7 +136,8 @@ class SceneModel:
         }
 
     def save(self, path: str | os.PathLike) -> Path:
-        """Write the model folder atomically (replacing ``path`` if it exists)."""
+        """Write the model folder atomically (replacing ``path`` if it exists); the HMP3D part is a
+        sub-model whose manifest the folder's checksums cover."""
         arrays: dict[str, np.ndarray] = {}
         for i, name in enumerate(self.classes):
             for key, value in self.classifiers[name].to_arrays().items():
@@ -124,11 +147,8 @@ class SceneModel:
             "classifier_params": {c: clf.get_params() for c, clf in self.classifiers.items()},
             "hmp3d_folder": HMP_FOLDER,
         }
-        path = Path(path)
-        with atomic_path(path, directory=True) as tmp:
-            save_model(tmp, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays)
-            self.hmp.save(tmp / HMP_FOLDER)
-        return path
+        return save_model(path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays,
+                          parts={HMP_FOLDER: self.hmp})
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SceneModel":
@@ -138,37 +158,38 @@ class SceneModel:
         ------
         ModelFileError
             If the folder is not a scene model, is newer than this version reads, or is corrupt
-            (checksums, missing pieces, classifiers that do not fit the label set or features).
+            (checksums, a manifest that breaks :data:`PARAMS_SCHEMA`, missing pieces, arrays
+            that are not finite or do not fit the label set or the HMP3D features).
         """
         from scenelabel.features.hmp import HMP3D
 
-        path = Path(path)
-        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION)
+        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
         p = data.params
         try:
-            label_set = LabelSet.from_dict(p["label_set"])
-            classes = [n for i, n in enumerate(label_set.names) if i != label_set.background]
-            classifiers = {}
-            for i, name in enumerate(classes):
-                part = {key: data.arrays[f"classifier{i}.{key}"] for key in ("coef", "intercept", "platt")}
-                classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
-            window_sizes = {c: np.asarray(p["window_sizes"][c], dtype=np.float64) for c in classes}
-            groups = {c: p["groups"][c] for c in classes}
-            resolution = int(p["resolution"])
-            attributes = tuple(p["voxel_attributes"])
-            hmp_dir = path / p.get("hmp3d_folder", HMP_FOLDER)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise ModelFileError(f"{path}: scene model manifest is incomplete or malformed ({exc!r})") from None
-        dims = {len(clf.coef_) for clf in classifiers.values()}
-        if len(dims) != 1:
-            raise ModelFileError(f"{path}: the classifiers disagree on the feature length ({sorted(dims)})")
-        if not hmp_dir.is_dir():
-            raise ModelFileError(f"{path}: the HMP3D dictionaries ({hmp_dir.name}/) are missing")
-        try:
-            hmp = HMP3D.load(hmp_dir)
-        except ScenelabelError as exc:
-            raise ModelFileError(f"{path}: its HMP3D part is unusable: {exc}") from None
-        try:
-            return cls(hmp, classifiers, label_set, window_sizes, groups, resolution, attributes, p.get("params", {}))
+            label_set = LabelSet.from_dict(p["label_set"], "manifest.params.label_set")
         except InvalidInputError as exc:
-            raise ModelFileError(f"{path}: inconsistent scene model ({exc})") from None
+            raise data.error(f"invalid label set ({exc})") from None
+        classes = [n for i, n in enumerate(label_set.names) if i != label_set.background]
+        missing = sorted(set(classes) - set(p["classifier_params"]))
+        if missing:
+            raise data.error(f"no classifier parameters for {', '.join(missing)}")
+        hmp_dir = data.sub_folder(p["hmp3d_folder"])
+        if not hmp_dir.is_dir():
+            raise data.error(f"the HMP3D dictionaries ({p['hmp3d_folder']}/) are missing")
+        hmp = HMP3D.load(hmp_dir)  # its errors name the sub-folder
+        expected = {f"classifier{i}.{key}" for i in range(len(classes)) for key in ("coef", "intercept", "platt")}
+        if set(data.arrays) != expected:
+            raise data.error(f"arrays {sorted(set(data.arrays) ^ expected)[:5]} do not fit the {len(classes)} classes")
+        classifiers = {}
+        for i, name in enumerate(classes):
+            part = {
+                "coef": data.array(f"classifier{i}.coef", (hmp.n_features_,), np.float32),
+                "intercept": data.array(f"classifier{i}.intercept", (1,), np.float64),
+                "platt": data.array(f"classifier{i}.platt", (2,), np.float64),
+            }
+            classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
+        try:
+            return cls(hmp, classifiers, label_set, p["window_sizes"], p["groups"], p["resolution"],
+                       tuple(p["voxel_attributes"]), p["params"])
+        except InvalidInputError as exc:
+            raise data.error(f"inconsistent scene model ({exc})") from None
