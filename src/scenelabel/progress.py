@@ -23,6 +23,12 @@ def is_quiet() -> bool:
     return _quiet or not sys.stderr.isatty()
 
 
+def status(message: str) -> None:
+    """Print a line of progress (a stage and its time) on stderr, unless ``--quiet`` was given."""
+    if not _quiet:
+        print(message, file=sys.stderr)
+
+
 def progress(iterable: Iterable[T], *, total: int | None = None, desc: str | None = None) -> Iterable[T]:
     """Wrap ``iterable`` in a progress bar on stderr unless progress is quiet."""
     return tqdm(iterable, total=total, desc=desc, disable=is_quiet(), leave=False, file=sys.stderr)

@@ -104,3 +104,45 @@ def test_evaluate_refuses_mismatched_clouds(tmp_path, capsys):
     assert "same points" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "a.ply"), str(tmp_path / "c.ply")]) == 2
     assert "no 'label' field" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("case", ["one point", "identical points", "all NaN", "1e30 coordinates"])
+def test_label_refuses_degenerate_clouds_quietly_naming_the_file(model_dir, tmp_path, capsys, case):
+    rng = np.random.default_rng(0)
+    xyz = {"one point": np.zeros((1, 3)), "identical points": np.full((300, 3), 0.5), "all NaN": np.full((300, 3), np.nan),
+           "1e30 coordinates": rng.normal(size=(300, 3)) * 1e30}[case]
+    scene = tmp_path / "degenerate.pcd"
+    write_cloud(scene, PointCloud(xyz))
+    assert main(["-q", "label", str(scene), "--model", str(model_dir), "-o", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == "" and len(captured.err.splitlines()) == 1  # no stage lines under -q
+    assert captured.err.startswith(f"scenelabel: error: {scene}: ")
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("case", ["output is a file", "png is a folder", "parent is a file"])
+def test_label_checks_its_outputs_before_working(model_dir, scene_ply, tmp_path, capsys, case):
+    out = tmp_path / "out"
+    if case == "output is a file":
+        out.write_text("x")
+    elif case == "png is a folder":
+        (out / "room.png").mkdir(parents=True)
+    else:
+        (tmp_path / "file").write_text("x")
+        out = tmp_path / "file" / "out"
+    before = sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*"))
+    assert main(["-q", "label", str(scene_ply), "--model", str(model_dir), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert len(err.splitlines()) == 1 and ("is a file" in err or "is a folder" in err)
+    assert sorted(p.relative_to(tmp_path) for p in tmp_path.rglob("*")) == before
+
+
+def test_evaluate_writes_its_figures_together(tmp_path, capsys):
+    truth = PointCloud(np.random.default_rng(0).random((20, 3)), fields={"label": np.repeat([0, 1], 10)})
+    write_cloud(tmp_path / "t.ply", truth)
+    (tmp_path / "fig.png").mkdir()
+    args = ["evaluate", str(tmp_path / "t.ply"), str(tmp_path / "t.ply"), "--json", str(tmp_path / "fig.json")]
+    assert main([*args, "--confusion", str(tmp_path / "fig.png")]) == 2
+    assert not (tmp_path / "fig.json").exists()
+    assert main([*args, "--confusion", str(tmp_path / "c.png")]) == 0
+    assert (tmp_path / "fig.json").is_file() and (tmp_path / "c.png").is_file()

@@ -10,7 +10,8 @@ import numpy as np
 import plyfile
 
 from scenelabel.errors import FormatError, InvalidInputError
-from scenelabel.geometry.voxelize import voxelize
+from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
+from scenelabel.io.atomic import check_outputs
 from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
 from scenelabel.io.mesh import MESH_SUFFIXES, load_mesh
 from scenelabel.io.pcd import DATA_KINDS, read_pcd_header
@@ -204,6 +205,7 @@ def _convert(args: argparse.Namespace) -> int:
         if args.output.suffix.lower() != ".pcd":
             raise InvalidInputError(f"{args.output}: --data applies to PCD output only")
         kw["data"] = args.data
+    check_outputs([args.output])
     cloud = read_cloud(args.input, keep_nan=not args.drop_nan)
     _write(args.output, cloud, **kw)
     print(f"wrote {args.output}: {len(cloud)} points, fields {', '.join(_cloud_parts(cloud))}")
@@ -242,6 +244,12 @@ def voxel_cloud(cloud: PointCloud, *, voxel_size: float | None = None, resolutio
 
 
 def _voxelize(args: argparse.Namespace) -> int:
+    # Checked before reading: a size no grid can have is refused at once.
+    if args.voxel_size is not None and not (np.isfinite(args.voxel_size) and args.voxel_size > 0):
+        raise InvalidInputError(f"--voxel-size must be a positive number of metres, got {args.voxel_size}")
+    if args.resolution is not None and not 1 <= args.resolution <= MAX_VOXELS_PER_AXIS:
+        raise InvalidInputError(f"--resolution must lie in 1..{MAX_VOXELS_PER_AXIS} voxels, got {args.resolution}")
+    check_outputs([args.output])
     cloud = read_cloud(args.input)
     try:
         out, summary = voxel_cloud(cloud, voxel_size=args.voxel_size, resolution=args.resolution)

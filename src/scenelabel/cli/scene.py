@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import argparse
-import sys
 from pathlib import Path
 
 import numpy as np
 
 from scenelabel.cli._options import int_pair
 from scenelabel.errors import InvalidInputError
+from scenelabel.io.atomic import check_outputs, output_unit
+from scenelabel.progress import status
 
 
 def register(commands, group) -> None:
@@ -104,6 +105,7 @@ def _train(args) -> int:
     from scenelabel.features.hmp import HMP3D
     from scenelabel.scene.training import train_scene_model
 
+    check_outputs([args.output], directory=True)
     hmp = HMP3D(n_atoms=args.atoms, n_nonzero_coefs=args.sparsity, n_patches=args.patches, ksvd_iter=args.ksvd_iter,
                 pool_size=args.pool_size, layer2_patch=args.layer2_patch, random_state=args.seed, n_jobs=args.jobs)
     model = train_scene_model(args.samples, classes=args.classes, hmp=hmp, dictionary_windows=args.dictionary_windows,
@@ -116,8 +118,10 @@ def _train(args) -> int:
 def _label(args) -> int:
     from scenelabel.io.clouds import read_cloud
     from scenelabel.learn.model import SceneModel
-    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.scene.pipeline import SceneLabeling, label_scene
 
+    name = args.scene.name.split(".")[0]
+    check_outputs(SceneLabeling.output_paths(args.output, name).values())
     cloud = read_cloud(args.scene)
     model = SceneModel.load(args.model)
     mode = args.mode
@@ -127,9 +131,12 @@ def _label(args) -> int:
     if up is None:
         up = (0.0, -1.0, 0.0) if mode == "tabletop" and cloud.is_organized else (0.0, 0.0, 1.0)
     _err(f"labelling {args.scene} ({len(cloud)} points) in {mode} mode")
-    labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
-                           use_mrf=not args.no_mrf, lam=args.lam, log=_err)
-    paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud)
+    try:
+        labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
+                               use_mrf=not args.no_mrf, lam=args.lam, log=_err)
+    except InvalidInputError as exc:
+        raise InvalidInputError(f"{args.scene}: {exc}") from None
+    paths = labeling.write(args.output, name, cloud)
     for kind, path in paths.items():
         print(f"{kind}: {path}")
     counts = {k: v for k, v in labeling.points_per_class().items() if v}
@@ -142,6 +149,8 @@ def _evaluate(args) -> int:
     from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
     from scenelabel.io.clouds import read_cloud
 
+    outputs = [p for p in (args.confusion, args.json) if p is not None]
+    check_outputs(outputs)
     pred_cloud, true_cloud = read_cloud(args.prediction), read_cloud(args.truth)
     for path, cloud in ((args.prediction, pred_cloud), (args.truth, true_cloud)):
         if args.field not in cloud.fields:
@@ -164,11 +173,15 @@ def _evaluate(args) -> int:
     rows.append(["macro average", _pct(report.macro_precision), _pct(report.macro_recall), int(report.support.sum())])
     print(format_table(rows, ["class", "precision %", "recall %", "points"]))
     print(f"accuracy {_pct(report.accuracy)} %")
+    with output_unit(outputs) as staged:
+        if args.confusion is not None:
+            plot_confusion_matrix(report.confusion, names, staged[args.confusion],
+                                  title=f"{args.prediction.name} vs {args.truth.name}")
+        if args.json is not None:
+            write_json(staged[args.json], report.to_dict())
     if args.confusion is not None:
-        plot_confusion_matrix(report.confusion, names, args.confusion, title=f"{args.prediction.name} vs {args.truth.name}")
         print(f"confusion matrix: {args.confusion}")
     if args.json is not None:
-        write_json(args.json, report.to_dict())
         print(f"figures: {args.json}")
     return 0
 
@@ -203,4 +216,4 @@ def _bench_scenes(args) -> int:
 
 
 def _err(message: str) -> None:
-    print(message, file=sys.stderr)
+    status(message)

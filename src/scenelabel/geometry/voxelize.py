@@ -10,6 +10,9 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.types import PointCloud, VoxelGrid
 
 ATTRIBUTES = ("occupancy", "rgb", "gray", "normal", "count")
+# Voxel indices stay far inside int64 and grids inside memory: 2^20 voxels along an axis is a
+# 20 km room at 2 cm.
+MAX_VOXELS_PER_AXIS = 1 << 20
 
 # ITU-R BT.601 luma weights, the grayscale HMP uses for intensity.
 _GRAY_WEIGHTS = np.array([0.299, 0.587, 0.114], dtype=np.float32)
@@ -65,8 +68,13 @@ def voxelize(
             raise InvalidInputError(f"resolution must be positive, got {resolution}")
         extent = float((xyz[finite].max(axis=0) - lo).max())
         voxel_size = extent / resolution if extent > 0 else 1.0
-    if not voxel_size > 0:
-        raise InvalidInputError(f"voxel_size must be positive, got {voxel_size}")
+    if not (voxel_size > 0 and np.isfinite(voxel_size)):
+        raise InvalidInputError(f"voxel_size must be positive metres, got {voxel_size}")
+    if shape is None:
+        cells = float((xyz[finite].max(axis=0) - lo).max()) / voxel_size
+        if not cells < MAX_VOXELS_PER_AXIS:
+            raise InvalidInputError(f"a voxel size of {voxel_size:.3g} m makes {cells:.3g} voxels along the cloud's longest "
+                                    f"side, more than {MAX_VOXELS_PER_AXIS}; is the cloud in metres?")
     with np.errstate(invalid="ignore"):
         ijk = np.floor((xyz - lo) / voxel_size)
     if shape is None:

@@ -38,7 +38,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.normals import estimate_normals
 from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
 from scenelabel.geometry.segment import blobs as segment_blobs
-from scenelabel.geometry.voxelize import voxelize
+from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.scene.mrf import data_term, label_voxels_mrf
@@ -189,8 +189,16 @@ class SceneLabeling:
             "transform": np.asarray(self.transform).round(6).tolist(),
         }
 
+    @staticmethod
+    def output_paths(out_dir: str | os.PathLike, name: str) -> dict[str, Path]:
+        """The four files :meth:`write` makes: ``ply``, ``summary``, ``png``, ``html``."""
+        out = Path(out_dir)
+        return {kind: out / f"{name}{suffix}" for kind, suffix in
+                (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+
     def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
-        """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
+        """Write the labelling of ``cloud`` as four files in ``out_dir``, which land together
+        (:func:`~scenelabel.io.atomic.output_unit`): all four or, after an error, none.
 
         ``<name>.labelled.ply`` (the input's finite points in their order and frame, as PLY cannot
         hold NaN; red/green/blue the class colours, ``label`` the class id, the scan colours as
@@ -206,23 +214,24 @@ class SceneLabeling:
         from scenelabel.eval.render import class_legend, render_views, write_html_view
         from scenelabel.eval.report import write_json
         from scenelabel.geometry.planes import transform_cloud
+        from scenelabel.io.atomic import output_unit
         from scenelabel.io.ply import write_ply
 
         if len(cloud) != len(self.labels):
             raise InvalidInputError(f"the cloud has {len(cloud)} points but the labelling {len(self.labels)}")
-        out = Path(out_dir)
-        paths = {kind: out / f"{name}{suffix}" for kind, suffix in
-                 (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+        paths = self.output_paths(out_dir, name)
         summary = {"scene": name, "classes": list(self.label_set.names), **self.summary()}
         finite = cloud.finite_mask()
-        write_ply(paths["ply"], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite), labels=self.label_set)
-        write_json(paths["summary"], summary)
         level = transform_cloud(PointCloud(cloud.xyz, normals=None), self.transform)
         counts = {k: v for k, v in summary["points_per_class"].items() if v}
         title = f"{name}: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background])
-        render_views(level, self.label_set.colors_of(self.labels), paths["png"], title=title[:160],
-                     legend=class_legend(self.label_set, self.labels))
-        write_html_view(level, self.labels, self.label_set, paths["html"], summary=summary)
+        with output_unit(paths.values()) as staged:
+            write_ply(staged[paths["ply"]], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite),
+                      labels=self.label_set)
+            write_json(staged[paths["summary"]], summary)
+            render_views(level, self.label_set.colors_of(self.labels), staged[paths["png"]], title=title[:160],
+                         legend=class_legend(self.label_set, self.labels))
+            write_html_view(level, self.labels, self.label_set, staged[paths["html"]], summary=summary)
         return paths
 
 
@@ -346,6 +355,7 @@ def label_scene(
     if not voxel_size > 0:
         raise InvalidInputError(f"voxel_size must be positive metres, got {voxel_size}")
     xyz = cloud.xyz[valid].astype(np.float64)
+    _check_extent(xyz, voxel_size)
     sensor = None
     if cloud.viewpoint is not None and np.isfinite(np.asarray(cloud.viewpoint, dtype=np.float64)[:3]).all():
         sensor = np.asarray(cloud.viewpoint, dtype=np.float64)[:3]
@@ -478,6 +488,17 @@ def _to_points(voxel_labels: np.ndarray, point_voxel: np.ndarray, background: in
     valid = point_voxel >= 0
     out[valid] = voxel_labels[point_voxel[valid]]
     return out
+
+
+def _check_extent(xyz: np.ndarray, voxel_size: float) -> None:
+    """Refuse clouds no scene grid can hold: every point in one voxel, or a span of absurd size."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        span = float(np.ptp(xyz, axis=0).max())
+    if not span < MAX_VOXELS_PER_AXIS * voxel_size:
+        raise InvalidInputError(f"the cloud spans {span:.3g} m, more than {MAX_VOXELS_PER_AXIS} voxels of {voxel_size} m; "
+                                "is it in metres?")
+    if span < voxel_size:
+        raise InvalidInputError(f"all {len(xyz)} finite points lie within one {voxel_size} m voxel; nothing to label")
 
 
 def _levelling(
