@@ -3,6 +3,12 @@
 from __future__ import annotations
 
 import json
+import random
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -146,3 +152,63 @@ def test_evaluate_writes_its_figures_together(tmp_path, capsys):
     assert not (tmp_path / "fig.json").exists()
     assert main([*args, "--confusion", str(tmp_path / "c.png")]) == 0
     assert (tmp_path / "fig.json").is_file() and (tmp_path / "c.png").is_file()
+
+
+def _killed_at_random_moments(command: list[str], outputs: list[Path], folder: Path, trials: int, seed: int) -> dict:
+    """SIGKILL ``command`` at random moments: half the trials anywhere in its run time, half once
+    it has begun writing (its first temporary entry exists). After each kill the outputs must all
+    exist or none (or a commit record must be waiting for the next run); after the next, complete
+    run no temporary may remain and every output must exist."""
+    from scenelabel.io.atomic import TMP_SUFFIX
+
+    def temps() -> list[Path]:
+        return list(folder.rglob(f"*{TMP_SUFFIX}"))
+
+    start = time.monotonic()
+    subprocess.run(command, check=True, capture_output=True)
+    duration = time.monotonic() - start
+    rng = random.Random(seed)
+    seen = {"none": 0, "all": 0, "committing": 0, "left temporaries": 0}
+    for trial in range(trials):
+        for path in outputs:
+            path.unlink(missing_ok=True)
+        process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        if trial % 2:
+            while not temps() and process.poll() is None:
+                time.sleep(0.002)
+            time.sleep(rng.uniform(0.0, 0.3))
+        else:
+            time.sleep(rng.uniform(0.0, duration))
+        process.send_signal(signal.SIGKILL)
+        process.wait()
+        present = sum(p.exists() for p in outputs)
+        if present in (0, len(outputs)):
+            seen["none" if present == 0 else "all"] += 1
+        else:
+            assert any(t.joinpath("commit.json").is_file() for t in temps()), f"{present} of {len(outputs)} outputs"
+            seen["committing"] += 1
+        seen["left temporaries"] += bool(temps())
+        subprocess.run(command, check=True, capture_output=True)
+        assert temps() == [] and all(p.exists() for p in outputs)
+    return seen
+
+
+@pytest.mark.slow
+def test_killed_label_and_convert_leave_all_outputs_or_none(model_dir, tmp_path):
+    from scenelabel.scene.pipeline import SceneLabeling
+
+    rng = np.random.default_rng(0)
+    big = tmp_path / "big.ply"
+    write_cloud(big, PointCloud(rng.random((1_000_000, 3)), rgb=rng.integers(0, 256, (1_000_000, 3))))
+    scenelabel = [sys.executable, "-m", "scenelabel.cli", "-q"]
+    seen = _killed_at_random_moments([*scenelabel, "convert", str(big), str(tmp_path / "big.pcd")],
+                                     [tmp_path / "big.pcd"], tmp_path, trials=8, seed=1)
+    print("convert", seen)
+    scene = tmp_path / "scene" / "room.ply"
+    scene.parent.mkdir()
+    write_cloud(scene, PointCloud(rng.random((20_000, 3)) * [3, 3, 1]))
+    out = tmp_path / "scene" / "out"
+    seen = _killed_at_random_moments([*scenelabel, "label", str(scene), "--model", str(model_dir), "-o", str(out),
+                                      "--ground", "min-z"],
+                                     list(SceneLabeling.output_paths(out, "room").values()), scene.parent, trials=8, seed=2)
+    print("label", seen)
