@@ -16,3 +16,11 @@ def test_parallel_map_on_a_local_dask_cluster():
     distributed = pytest.importorskip("dask.distributed")
     with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
         assert parallel_map(_square, range(5), scheduler=cluster.scheduler_address) == [0, 1, 4, 9, 16]
+
+
+def test_a_scheduler_without_dask_distributed_is_one_clear_error(monkeypatch):
+    from scenelabel.errors import InvalidInputError
+
+    monkeypatch.setitem(__import__("sys").modules, "dask.distributed", None)  # makes the import fail
+    with pytest.raises(InvalidInputError, match=r"scenelabel\[distributed\]"):
+        parallel_map(_square, range(3), scheduler="tcp://127.0.0.1:1")

@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from scenelabel import InvalidInputError, LabelSet, PointCloud, VoxelGrid
+from scenelabel import InvalidInputError, LabelSet, PointCloud, VoxelGrid, as_point_cloud
 
 
 def test_pointcloud_validates_shapes_and_selects():
@@ -33,3 +33,43 @@ def test_voxelgrid_dense_matches_sparse():
     dense = grid.dense("count")
     assert dense.shape == (2, 3, 4, 1) and dense[1, 2, 3, 0] == 5 and dense.sum() == 7
     np.testing.assert_allclose(grid.centers()[1], [0.15, 0.25, 0.35])
+
+
+class _FakeOpen3D:
+    """Looks like an open3d.geometry.PointCloud to as_point_cloud: points, colours in [0, 1], normals."""
+
+    def __init__(self, points, colors=None, normals=None):
+        self.points, self.colors, self.normals = points, colors, normals
+
+    def has_colors(self):
+        return self.colors is not None
+
+    def has_normals(self):
+        return self.normals is not None
+
+
+def test_as_point_cloud_takes_arrays_clouds_and_open3d():
+    xyz = np.arange(12, dtype=np.float64).reshape(4, 3)
+    cloud = PointCloud(xyz)
+    assert as_point_cloud(cloud) is cloud
+    np.testing.assert_array_equal(as_point_cloud(xyz).xyz, xyz)
+    rgb = np.array([[0, 128, 255]] * 4, dtype=np.float64)
+    coloured = as_point_cloud(np.concatenate([xyz, rgb], axis=1))
+    np.testing.assert_array_equal(coloured.rgb, rgb.astype(np.uint8))
+    np.testing.assert_array_equal(coloured.to_array(), np.concatenate([xyz, rgb], axis=1))
+    unit = as_point_cloud(np.concatenate([xyz, rgb / 255.0], axis=1))  # colours in [0, 1]
+    np.testing.assert_array_equal(unit.rgb, coloured.rgb)
+    fake = as_point_cloud(_FakeOpen3D(xyz, colors=rgb / 255.0, normals=np.tile([0.0, 0.0, 1.0], (4, 1))))
+    np.testing.assert_array_equal(fake.rgb, coloured.rgb)
+    assert fake.normals[0, 2] == 1.0
+    for bad in (np.zeros((4, 4)), np.zeros(3), "scan.pcd", 7, np.full((2, 6), 300.0)):
+        with pytest.raises(InvalidInputError):
+            as_point_cloud(bad)
+
+
+def test_to_open3d_round_trip():
+    pytest.importorskip("open3d")
+    cloud = PointCloud(np.random.default_rng(0).normal(size=(5, 3)), rgb=np.full((5, 3), 51))
+    back = as_point_cloud(cloud.to_open3d())
+    np.testing.assert_allclose(back.xyz, cloud.xyz)
+    np.testing.assert_array_equal(back.rgb, cloud.rgb)

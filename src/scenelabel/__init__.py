@@ -7,7 +7,7 @@ segments) -> ``features`` (HMP3D, bag-of-words, histograms) -> ``learn`` (classi
 """
 
 from scenelabel.errors import FormatError, ModelFileError, ScenelabelError, InvalidInputError
-from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, RGBDFrame, VoxelGrid
+from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
 
 __version__ = "0.1.0"
 
@@ -22,4 +22,5 @@ __all__ = [
     "ScenelabelError",
     "VoxelGrid",
     "__version__",
+    "as_point_cloud",
 ]

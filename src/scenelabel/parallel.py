@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from typing import Any, Callable, Iterable, Sequence
 
+from scenelabel.errors import InvalidInputError
 from scenelabel.progress import progress
 
 
@@ -32,7 +33,7 @@ def parallel_map(
         Ignored when ``scheduler`` is given.
     scheduler : str or None
         Address of a running ``dask.distributed`` scheduler (``tcp://host:8786``); the work
-        is submitted there.
+        is submitted there. Needs the ``distributed`` extra (``pip install 'scenelabel[distributed]'``).
     desc : str or None
         Label of the progress bar.
 
@@ -40,6 +41,11 @@ def parallel_map(
     -------
     list
         ``[func(item) for item in items]``.
+
+    Raises
+    ------
+    InvalidInputError
+        If ``scheduler`` is given but dask.distributed is not installed.
     """
     items = list(items)
     if scheduler is not None:
@@ -54,7 +60,11 @@ def parallel_map(
 
 
 def _dask_map(func: Callable[..., Any], items: Sequence[Any], scheduler: str, desc: str | None) -> list[Any]:
-    from dask.distributed import Client, as_completed
+    try:
+        from dask.distributed import Client, as_completed
+    except ImportError:
+        raise InvalidInputError(f"running on the Dask scheduler {scheduler} needs dask.distributed, which is not "
+                                "installed: pip install 'scenelabel[distributed]'") from None
 
     with Client(scheduler) as client:
         futures = client.map(func, items, pure=False)

@@ -1,11 +1,10 @@
-"""Progress bars for long loops: on for an interactive terminal, off with ``--quiet`` or in pipes."""
+"""Progress bars and stage lines: bars on for an interactive terminal, off with ``--quiet`` or in
+pipes; stage lines (what a long command is doing now) on stderr unless ``--quiet``."""
 
 from __future__ import annotations
 
 import sys
 from typing import Iterable, TypeVar
-
-from tqdm.auto import tqdm
 
 T = TypeVar("T")
 
@@ -25,4 +24,12 @@ def is_quiet() -> bool:
 
 def progress(iterable: Iterable[T], *, total: int | None = None, desc: str | None = None) -> Iterable[T]:
     """Wrap ``iterable`` in a progress bar on stderr unless progress is quiet."""
+    from tqdm.auto import tqdm  # here, not at the top: tqdm costs start-up time of every command
+
     return tqdm(iterable, total=total, desc=desc, disable=is_quiet(), leave=False, file=sys.stderr)
+
+
+def stage(message: str) -> None:
+    """Print one stage line on stderr unless ``--quiet`` was given (pipes and logs keep them)."""
+    if not _quiet:
+        print(message, file=sys.stderr)

@@ -97,6 +97,32 @@ class PointCloud:
         """A copy with the given per-point fields added or replaced."""
         return replace(self, fields={**self.fields, **fields})
 
+    def to_array(self) -> np.ndarray:
+        """The points as a plain array: (N, 3) ``x y z``, or (N, 6) ``x y z r g b`` (0-255) with colour.
+
+        Float64; the inverse of :func:`as_point_cloud` for arrays.
+        """
+        xyz = self.xyz.astype(np.float64)
+        return xyz if self.rgb is None else np.concatenate([xyz, self.rgb.astype(np.float64)], axis=1)
+
+    def to_open3d(self, colors: np.ndarray | None = None):
+        """The points as an ``open3d.geometry.PointCloud`` (Open3D is an optional dependency).
+
+        Parameters
+        ----------
+        colors : ndarray, shape (N, 3), uint8, optional
+            Colours to show instead of ``rgb`` (class colours, say). Non-finite points are kept;
+            Open3D skips them when drawing.
+        """
+        o3d = _open3d()
+        out = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(self.xyz.astype(np.float64)))
+        shown = self.rgb if colors is None else np.asarray(colors)
+        if shown is not None:
+            out.colors = o3d.utility.Vector3dVector(shown.astype(np.float64) / 255.0)
+        if self.normals is not None:
+            out.normals = o3d.utility.Vector3dVector(self.normals.astype(np.float64))
+        return out
+
     @staticmethod
     def concatenate(clouds: Iterable["PointCloud"]) -> "PointCloud":
         """Stack clouds; optional attributes are kept only where every cloud has them."""
@@ -112,6 +138,58 @@ class PointCloud:
             normals=np.concatenate([c.normals for c in clouds]) if keep_normals else None,
             fields={n: np.concatenate([c.fields[n] for c in clouds]) for n in names},
         )
+
+
+def _open3d():
+    try:
+        import open3d
+    except ImportError:
+        raise InvalidInputError("Open3D is not installed (pip install open3d); it is needed only to "
+                                "exchange clouds with it") from None
+    return open3d
+
+
+def as_point_cloud(points) -> PointCloud:
+    """A :class:`PointCloud` from what a user holds: the front door of every function taking a cloud.
+
+    Parameters
+    ----------
+    points : PointCloud, array-like of shape (N, 3) or (N, 6), or open3d.geometry.PointCloud
+        An array holds ``x y z`` in metres and optionally ``r g b``: colours in 0-255, or in
+        [0, 1] (Open3D's convention) when the array is floating point and all colours lie there.
+        An Open3D cloud brings its colours and normals.
+
+    Returns
+    -------
+    PointCloud
+        ``points`` itself when it already is one.
+
+    Raises
+    ------
+    InvalidInputError
+        For anything else, or an array of another shape.
+    """
+    if isinstance(points, PointCloud):
+        return points
+    if hasattr(points, "points") and hasattr(points, "has_colors"):  # open3d.geometry.PointCloud
+        colors = np.asarray(points.colors) if points.has_colors() else None
+        return PointCloud(np.asarray(points.points), rgb=None if colors is None else colors * 255.0,
+                          normals=np.asarray(points.normals) if points.has_normals() else None)
+    if isinstance(points, (str, bytes)) or not hasattr(points, "__len__"):
+        raise InvalidInputError(f"expected a PointCloud, an (N, 3) or (N, 6) array or an Open3D point cloud, "
+                                f"got {type(points).__name__} (read files with scenelabel.io.clouds.read_cloud)")
+    array = np.asarray(points)
+    if array.ndim != 2 or array.shape[1] not in (3, 6) or array.dtype.kind not in "iuf":
+        raise InvalidInputError(f"a point array must be numeric with shape (N, 3) or (N, 6), got {array.dtype} "
+                                f"{array.shape}")
+    rgb = None
+    if array.shape[1] == 6:
+        rgb = array[:, 3:].astype(np.float64)
+        if array.dtype.kind == "f" and rgb.size and rgb.min() >= 0 and rgb.max() <= 1:
+            rgb = rgb * 255.0
+        if rgb.size and (rgb.min() < 0 or rgb.max() > 255):
+            raise InvalidInputError("colour columns must lie in 0-255 (or all in [0, 1])")
+    return PointCloud(array[:, :3], rgb=rgb)
 
 
 @dataclass(frozen=True)

@@ -154,6 +154,15 @@ def test_without_mrf_the_labels_are_the_classifiers(model):
     np.testing.assert_allclose(result.transform, np.eye(4), atol=0.01)
 
 
+def test_a_plain_array_is_labelled_as_its_point_cloud(model):
+    room = make_room(np.random.default_rng(3))
+    array = np.concatenate([room.xyz, np.full((len(room), 3), 200.0)], axis=1)  # x y z r g b
+    from_array = label_scene(array, model, voxel_size=0.03, use_mrf=False, ground="min-z")
+    from_cloud = label_scene(PointCloud(room.xyz, rgb=array[:, 3:]), model, voxel_size=0.03, use_mrf=False,
+                             ground="min-z")
+    np.testing.assert_array_equal(from_array.labels, from_cloud.labels)
+
+
 def test_tabletop_mode_labels_the_support_as_table(model):
     # A camera-frame view: the table plane faces the sensor at the origin, up is about -y.
     top, _ = _tilt(make_room(np.random.default_rng(5), floor=False), 120.0, axis=(1.0, 0.0, 0.0), shift=(0.0, 0.3, 1.0))
@@ -166,6 +175,8 @@ def test_tabletop_mode_labels_the_support_as_table(model):
     table = LABELS.id_of("table")
     assert (result.labels[truth == table] == table).mean() > 0.9
     assert (result.labels[-50:] == LABELS.background).all() and (result.point_voxel[-50:] == -1).all()
+    summary = result.summary()  # the invalid points are counted apart, not as background
+    assert summary["n_invalid_points"] == 50 and sum(summary["points_per_class"].values()) == len(cloud) - 50
     objects = [b for b in result.blobs if b.group == "tabletop"]
     assert len(objects) == 2
     # The objects stand above the support in the levelled frame.

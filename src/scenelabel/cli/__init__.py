@@ -5,6 +5,10 @@ that adds its subcommands; ``group(name, help)`` returns the subparsers of a com
 (``bench``, ``synth``, ``segments``) shared by several modules. A handler returns the exit
 code. A :class:`~scenelabel.errors.ScenelabelError` becomes one line on stderr and exit
 code 2; no user mistake shows a traceback.
+
+Start-up stays fast because only the modules that register the command being run are
+imported (all of them for a top-level ``--help`` or an unknown command), and those modules
+import the library inside their handlers.
 """
 
 from __future__ import annotations
@@ -18,15 +22,22 @@ from scenelabel import __version__
 from scenelabel.errors import ScenelabelError
 from scenelabel.progress import set_quiet
 
-# One module per area; each registers its own subcommands.
-COMMAND_MODULES = ("files", "shapes", "synth", "scene", "segments")
+# Module -> the top-level commands it registers (a test checks this against the modules).
+COMMAND_MODULES: dict[str, tuple[str, ...]] = {
+    "files": ("info", "convert", "voxelize"),
+    "shapes": ("bench",),
+    "synth": ("synth",),
+    "scene": ("train", "label", "evaluate", "demo", "bench"),
+    "segments": ("segments",),
+}
+_HELP = ("-h", "--help")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The full argument parser, with every area's subcommands registered."""
+def build_parser(modules: Sequence[str] | None = None) -> argparse.ArgumentParser:
+    """The argument parser with the subcommands of the given command modules (all when None)."""
     parser = argparse.ArgumentParser(prog="scenelabel", description="Label 3D indoor scenes with learned features.")
     parser.add_argument("--version", action="version", version=f"scenelabel {__version__}")
-    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("-q", "--quiet", action="store_true", help="no progress bars or stage lines")
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     groups: dict[str, argparse._SubParsersAction] = {}
 
@@ -36,15 +47,38 @@ def build_parser() -> argparse.ArgumentParser:
             groups[name] = sub.add_subparsers(dest=f"{name}_command", metavar="SUBCOMMAND", required=True)
         return groups[name]
 
-    for name in COMMAND_MODULES:
+    for name in COMMAND_MODULES if modules is None else modules:
         importlib.import_module(f"scenelabel.cli.{name}").register(commands, group)
+    _quiet_everywhere(parser)
     return parser
+
+
+def _quiet_everywhere(parser: argparse.ArgumentParser) -> None:
+    """Let ``-q`` also follow the command name (SUPPRESS: an absent one keeps the top level's value)."""
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for sub in action.choices.values():
+                sub.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
+                                help="no progress bars or stage lines")
+                _quiet_everywhere(sub)
+
+
+def _modules_for(argv: Sequence[str]) -> list[str] | None:
+    """The command modules ``argv`` needs: its command's; all (None) for a top-level help or an
+    unknown command, so that argparse can list them; none without a command (``--version``)."""
+    for arg in argv:
+        if arg in _HELP:
+            return None
+        if not arg.startswith("-"):
+            modules = [name for name, commands in COMMAND_MODULES.items() if arg in commands]
+            return modules or None
+    return []
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; returns the exit code (0 ok, 2 a user's error)."""
-    parser = build_parser()
-    args = parser.parse_args(argv)
+    argv = list(sys.argv[1:] if argv is None else argv)
+    args = build_parser(_modules_for(argv)).parse_args(argv)
     set_quiet(args.quiet)
     handler: Callable[[argparse.Namespace], int] = args.handler
     try:

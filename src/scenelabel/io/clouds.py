@@ -19,7 +19,7 @@ from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.io.atomic import write_text_atomic
 from scenelabel.io.pcd import read_pcd, write_pcd
 from scenelabel.io.ply import _require_finite, read_ply, write_ply
-from scenelabel.types import PointCloud
+from scenelabel.types import PointCloud, as_point_cloud
 
 _TEXT_SUFFIXES = (".xyz", ".txt", ".pts")
 
@@ -97,6 +97,11 @@ def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> Point
     **kw
         Passed to the format's reader.
 
+    Returns
+    -------
+    PointCloud
+        ``.to_array()`` and ``.to_open3d()`` give it as a plain array or an Open3D cloud.
+
     Raises
     ------
     FormatError
@@ -119,10 +124,12 @@ def write_cloud(path: str | os.PathLike, cloud: PointCloud, **kw) -> None:
     Parameters
     ----------
     path : path-like
-    cloud : PointCloud
+    cloud : PointCloud, (N, 3) or (N, 6) array, or open3d.geometry.PointCloud
+        See :func:`scenelabel.types.as_point_cloud`.
     **kw
         Passed to the writer: ``data=`` for PCD, ``labels=`` / ``binary=`` for PLY.
     """
+    cloud = as_point_cloud(cloud)
     path = Path(path)
     if path.is_dir():
         raise FormatError(path, "is a directory, expected a file name to write")

@@ -42,7 +42,7 @@ from scenelabel.geometry.voxelize import voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.scene.mrf import data_term, label_voxels_mrf
-from scenelabel.types import LabelSet, PointCloud
+from scenelabel.types import LabelSet, PointCloud, as_point_cloud
 
 MODES = ("floor", "tabletop")
 
@@ -104,7 +104,7 @@ class SceneLabeling:
     ----------
     labels : ndarray, shape (N,), int32
         Final label id per input point (after the MRF when it ran); invalid (non-finite)
-        points are background.
+        points hold background but are left out of :meth:`points_per_class`.
     labels_unary : ndarray, shape (N,), int32
         Per-point labels from the classifiers alone (each voxel's most likely label).
     label_set : LabelSet
@@ -167,17 +167,23 @@ class SceneLabeling:
                        energy_initial=e0, energy_final=e1)
 
     def points_per_class(self, labels: np.ndarray | None = None) -> dict[str, int]:
-        """Number of points of each label name (final labels unless others are given)."""
+        """Number of valid points of each label name (final labels unless others are given).
+
+        Invalid (non-finite) input points are not counted: they have no place and no class,
+        although ``labels`` must hold a value for them; :meth:`summary` counts them apart.
+        """
         labels = self.labels if labels is None else labels
-        counts = np.bincount(labels, minlength=len(self.label_set))
+        counts = np.bincount(labels[self.point_voxel >= 0], minlength=len(self.label_set))
         return {name: int(counts[i]) for i, name in enumerate(self.label_set.names)}
 
     def summary(self) -> dict:
-        """A JSON-ready summary: points per class, seconds per stage, energies, blobs."""
+        """A JSON-ready summary: points per class (valid points only), invalid points, seconds per
+        stage, energies, blobs."""
         return {
             "mode": self.mode,
             "n_points": int(len(self.labels)),
             "n_valid_points": int((self.point_voxel >= 0).sum()),
+            "n_invalid_points": int((self.point_voxel < 0).sum()),
             "n_voxels": int(len(self.voxel_labels)),
             "voxel_size": float(self.voxel_size),
             "points_per_class": self.points_per_class(),
@@ -188,6 +194,17 @@ class SceneLabeling:
             "blobs": [b.to_dict() for b in self.blobs],
             "transform": np.asarray(self.transform).round(6).tolist(),
         }
+
+    def to_open3d(self, cloud: PointCloud | np.ndarray):
+        """The labelled ``cloud`` as an ``open3d.geometry.PointCloud`` in class colours.
+
+        ``labels`` (ids, ``label_set.names`` names them) and :attr:`probabilities` are the same
+        result as plain arrays, one row per input point.
+        """
+        cloud = as_point_cloud(cloud)
+        if len(cloud) != len(self.labels):
+            raise InvalidInputError(f"the cloud has {len(cloud)} points but the labelling {len(self.labels)}")
+        return cloud.to_open3d(colors=self.label_set.colors_of(self.labels))
 
     def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
@@ -227,7 +244,7 @@ class SceneLabeling:
 
 
 def label_scene(
-    cloud: PointCloud,
+    cloud: PointCloud | np.ndarray,
     model: SceneModel,
     *,
     mode: str = "floor",
@@ -249,8 +266,9 @@ def label_scene(
 
     Parameters
     ----------
-    cloud : PointCloud
-        The scene in metres. Non-finite points are allowed (organised clouds) and come out
+    cloud : PointCloud, (N, 3) or (N, 6) array, or open3d.geometry.PointCloud
+        The scene in metres (arrays: ``x y z [r g b]``, see
+        :func:`~scenelabel.types.as_point_cloud`). Non-finite points are allowed (organised clouds) and come out
         background. Normals are used when present (NaN rows are re-estimated with the rest),
         otherwise estimated (oriented toward ``cloud.viewpoint`` when it has one).
     model : SceneModel
@@ -319,6 +337,7 @@ def label_scene(
     The floor's voxels are not MRF nodes
     (the paper removes the ground plane first).
     """
+    cloud = as_point_cloud(cloud)
     if lam is None:
         lam = float(model.params.get("mrf", {}).get("lambda", DEFAULT_LAMBDA))
     if mode not in MODES:

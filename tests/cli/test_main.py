@@ -1,0 +1,38 @@
+"""The command line's front: fast start-up, the command table, ``-q`` on either side of the command."""
+
+from __future__ import annotations
+
+import argparse
+import subprocess
+import sys
+
+from scenelabel.cli import COMMAND_MODULES, build_parser, main
+
+
+def test_version_imports_no_command_module():
+    code = ("import sys; from scenelabel.cli import main\n"
+            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+            "heavy = [m for m in sys.modules if m.startswith('scenelabel.cli.') or m.split('.')[0] in "
+            "('trimesh', 'sklearn', 'scipy', 'numba', 'tqdm', 'matplotlib')]\n"
+            "print('HEAVY', heavy)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    assert "scenelabel 0.1.0" in out and "HEAVY []" in out
+
+
+def test_the_command_table_matches_what_each_module_registers():
+    for module, commands in COMMAND_MODULES.items():
+        parser = build_parser([module])
+        sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+        assert set(sub.choices) == set(commands), module
+
+
+def test_quiet_before_or_after_the_command(tmp_path, capsys):
+    from scenelabel import progress
+
+    for argv in (["-q", "info", str(tmp_path / "missing.pcd")], ["info", str(tmp_path / "missing.pcd"), "-q"]):
+        progress.set_quiet(False)
+        assert main(argv) == 2
+        assert progress._quiet
+    progress.set_quiet(False)
+    assert main(["info", str(tmp_path / "missing.pcd")]) == 2 and not progress._quiet
+    assert "no such file" in capsys.readouterr().err
