@@ -17,6 +17,11 @@ def set_quiet(quiet: bool) -> None:
     _quiet = bool(quiet)
 
 
+def quiet_requested() -> bool:
+    """Whether ``--quiet`` was given (stage lines off too), as opposed to output merely piped."""
+    return _quiet
+
+
 def is_quiet() -> bool:
     """Whether progress output is suppressed (``--quiet`` given, or stderr is not a terminal)."""
     return _quiet or not sys.stderr.isatty()
@@ -31,5 +36,5 @@ def progress(iterable: Iterable[T], *, total: int | None = None, desc: str | Non
 
 def stage(message: str) -> None:
     """Print one stage line on stderr unless ``--quiet`` was given (pipes and logs keep them)."""
-    if not _quiet:
+    if not quiet_requested():
         print(message, file=sys.stderr)

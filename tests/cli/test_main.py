@@ -32,7 +32,7 @@ def test_quiet_before_or_after_the_command(tmp_path, capsys):
     for argv in (["-q", "info", str(tmp_path / "missing.pcd")], ["info", str(tmp_path / "missing.pcd"), "-q"]):
         progress.set_quiet(False)
         assert main(argv) == 2
-        assert progress._quiet
+        assert progress.quiet_requested()
     progress.set_quiet(False)
-    assert main(["info", str(tmp_path / "missing.pcd")]) == 2 and not progress._quiet
+    assert main(["info", str(tmp_path / "missing.pcd")]) == 2 and not progress.quiet_requested()
     assert "no such file" in capsys.readouterr().err

@@ -104,3 +104,58 @@ def test_evaluate_refuses_mismatched_clouds(tmp_path, capsys):
     assert "same points" in capsys.readouterr().err
     assert main(["evaluate", str(tmp_path / "a.ply"), str(tmp_path / "c.ply")]) == 2
     assert "no 'label' field" in capsys.readouterr().err
+
+
+def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(model_dir, scene_ply, tmp_path, monkeypatch,
+                                                                        capsys):
+    import shutil
+
+    from scenelabel.learn.model import SceneModel
+
+    folder = tmp_path / "more"
+    folder.mkdir()
+    shutil.copy(scene_ply, folder / "second.ply")
+    loads = []
+    real_load = SceneModel.load
+    monkeypatch.setattr(SceneModel, "load", classmethod(lambda cls, path: loads.append(path) or real_load(path)))
+    argv = ["label", str(scene_ply), str(folder), "--model", str(model_dir), "-o", str(tmp_path / "out"),
+            "--voxel-size", "0.03", "-q"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    assert len(loads) == 1 and out.count("points per class") == 1  # one model load, one table
+    assert "room" in out and "second" in out and out.count("labelled") >= 2
+    assert main(argv) == 0  # a rerun finds every output there: nothing to load or label
+    out = capsys.readouterr().out
+    assert len(loads) == 1 and out.count("skipped") == 2
+
+
+def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply, tmp_path, monkeypatch, capsys):
+    from scenelabel.experiments import demo
+    from scenelabel.learn.model import SceneModel
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    monkeypatch.setenv("SCENELABEL_DEFAULT_MODEL", "tiny")
+    builds = []  # stands in for the demo's training, so the test trains nothing
+    monkeypatch.setattr(demo, "build_demo_model", lambda *a, **k: builds.append(a) or SceneModel.load(model_dir))
+    for _ in range(2):
+        assert main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
+    assert len(builds) == 1
+    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny"
+    assert (where / "manifest.json").is_file() and not list(where.parent.glob(".tiny-build-*"))
+    capsys.readouterr()
+    assert main(["model", "--where"]) == 0 and capsys.readouterr().out.strip() == str(where)
+
+
+def test_evaluate_maps_segment_ids_and_refuses_another_scheme_without_a_map(tmp_path, capsys):
+    xyz = np.random.default_rng(0).normal(size=(6, 3))
+    write_cloud(tmp_path / "gt.ply", PointCloud(xyz, fields={"label": np.array([1, 1, 20, 30, 0, 2], np.int32)}))
+    write_cloud(tmp_path / "pred.ply", PointCloud(xyz, fields={"label": np.array([3, 3, 1, 2, 0, 0], np.int32)}))
+    argv = ["evaluate", str(tmp_path / "pred.ply"), str(tmp_path / "gt.ply"), "--names", "background,bowl,cap,table"]
+    assert main(argv) == 2
+    assert "another id scheme" in capsys.readouterr().err
+    assert main(argv + ["--map", "mosd", "--json", str(tmp_path / "f.json")]) == 0
+    out = capsys.readouterr().out
+    assert "table" in out and "object" in out and "1 with truth ids the mapping leaves out" in out
+    figures = json.loads((tmp_path / "f.json").read_text())
+    # Table: points 0, 1, 5 (5 predicted background = table side); objects: points 2, 3.
+    assert figures["per_class"]["precision"] == [1.0, 1.0] and figures["per_class"]["recall"] == [1.0, 1.0]

@@ -13,7 +13,7 @@ from scenelabel.experiments.demo import PAPER_HMP3D, run_demo
 
 def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
     out = tmp_path / "demo"
-    assert main(["-q", "demo", "--tiny", "-o", str(out), "--seed", "3"]) == 0
+    assert main(["demo", "--tiny", "-o", str(out), "--seed", "3"]) == 0  # without -q: stage lines too
     printed = capsys.readouterr().out
     for stage in ("[1/6]", "[2/6]", "[3/6]", "[4/6]", "[5/6]", "[6/6]"):
         assert stage in printed

@@ -16,10 +16,10 @@ def test_truth_sides_follow_the_mosd_readme():
     np.testing.assert_array_equal(sides, [IGNORED, TABLE, TABLE, IGNORED, IGNORED, OBJECT, OBJECT, OBJECT, OBJECT])
 
 
-def test_predictions_map_tabletop_classes_to_objects_and_the_rest_to_table():
-    labels = LabelSet.from_names(["bowl", "soda_can", "table", "chair"])
-    pred = predicted_sides(np.array([0, 1, 2, 3, 4]), labels, ["bowl", "soda_can"])
-    np.testing.assert_array_equal(pred, [TABLE, OBJECT, OBJECT, TABLE, TABLE])
+def test_predictions_map_support_and_background_to_table_and_the_rest_to_objects():
+    labels = LabelSet.from_names(["bowl", "soda_can", "table", "coffee_table", "chair"])
+    pred = predicted_sides(np.array([0, 1, 2, 3, 4, 5]), labels)
+    np.testing.assert_array_equal(pred, [TABLE, OBJECT, OBJECT, TABLE, TABLE, OBJECT])
 
 
 def test_side_scores_ignore_invalid_points():
@@ -48,10 +48,23 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
     hmp = HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
                 n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0)
     model = train_scene_model(tmp_path / "samples", hmp=hmp)
-    result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False)
+    result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False, out_dir=tmp_path / "out")
     scene = result["scenes"][0]
     assert scene["scene"] == "test/test0"
     assert scene["ours"]["points"] == 307200 - 118002  # the valid points of test0 (mOSD README)
     # Geometry alone separates the objects standing on the table well on this simple scene.
     assert scene["geometry_only"]["object"]["recall"] > 0.8
     assert 0.0 <= result["overall"]["ours"]["accuracy"] <= 1.0
+    # `scenelabel evaluate --map mosd` on the written labelling gives the benchmark's figures.
+    from scenelabel.eval.mapping import evaluate_clouds
+    from scenelabel.experiments.mosd import MOSD_MAPPING
+    from scenelabel.io.clouds import read_cloud
+
+    report = evaluate_clouds(read_cloud(tmp_path / "out" / "test0.labelled.ply"), read_cloud(root / "test" / "test0.pcd"),
+                             names=model.label_set.names, mapping=MOSD_MAPPING)
+    assert report.names == ["table", "object"] and report.extra["points"] == scene["ours"]["points"]
+    for i, side in enumerate(report.names):
+        for key in ("precision", "recall"):
+            expected, got = scene["ours"][side][key], getattr(report, key)[i]
+            assert (np.isnan(expected) and np.isnan(got)) or got == pytest.approx(expected)
+

@@ -74,7 +74,7 @@ def test_modelnet_end_to_end_with_cache_resume(modelnet, tmp_path):
     assert first["counts"] == {"train": {"models": 9, "classes": 3}, "test": {"models": 6, "classes": 3}}
     assert first["cache"] == {"model_cached": False, "features_computed": 15, "features_cached": 0}
     assert 0 <= first["accuracy"]["svm"] <= 100 and first["accuracy"]["nn"] >= 50  # boxes, balls and rods differ
-    assert first["settings"]["n_atoms"] == (8, 16) and first["paper_table_ii"]["HMP3D"] == {"nn": 65.4, "svm": 71.0}
+    assert first["settings"]["n_atoms"] == (8, 16) and first["anchors"] == {}  # no published ModelNet figures
     second = run_shape_benchmark("modelnet", modelnet, cache_dir=tmp_path / "cache", **TINY)
     assert second["cache"] == {"model_cached": True, "features_computed": 0, "features_cached": 15}
     assert second["accuracy"] == first["accuracy"]
@@ -102,7 +102,8 @@ def test_cli_prints_the_table_and_writes_json(modelnet, tmp_path, capsys):
     ])
     assert code == 0
     printed = capsys.readouterr().out
-    assert "HMP3D (paper)" in printed and "65.4" in printed and "HMP3D (ours)" in printed and "subset" in printed
+    assert "(paper)" not in printed and "HMP3D (ours)" in printed  # the PSB paper's rows are not ModelNet's
+    assert "subset present: 6 of the 908 test models, 3 of 10 classes" in printed
     result = json.loads(out.read_text())
     assert result["settings"]["resolution"] == 24 and set(result["accuracy"]) == {"nn", "svm", "protocol"}
 
@@ -123,3 +124,19 @@ def test_real_psb_subset_is_listed():
     test = [it for it in items if it.split == "test"]
     assert len(test) == 264 and len({it.label for it in test}) == 88
     assert len([it for it in items if it.split == "train"]) == 176
+
+
+def test_table_prints_the_anchors_of_the_data_set_and_says_subset_only_when_true():
+    from scenelabel.cli.shapes import format_table
+    from scenelabel.experiments.shapes import ANCHORS, FULL_TEST_SETS
+
+    def result(models, classes):
+        return {"counts": {"train": {"models": 907, "classes": 92}, "test": {"models": models, "classes": classes}},
+                "accuracy": {"nn": 60.0, "svm": 70.0, "protocol": "leave-one-out"},
+                "settings": {"dataset": "psb", "n_atoms": (150, 1000), "resolution": 80},
+                "anchors": {n: {"nn": a, "svm": b} for n, (a, b) in ANCHORS["psb"].items()},
+                "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS["psb"]))}
+
+    complete = format_table(result(907, 92))
+    assert "HMP3D (paper)" in complete and "65.4" in complete and "subset" not in complete
+    assert "subset present: 264 of the 907 test models" in format_table(result(264, 88))

@@ -27,7 +27,7 @@ COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "files": ("info", "convert", "voxelize"),
     "shapes": ("bench",),
     "synth": ("synth",),
-    "scene": ("train", "label", "evaluate", "demo", "bench"),
+    "scene": ("train", "label", "evaluate", "model", "demo", "bench"),
     "segments": ("segments",),
 }
 _HELP = ("-h", "--help")

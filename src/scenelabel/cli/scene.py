@@ -1,4 +1,4 @@
-"""Scene labelling commands: ``train``, ``label``, ``evaluate``, ``demo`` and ``bench scenes``."""
+"""Scene labelling commands: ``train``, ``label``, ``evaluate``, ``demo``, ``model`` and ``bench scenes``."""
 
 from __future__ import annotations
 
@@ -6,10 +6,9 @@ import argparse
 import sys
 from pathlib import Path
 
-import numpy as np
-
-from scenelabel.cli._options import int_pair
+from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
 from scenelabel.errors import InvalidInputError
+from scenelabel.progress import quiet_requested, stage
 
 
 def register(commands, group) -> None:
@@ -29,15 +28,19 @@ def register(commands, group) -> None:
     p.add_argument("--classes", type=lambda s: s.split(","), default=None, help="comma-separated classes (default all)")
     p.add_argument("-C", type=float, default=1.0, help="SVM regularisation (default 1)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes")
+    add_jobs(p)
     p.set_defaults(handler=_train)
 
-    p = commands.add_parser("label", help="label every point of a scene (.pcd or .ply) with a trained model",
-                            description="Label every point of a scene. Writes OUT/<name>.labelled.ply, "
-                                        "<name>.summary.json, <name>.png and <name>.html.")
-    p.add_argument("scene", type=Path, help="the scene cloud (.pcd or .ply)")
-    p.add_argument("--model", required=True, type=Path, help="model folder from `scenelabel train` or the demo")
-    p.add_argument("-o", "--output", required=True, type=Path, help="output folder")
+    p = commands.add_parser("label", help="label every point of scenes (.pcd, .ply, ...) with a trained model",
+                            description="Label every point of one or more scenes (files, folders of them, or quoted "
+                                        "glob patterns) with one model, loaded once. Writes OUT/<name>.labelled.ply, "
+                                        "<name>.summary.json, <name>.png and <name>.html per scene, skips scenes whose "
+                                        "outputs are already there, and prints one table of all scenes.")
+    p.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files, folders or glob patterns")
+    p.add_argument("--model", type=Path, default=None,
+                   help="model folder from `scenelabel train` or the demo (default: the default model, built once "
+                        "on first use; see `scenelabel model`)")
+    p.add_argument("-o", "--output", required=True, type=Path, metavar="DIR", help="output folder")
     p.add_argument("--mode", choices=("auto", "floor", "tabletop"), default="auto",
                    help="floor: a room; tabletop: a table-top view without floor; auto: tabletop for organised "
                         "(single-frame) clouds, floor otherwise")
@@ -49,21 +52,40 @@ def register(commands, group) -> None:
     p.add_argument("--no-mrf", action="store_true", help="keep the classifiers' labels (no MRF)")
     p.add_argument("--lambda", dest="lam", type=float, default=None,
                    help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)")
+    p.add_argument("--force", action="store_true", help="label scenes again even when their outputs are there")
+    add_jobs(p, "scenes labelled at once")
+    add_scheduler(p)
     p.set_defaults(handler=_label)
 
     p = commands.add_parser("evaluate", help="per-point precision/recall of a labelled cloud against ground truth",
                             description="Compare the label fields of two clouds with the same points in the same order "
                                         "(or the prediction holding the truth's finite points, in order): "
                                         "per-class precision and recall, their macro average (equal class weight, as "
-                                        "Table I), the confusion matrix.")
+                                        "Table I), the confusion matrix. Invalid points are left out. A truth with "
+                                        "other ids (segments, another class list) needs --map.")
     p.add_argument("prediction", type=Path)
     p.add_argument("truth", type=Path)
+    p.add_argument("--map", dest="mapping", metavar="MAPPING", default=None,
+                   help="truth ids and predicted classes to common names: a preset (mosd), a JSON file of "
+                        "\"KEY\": \"TARGET\" pairs, or pairs like 1-9=table,20-=object,background=table,*=object "
+                        "(id ranges for the truth, class names or * for the prediction)")
     p.add_argument("--names", type=lambda s: s.split(","), default=None,
-                   help="comma-separated class names by id (default: the built-in label set when the ids fit)")
+                   help="comma-separated class names of the prediction's ids (default: the built-in label set)")
     p.add_argument("--field", default="label", help="label field of both clouds (default label)")
     p.add_argument("--confusion", type=Path, default=None, help="write a confusion-matrix PNG here")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     p.set_defaults(handler=_evaluate)
+
+    p = commands.add_parser("model", help="where the default model lives; build it again",
+                            description="The default model (the demo's training, built once on first use by "
+                                        "`scenelabel label` without --model) lives in the user's cache folder "
+                                        "($XDG_CACHE_HOME/scenelabel/models, else ~/.cache/scenelabel/models).")
+    what = p.add_mutually_exclusive_group()
+    what.add_argument("--where", action="store_true", help="print its folder only (the default action also says "
+                                                           "whether it is built)")
+    what.add_argument("--rebuild", action="store_true", help="train it again (about 2-4 minutes on 2 cores)")
+    add_jobs(p)
+    p.set_defaults(handler=_model)
 
     p = commands.add_parser("demo", help="train on procedural data, label held-out scenes, print Table I",
                             description="The whole system on built-in procedural data: training windows, HMP3D and "
@@ -74,7 +96,7 @@ def register(commands, group) -> None:
     size.add_argument("--full", action="store_true", help="the paper's settings (80 voxels, M1=150, M2=1000; hours)")
     size.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("-j", "--jobs", type=int, default=1, help="worker processes")
+    add_jobs(p)
     p.set_defaults(handler=_demo)
 
     bench = group("bench", "benchmarks that reproduce the papers' tables")
@@ -84,8 +106,9 @@ def register(commands, group) -> None:
     p.add_argument("--dataset", choices=("mosd",), default="mosd")
     p.add_argument("--root", type=Path, default=Path("../shared/data/pcl-mosd"), help="dataset folder")
     p.add_argument("--model", type=Path, default=None,
-                   help="model folder (default: the demo's model in scenelabel-demo/model, trained when absent)")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results/scenes_mosd.json"), help="JSON of the results")
+                   help="model folder (default: the default model, built once on first use; see `scenelabel model`)")
+    p.add_argument("-o", "--output", type=Path, default=Path("benchmarks/results/scenes_mosd.json"), metavar="JSON",
+                   help="JSON of the results (default benchmarks/results/scenes_mosd.json)")
     p.add_argument("--no-mrf", action="store_true")
     p.set_defaults(handler=_bench_scenes)
 
@@ -107,65 +130,86 @@ def _train(args) -> int:
     hmp = HMP3D(n_atoms=args.atoms, n_nonzero_coefs=args.sparsity, n_patches=args.patches, ksvd_iter=args.ksvd_iter,
                 pool_size=args.pool_size, layer2_patch=args.layer2_patch, random_state=args.seed, n_jobs=args.jobs)
     model = train_scene_model(args.samples, classes=args.classes, hmp=hmp, dictionary_windows=args.dictionary_windows,
-                              C=args.C, random_state=args.seed, log=_err)
+                              C=args.C, random_state=args.seed, log=stage)
     model.save(args.output)
     print(f"model with {len(model.classes)} classes ({', '.join(model.classes)}) written to {args.output}")
     return 0
 
 
 def _label(args) -> int:
-    from scenelabel.io.clouds import read_cloud
-    from scenelabel.learn.model import SceneModel
-    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.eval.report import format_table
+    from scenelabel.scene.batch import find_scenes, label_files
 
-    cloud = read_cloud(args.scene)
-    model = SceneModel.load(args.model)
-    mode = args.mode
-    if mode == "auto":
-        mode = "tabletop" if cloud.is_organized else "floor"
-    up = args.up
-    if up is None:
-        up = (0.0, -1.0, 0.0) if mode == "tabletop" and cloud.is_organized else (0.0, 0.0, 1.0)
-    _err(f"labelling {args.scene} ({len(cloud)} points) in {mode} mode")
-    labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
-                           use_mrf=not args.no_mrf, lam=args.lam, log=_err)
-    paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud)
-    for kind, path in paths.items():
-        print(f"{kind}: {path}")
-    counts = {k: v for k, v in labeling.points_per_class().items() if v}
-    print("points per class: " + ", ".join(f"{k} {v}" for k, v in counts.items()))
-    return 0
+    paths = find_scenes(args.scenes)
+
+    def load():
+        model, folder = _load_model(args.model, args.jobs)
+        stage(f"model: {folder} ({len(model.classes)} classes), loaded once for all scenes")
+        return model
+
+    options = {"ground": args.ground, "voxel_size": args.voxel_size, "use_mrf": not args.no_mrf, "lam": args.lam}
+    rows = label_files(paths, load, args.output, mode=args.mode, up=args.up, n_jobs=args.jobs,
+                       scheduler=args.scheduler, skip_done=not args.force, log=stage, **options)
+    table = [[r["scene"], r["status"], r.get("mode", "-"), r.get("points", "-"), r.get("invalid_points", "-"),
+              r.get("seconds", "-"), _top_classes(r)] for r in rows]
+    print(format_table(table, ["scene", "status", "mode", "points", "invalid", "seconds", "points per class"]))
+    failed = [r for r in rows if r["status"] == "failed"]
+    for r in failed:
+        print(f"scenelabel: error: {r['error']}", file=sys.stderr)
+    print(f"{len(rows) - len(failed)} of {len(rows)} scenes labelled or already done; outputs in {args.output}")
+    return 2 if failed else 0
+
+
+def _load_model(path: Path | None, n_jobs: int):
+    """The model at ``path``, or the default model (built first when needed), and its folder."""
+    if path is not None:
+        from scenelabel.learn.model import SceneModel
+
+        return SceneModel.load(path), path
+    from scenelabel.experiments.default_model import load_default_model
+
+    return load_default_model(n_jobs=n_jobs, log=stage)
+
+
+def _top_classes(row: dict, shown: int = 4) -> str:
+    """The most frequent classes of a scene: ``table 162k, cereal_box 20k, ...``."""
+    if row["status"] == "failed":
+        return row["error"][:60]
+    counts = sorted(((v, k) for k, v in row["points_per_class"].items() if v), reverse=True)
+    text = ", ".join(f"{k} {v}" for v, k in counts[:shown])
+    return text + (f", +{len(counts) - shown} more" if len(counts) > shown else "")
 
 
 def _evaluate(args) -> int:
-    from scenelabel.eval.metrics import evaluate_labels
+    from scenelabel.eval.mapping import LabelMapping, evaluate_clouds
     from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
     from scenelabel.io.clouds import read_cloud
 
-    pred_cloud, true_cloud = read_cloud(args.prediction), read_cloud(args.truth)
-    for path, cloud in ((args.prediction, pred_cloud), (args.truth, true_cloud)):
-        if args.field not in cloud.fields:
-            raise InvalidInputError(f"{path}: no {args.field!r} field (fields: {', '.join(cloud.fields) or 'none'})")
-    if len(pred_cloud) != len(true_cloud) and len(pred_cloud) == int(true_cloud.finite_mask().sum()):
-        # A labelled PLY holds the finite points of an organised truth cloud, in order.
-        true_cloud = true_cloud.select(true_cloud.finite_mask())
-    if len(pred_cloud) != len(true_cloud):
-        raise InvalidInputError(f"{args.prediction} has {len(pred_cloud)} points but {args.truth} has {len(true_cloud)}; "
-                                "the clouds must hold the same points in the same order")
-    y_pred = np.asarray(pred_cloud.fields[args.field]).astype(np.int64).ravel()
-    y_true = np.asarray(true_cloud.fields[args.field]).astype(np.int64).ravel()
-    names = _names(args.names, max(int(y_pred.max(initial=0)), int(y_true.max(initial=0))) + 1)
-    for path, y in ((args.prediction, y_pred), (args.truth, y_true)):
-        if y.min(initial=0) < 0 or y.max(initial=0) >= len(names):
-            raise InvalidInputError(f"{path}: label ids must lie in 0..{len(names) - 1} for {len(names)} names")
-    report = evaluate_labels(y_true, y_pred, names)
+    mapping = None
+    if args.mapping is not None:
+        from scenelabel.experiments.presets import MAPPING_PRESETS
+
+        mapping = LabelMapping.resolve(args.mapping, MAPPING_PRESETS)
+    names = args.names
+    if names is None:
+        from scenelabel.synth.scenes import LABELS
+
+        names = LABELS.names
+    report = evaluate_clouds(read_cloud(args.prediction), read_cloud(args.truth), field=args.field, names=names,
+                             mapping=mapping, sources=(str(args.prediction), str(args.truth)))
     rows = [[n, _pct(report.precision[i]), _pct(report.recall[i]), int(report.support[i])]
-            for i, n in enumerate(names) if report.support[i] or report.confusion[:, i].sum()]
+            for i, n in enumerate(report.names) if report.support[i] or report.confusion[:, i].sum()]
     rows.append(["macro average", _pct(report.macro_precision), _pct(report.macro_recall), int(report.support.sum())])
     print(format_table(rows, ["class", "precision %", "recall %", "points"]))
-    print(f"accuracy {_pct(report.accuracy)} %")
+    left_out = report.extra["left_out"]
+    print(f"accuracy {_pct(report.accuracy)} % over {report.extra['points']} points; left out: "
+          f"{left_out['invalid']} invalid, {left_out['unmapped_truth']} with truth ids the mapping leaves out")
+    if report.extra["unmatched_prediction_classes"]:
+        print(f"note: predicted classes no truth point has (counted as errors): "
+              f"{', '.join(report.extra['unmatched_prediction_classes'])}; map them with NAME=TARGET or *=TARGET")
     if args.confusion is not None:
-        plot_confusion_matrix(report.confusion, names, args.confusion, title=f"{args.prediction.name} vs {args.truth.name}")
+        plot_confusion_matrix(report.confusion, report.names, args.confusion,
+                              title=f"{args.prediction.name} vs {args.truth.name}")
         print(f"confusion matrix: {args.confusion}")
     if args.json is not None:
         write_json(args.json, report.to_dict())
@@ -173,34 +217,39 @@ def _evaluate(args) -> int:
     return 0
 
 
-def _names(given, n_ids: int) -> list[str]:
-    if given is not None:
-        return list(given)
-    from scenelabel.synth.scenes import LABELS
-
-    if n_ids <= len(LABELS):
-        return list(LABELS.names)
-    return [str(i) for i in range(n_ids)]
-
-
 def _pct(value) -> str:
-    return "-" if value is None or not np.isfinite(value) else f"{100 * value:.1f}"
+    return "-" if value is None or value != value else f"{100 * value:.1f}"
+
+
+def _model(args) -> int:
+    from scenelabel.experiments.default_model import build_default_model, default_model_dir, is_built
+
+    folder = default_model_dir()
+    if args.rebuild:
+        build_default_model(n_jobs=args.jobs, log=stage)
+    elif not args.where:
+        state = "built" if is_built(folder) else "not built yet: `scenelabel label` without --model builds it"
+        print(f"default model: {folder} ({state}); `scenelabel model --rebuild` builds it again")
+        return 0
+    print(folder)
+    return 0
 
 
 def _demo(args) -> int:
     from scenelabel.experiments.demo import run_demo
 
     config = "full" if args.full else "tiny" if args.tiny else "default"
-    run_demo(args.output, config=config, seed=args.seed, n_jobs=args.jobs, log=print)
+    result = run_demo(args.output, config=config, seed=args.seed, n_jobs=args.jobs,
+                      log=None if quiet_requested() else print)
+    if quiet_requested():
+        print(result.table)
     return 0
 
 
 def _bench_scenes(args) -> int:
     from scenelabel.experiments.mosd import run_mosd_benchmark
 
-    run_mosd_benchmark(args.root, model=args.model, out=args.out, use_mrf=not args.no_mrf, log=print)
+    result = run_mosd_benchmark(args.root, model=args.model, out=args.output, use_mrf=not args.no_mrf, log=stage)
+    print(result["table"])
+    print(f"results: {args.output}")
     return 0
-
-
-def _err(message: str) -> None:
-    print(message, file=sys.stderr)

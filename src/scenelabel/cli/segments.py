@@ -5,6 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
+from scenelabel.cli._options import add_jobs, add_scheduler
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
 from scenelabel.experiments.segments import (
@@ -53,8 +54,8 @@ def register(commands, group) -> None:
     p.add_argument("--words", type=int, default=50, help="bag-of-words codebook size K (default 50)")
     p.add_argument("--scaling", choices=SCALINGS, default="block",
                    help="SVM inputs: scale every feature family as one block (default) or standardise every feature")
-    p.add_argument("--jobs", type=int, default=1, help="parallel feature-extraction workers (-1: all cores)")
-    p.add_argument("--scheduler", metavar="ADDRESS", help="a dask.distributed scheduler for the extraction")
+    add_jobs(p, "feature-extraction worker processes")
+    add_scheduler(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (folds, keypoints, k-means, controls)")
     p.add_argument("-o", "--output", type=Path, metavar="JSON", help="write every figure as JSON")
     p.add_argument("--confusion", type=Path, metavar="PNG", help="confusion-matrix PNG of the last row")

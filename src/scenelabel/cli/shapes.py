@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scenelabel.cli._options import int_pair
+from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.report import write_json
 
@@ -32,8 +32,8 @@ def register(commands, group) -> None:
     p.add_argument("--svm-c", type=float, default=1.0, help="LinearSVC C (default 1)")
     p.add_argument("--sign-split", action="store_true", help="pool positive and negative code parts separately")
     p.add_argument("--absolute", action="store_true", help="pool absolute code values")
-    p.add_argument("--jobs", type=int, default=1, help="worker processes (default 1; -1 all cores)")
-    p.add_argument("--scheduler", help="dask.distributed scheduler address to run on")
+    add_jobs(p)
+    add_scheduler(p)
     p.add_argument("--cache", type=Path, help="cache folder (default .scenelabel-cache/shapes)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("-o", "--output", type=Path, help="results JSON (default shapes-<dataset>.json)")
@@ -52,20 +52,25 @@ def default_root(dataset: str, cwd: Path | None = None) -> Path:
 
 
 def format_table(result: dict) -> str:
-    """Our NN / SVM accuracy beside the paper's Table II rows."""
+    """Our NN / SVM accuracy beside the published figures that belong to the data set, if any."""
     counts = result["counts"]
     acc = result["accuracy"]
     s = result["settings"]
+    full = result["full_test_set"]
     rows = [f"{'feature':<28}{'NN %':>8}{'SVM %':>8}", "-" * 44]
-    rows += [f"{name + ' (paper)':<28}{v['nn']:>8.1f}{v['svm']:>8.1f}" for name, v in result["paper_table_ii"].items()]
+    rows += [f"{name + ' (paper)':<28}{v['nn']:>8.1f}{v['svm']:>8.1f}" for name, v in result["anchors"].items()]
     rows.append(f"{'HMP3D (ours)':<28}{acc['nn']:>8.1f}{acc['svm']:>8.1f}")
     note = (
         f"ours: {s['dataset']}, {acc['protocol']}, {counts['test']['models']} test models in "
         f"{counts['test']['classes']} classes, dictionaries from {counts['train']['models']} training models; "
-        f"M={s['n_atoms'][0]},{s['n_atoms'][1]}, {s['resolution']} voxels.\n"
-        "The paper's figures are PSB base test classification over all 907 test models (92 classes); "
-        "ours is on the subset present, which has far fewer models and classes."
+        f"M={s['n_atoms'][0]},{s['n_atoms'][1]}, {s['resolution']} voxels."
     )
+    if result["anchors"]:
+        note += (f"\nThe paper's figures are over the complete test set ({full['models']} models, "
+                 f"{full['classes']} classes).")
+    if counts["test"]["models"] < full["models"]:
+        note += (f"\nOurs is on the subset present: {counts['test']['models']} of the {full['models']} test models, "
+                 f"{counts['test']['classes']} of {full['classes']} classes.")
     return "\n".join(rows) + "\n" + note
 
 

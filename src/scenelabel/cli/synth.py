@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from scenelabel.cli._options import add_jobs, add_scheduler
+
 
 def _add_library_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--models", metavar="DIR", help="a CAD folder (one sub-folder per class) added to the built-in models")
@@ -132,7 +134,7 @@ def register(commands, group) -> None:
     samples.add_argument("--resolution", type=int, default=80, help="voxels along a window's longest side (default 80)")
     samples.add_argument("--negatives", type=float, default=1.0, help="negatives per positive (default 1)")
     samples.add_argument("--shard-size", type=int, default=64, help="windows per shard file (default 64)")
-    samples.add_argument("--jobs", type=int, default=1, help="local worker processes (-1: all cores)")
-    samples.add_argument("--scheduler", help="dask.distributed scheduler address (workers must see the output folder)")
+    add_jobs(samples)
+    add_scheduler(samples)  # its workers must see the output folder
     _add_library_options(samples)
     samples.set_defaults(handler=_samples)

@@ -162,26 +162,11 @@ def run_demo(
     seconds: dict[str, float] = {}
     started = time.perf_counter()
 
-    say(f"[1/6] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
+    model = build_demo_model(out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=6, seconds=seconds)
+    lam = model.params["mrf"]["lambda"]
     t = time.perf_counter()
-    samples_dir = generate_training_windows(out / "samples", cfg, seed=seed, n_jobs=n_jobs)
-    seconds["samples"] = time.perf_counter() - t
-
-    say(f"[2/6] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
-    t = time.perf_counter()
-    model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
-    seconds["training"] = time.perf_counter() - t
-
-    say(f"[3/6] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes of the training library")
-    t = time.perf_counter()
-    validation = make_scenes(cfg.validation_scenes, cfg, library_seed=seed, scene_seed=seed + 7, prefix="validation-")
-    lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
-    for value, (p, r) in sweep.items():
-        say(f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %" + ("  <- chosen" if value == lam else ""))
-    model.params["mrf"] = {"lambda": lam, "epsilon": PAPER_EPSILON, "chosen_on": f"{len(validation)} validation scenes",
-                           "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()}}
     model_path = model.save(out / "model")
-    seconds["validation"] = time.perf_counter() - t
+    seconds["validation"] += time.perf_counter() - t
 
     say(f"[4/6] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes (unseen seeds and shapes)")
     t = time.perf_counter()
@@ -239,6 +224,54 @@ def run_demo(
     say(table)
     say(f"report: {out} ({seconds['total']:.0f} s)")
     return DemoResult(out, Path(model_path), table, evaluation, seconds)
+
+
+def build_demo_model(samples_dir: str | os.PathLike, config: str | DemoConfig = "default", *, seed: int = 0,
+                     n_jobs: int = 1, log: Callable[[str], None] | None = None, steps: int = 3,
+                     seconds: dict[str, float] | None = None) -> SceneModel:
+    """The demo's model: its first three steps (training windows, HMP3D and classifiers, lambda).
+
+    Parameters
+    ----------
+    samples_dir : path-like
+        Where the training windows are written.
+    config, seed, n_jobs
+        As :func:`run_demo`.
+    log : callable, optional
+        Stage lines, numbered ``[i/steps]``.
+    steps : int, default 3
+        The number of steps of the caller's whole run (the demo has six).
+    seconds : dict, optional
+        Receives the seconds of ``samples``, ``training`` and ``validation``.
+
+    Returns
+    -------
+    SceneModel
+        Unsaved; ``params["mrf"]`` holds the lambda chosen on validation scenes and the sweep.
+    """
+    cfg = _config(config)
+    say = log or (lambda message: None)
+    seconds = {} if seconds is None else seconds
+    say(f"[1/{steps}] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
+    t = time.perf_counter()
+    samples_dir = generate_training_windows(Path(samples_dir), cfg, seed=seed, n_jobs=n_jobs)
+    seconds["samples"] = time.perf_counter() - t
+
+    say(f"[2/{steps}] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
+    t = time.perf_counter()
+    model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
+    seconds["training"] = time.perf_counter() - t
+
+    say(f"[3/{steps}] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes of the training library")
+    t = time.perf_counter()
+    validation = make_scenes(cfg.validation_scenes, cfg, library_seed=seed, scene_seed=seed + 7, prefix="validation-")
+    lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
+    for value, (p, r) in sweep.items():
+        say(f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %" + ("  <- chosen" if value == lam else ""))
+    model.params["mrf"] = {"lambda": lam, "epsilon": PAPER_EPSILON, "chosen_on": f"{len(validation)} validation scenes",
+                           "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()}}
+    seconds["validation"] = time.perf_counter() - t
+    return model
 
 
 def _config(config: str | DemoConfig) -> DemoConfig:

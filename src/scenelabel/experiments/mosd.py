@@ -6,9 +6,11 @@ holds organised 640 x 480 Kinect frames of objects on a table with a per-point `
 (object k is 10 k ... 10 k + 9). The labels are segments, not our classes, so the check is
 two-sided: is each point told table or object correctly?
 
-Our labels map to sides as follows: ``table`` and ``coffee_table`` -> table, the tabletop classes
--> object, and background -> table ("not an object": in tabletop mode background is what lies
-on or below the support or what no tabletop classifier accepted). A geometry-only labelling
+Our labels map to sides as follows: ``table`` and ``coffee_table`` -> table, background -> table
+("not an object": in tabletop mode background is what lies on or below the support or what no
+tabletop classifier accepted), every other class -> object (in tabletop mode only the tabletop
+classifiers look at what stands on the support). :data:`MOSD_MAPPING` is this definition, the
+``mosd`` preset of ``scenelabel evaluate --map``. A geometry-only labelling
 (every point above the support plane is an object) is scored beside it, to show what the
 classifiers add or lose.
 """
@@ -23,12 +25,17 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.eval.mapping import LabelMapping
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.types import LabelSet
 
 SPLITS = ("test", "learn")
 SIDES = ("table", "object")
 TABLE, OBJECT, IGNORED = 0, 1, -1
+# mOSD README: 0 invalid, 1-9 parts of the table, 10 k ... 10 k + 9 parts of object k >= 2.
+MOSD_MAPPING = LabelMapping.from_pairs({"1-9": SIDES[TABLE], "20-": SIDES[OBJECT],
+                                        **{c: SIDES[TABLE] for c in (*SUPPORT_CLASSES, "background")},
+                                        "*": SIDES[OBJECT]})
 
 
 def mosd_scenes(root: str | os.PathLike, splits: Sequence[str] = SPLITS) -> list[Path]:
@@ -52,19 +59,13 @@ def mosd_scenes(root: str | os.PathLike, splits: Sequence[str] = SPLITS) -> list
 
 def truth_sides(labels: np.ndarray) -> np.ndarray:
     """mOSD labels to sides, shape (N,), int8: 0 table (1-9), 1 object (>= 20), -1 otherwise (invalid)."""
-    labels = np.asarray(labels).astype(np.int64).ravel()
-    sides = np.full(len(labels), IGNORED, dtype=np.int8)
-    sides[(labels >= 1) & (labels <= 9)] = TABLE
-    sides[labels >= 20] = OBJECT
-    return sides
+    return MOSD_MAPPING.map_truth(labels, SIDES).astype(np.int8)
 
 
-def predicted_sides(labels: np.ndarray, label_set: LabelSet, tabletop_classes: Sequence[str]) -> np.ndarray:
-    """Our label ids to sides, shape (N,), int8: tabletop classes -> 1 (object), all else -> 0 (table)."""
-    is_object = np.zeros(len(label_set), dtype=bool)
-    for name in tabletop_classes:
-        is_object[label_set.id_of(name)] = True
-    return is_object[np.asarray(labels, dtype=np.int64)].astype(np.int8)
+def predicted_sides(labels: np.ndarray, label_set: LabelSet) -> np.ndarray:
+    """Our label ids to sides, shape (N,), int8: support classes and background 0 (table), the rest 1 (object)."""
+    sides = np.array([SIDES.index(MOSD_MAPPING.target_of(name)) for name in label_set.names], dtype=np.int8)
+    return sides[np.asarray(labels, dtype=np.int64)]
 
 
 def side_scores(truth: np.ndarray, predicted: np.ndarray) -> dict:
@@ -124,7 +125,6 @@ def evaluate_mosd(
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
-    tabletop = model.classes_of("tabletop")
     truths, ours, geometry, scenes = [], [], [], []
     for path in mosd_scenes(root, splits)[:max_scenes]:
         cloud = read_pcd(path)
@@ -134,7 +134,7 @@ def evaluate_mosd(
         started = time.perf_counter()
         labeling = label_scene(cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf)
         seconds = time.perf_counter() - started
-        pred = predicted_sides(labeling.labels, labeling.label_set, tabletop)
+        pred = predicted_sides(labeling.labels, labeling.label_set)
         above = _above_support(cloud, labeling)
         name = f"{path.parent.name}/{path.stem}"
         result = {"scene": name, "ours": side_scores(truth, pred), "geometry_only": side_scores(truth, above),
@@ -149,8 +149,7 @@ def evaluate_mosd(
             f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s")
     truth = np.concatenate(truths)
     return {
-        "mapping": {"table": list(SUPPORT_CLASSES) + ["background"], "object": list(tabletop),
-                    "truth": "mOSD label 1-9 table, >= 20 object, 0 ignored"},
+        "mapping": MOSD_MAPPING.to_pairs(),
         "use_mrf": use_mrf,
         "scenes": scenes,
         "overall": {"ours": side_scores(truth, np.concatenate(ours)),
@@ -180,27 +179,22 @@ def run_mosd_benchmark(
     model: str | os.PathLike | None = None,
     out: str | os.PathLike = "benchmarks/results/scenes_mosd.json",
     use_mrf: bool = True,
-    demo_dir: str | os.PathLike = "scenelabel-demo",
     log: Callable[[str], None] | None = print,
 ) -> dict:
-    """``scenelabel bench scenes --dataset mosd``: label mOSD, print a table, write JSON.
+    """``scenelabel bench scenes --dataset mosd``: label mOSD, score it, write JSON.
 
-    Without ``model``, the demo's model in ``demo_dir/model`` is used, trained first (the
-    demo's default configuration) when it is not there.
+    Without ``model``, the default model is used (:mod:`scenelabel.experiments.default_model`,
+    built on first use). The returned dict's ``table`` is the printed summary table.
     """
     from scenelabel.eval.report import format_table, write_json
-    from scenelabel.experiments.demo import CONFIGS, generate_training_windows, train_demo_model
+    from scenelabel.experiments.default_model import load_default_model
 
     say = log or (lambda message: None)
     mosd_scenes(root)  # fail early, before any training, when the data is absent
     if model is None:
-        model = Path(demo_dir) / "model"
-        if not (Path(model) / "manifest.json").is_file():
-            say(f"no model given and none in {model}: training the demo model (synthetic data only)")
-            cfg = CONFIGS["default"]
-            samples = generate_training_windows(Path(demo_dir) / "samples", cfg, seed=0)
-            train_demo_model(samples, cfg, seed=0, log=say).save(model)
-    scene_model = SceneModel.load(model)
+        scene_model, model = load_default_model(log=say)
+    else:
+        scene_model = SceneModel.load(model)
     say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'})")
     result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, log=say)
     result["model"] = os.fspath(model)
@@ -210,10 +204,8 @@ def run_mosd_benchmark(
         rows.append([method.replace("_", " "), _pct(s["table"]["precision"]), _pct(s["table"]["recall"]),
                      _pct(s["object"]["precision"]), _pct(s["object"]["recall"]),
                      _pct(s["macro"]["precision"]), _pct(s["macro"]["recall"]), _pct(s["accuracy"])])
-    table = format_table(rows, ["labelling", "table P %", "table R %", "object P %", "object R %",
-                                "macro P %", "macro R %", "accuracy %"])
-    say(f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, per point:")
-    say(table)
+    result["table"] = (f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, "
+                       "per point:\n" + format_table(rows, ["labelling", "table P %", "table R %", "object P %",
+                                                            "object R %", "macro P %", "macro R %", "accuracy %"]))
     write_json(out, result)
-    say(f"results: {out}")
     return result

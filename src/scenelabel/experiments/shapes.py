@@ -36,10 +36,14 @@ from scenelabel.parallel import parallel_map
 from scenelabel.progress import progress
 from scenelabel.types import PointCloud, VoxelGrid
 
-__all__ = ["run_shape_benchmark", "ShapeItem", "DATASETS", "PAPER_TABLE_II", "read_cla", "mesh_to_grid"]
+__all__ = ["run_shape_benchmark", "ShapeItem", "DATASETS", "ANCHORS", "PAPER_TABLE_II", "read_cla", "mesh_to_grid"]
 
 # Table II of the paper (PSB base test classification, full 907-model test set): NN, SVM in %.
 PAPER_TABLE_II = {"SHD": (55.6, 55.4), "HSH": (59.8, 68.4), "HSH+SHD": (63.5, 72.9), "HMP3D": (65.4, 71.0)}
+# Published figures that belong to each data set (none known for ModelNet in the two papers).
+ANCHORS: dict[str, dict[str, tuple[float, float]]] = {"psb": PAPER_TABLE_II, "modelnet": {}}
+# The complete test sets (models, classes): PSB base test; ModelNet10's test split.
+FULL_TEST_SETS = {"psb": (907, 92), "modelnet": (908, 10)}
 
 # Bumped whenever the mesh -> grid pipeline changes, so stale caches are not reused.
 _PIPELINE_VERSION = 1
@@ -310,7 +314,9 @@ def run_shape_benchmark(
     -------
     dict
         ``settings``, ``counts`` (models and classes per split), ``accuracy`` (``nn`` and
-        ``svm`` in %), ``paper_table_ii``, ``cache`` (features computed / read) and ``seconds``.
+        ``svm`` in %), ``anchors`` (published figures for this data set, :data:`ANCHORS`),
+        ``full_test_set`` (models and classes of the complete test set), ``cache`` (features
+        computed / read) and ``seconds``.
     """
     if dataset not in DATASETS:
         raise InvalidInputError(f"unknown shape dataset {dataset!r}; choose one of {', '.join(DATASETS)}")
@@ -392,7 +398,8 @@ def run_shape_benchmark(
         },
         "n_features": int(model.n_features_),
         "accuracy": accuracy,
-        "paper_table_ii": {name: {"nn": nn, "svm": svm} for name, (nn, svm) in PAPER_TABLE_II.items()},
+        "anchors": {name: {"nn": nn, "svm": svm} for name, (nn, svm) in ANCHORS[dataset].items()},
+        "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS[dataset])),
         "cache": {"model_cached": model_cached, "features_computed": len(todo), "features_cached": len(evaluated) - len(todo)},
         "seconds": seconds,
         "seconds_per_feature": seconds["features"] / len(todo) if todo else None,

@@ -206,6 +206,13 @@ class SceneLabeling:
             raise InvalidInputError(f"the cloud has {len(cloud)} points but the labelling {len(self.labels)}")
         return cloud.to_open3d(colors=self.label_set.colors_of(self.labels))
 
+    @staticmethod
+    def output_paths(out_dir: str | os.PathLike, name: str) -> dict[str, Path]:
+        """Where :meth:`write` puts the files of scene ``name``: ``ply``, ``summary``, ``png``, ``html``."""
+        out = Path(out_dir)
+        return {kind: out / f"{name}{suffix}" for kind, suffix in
+                (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+
     def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
 
@@ -227,9 +234,7 @@ class SceneLabeling:
 
         if len(cloud) != len(self.labels):
             raise InvalidInputError(f"the cloud has {len(cloud)} points but the labelling {len(self.labels)}")
-        out = Path(out_dir)
-        paths = {kind: out / f"{name}{suffix}" for kind, suffix in
-                 (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+        paths = self.output_paths(out_dir, name)
         summary = {"scene": name, "classes": list(self.label_set.names), **self.summary()}
         finite = cloud.finite_mask()
         write_ply(paths["ply"], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite), labels=self.label_set)
