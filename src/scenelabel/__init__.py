@@ -7,9 +7,20 @@ segments) -> ``features`` (HMP3D, bag-of-words, histograms) -> ``learn`` (classi
 """
 
 from scenelabel.errors import FormatError, ModelFileError, ScenelabelError, InvalidInputError
-from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
 
 __version__ = "0.1.0"
+
+# The core types load on first use (PEP 562), so that `scenelabel --version` imports no numpy.
+_TYPES = ("CameraIntrinsics", "LabelSet", "PointCloud", "RGBDFrame", "VoxelGrid", "as_point_cloud")
+
+
+def __getattr__(name: str):
+    if name in _TYPES:
+        from scenelabel import types
+
+        return getattr(types, name)
+    raise AttributeError(f"module 'scenelabel' has no attribute {name!r}")
+
 
 __all__ = [
     "CameraIntrinsics",

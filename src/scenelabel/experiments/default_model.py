@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import os
 import tempfile
+import time
 from pathlib import Path
 from typing import Callable
 
@@ -51,9 +52,10 @@ def build_default_model(config: str | None = None, *, n_jobs: int = 1,
     target.parent.mkdir(parents=True, exist_ok=True)
     say = log or (lambda message: None)
     say(f"building the default model ({config} demo configuration) in {target}; it is built once and reused")
+    started = time.perf_counter()
     with tempfile.TemporaryDirectory(dir=target.parent, prefix=f".{config}-build-") as work:
         build_demo_model(Path(work) / "samples", config, n_jobs=n_jobs, log=say).save(target)
-    say(f"default model ready: {target}")
+    say(f"default model ready: {target} ({time.perf_counter() - started:.0f} s)")
     return target
 
 
