@@ -275,20 +275,28 @@ def run_synth_benchmark(
     counts: tuple[int, int] = (20, 20),
     seed: int = BENCH_SEED,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
-    demo_dir: str | os.PathLike = "scenelabel-demo",
     log: Callable[[str], None] | None = print,
 ) -> dict:
-    """``scenelabel bench scenes --dataset synth``: make fresh scenes, label, print and write the figures.
+    """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 
-    Without ``model`` the demo's model in ``demo_dir/model`` is used (trained first when absent).
+    Without ``model`` the default model is used (:mod:`scenelabel.experiments.default_model`,
+    built on first use). The returned dict's ``table`` is the summary to print.
     """
     from scenelabel.eval.report import write_json
-    from scenelabel.experiments.demo import TABLE_ORDER, ensure_demo_model
+    from scenelabel.experiments.default_model import load_default_model
+    from scenelabel.experiments.demo import TABLE_ORDER
     from scenelabel.learn.model import SceneModel
+    from scenelabel.synth.scenes import LABELS
 
     say = log or (lambda message: None)
-    model_path = ensure_demo_model(demo_dir, log=say) if model is None else Path(model)
-    scene_model = SceneModel.load(model_path)
+    if model is None:
+        scene_model, model_path = load_default_model(log=say)
+    else:
+        model_path = Path(model)
+        scene_model = SceneModel.load(model_path)
+    if tuple(scene_model.label_set.names) != tuple(LABELS.names):
+        raise InvalidInputError(f"{model_path}: the benchmark's truth uses the built-in classes "
+                                f"({', '.join(LABELS.names)}); this model has {', '.join(scene_model.label_set.names)}")
     started = time.perf_counter()
     say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
     scenes = make_bench_scenes(counts, seed=seed)
@@ -298,9 +306,7 @@ def run_synth_benchmark(
     result.update(model=os.fspath(model_path), seed=seed, counts=list(counts),
                   settings={s.name: asdict(s.settings) for s in scenes},
                   seconds=round(time.perf_counter() - started, 1))
-    table = format_results(result, scene_model.label_set.names, TABLE_ORDER)
-    say(f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:")
-    say(table)
     write_json(out, result)
-    say(f"results: {out}")
+    result["table"] = (f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:\n"
+                       + format_results(result, scene_model.label_set.names, TABLE_ORDER))
     return result
