@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from scenelabel.eval.render import write_html_view
+from scenelabel.eval.html import write_html_view
 from scenelabel.types import LabelSet, PointCloud
 
 pytestmark = pytest.mark.browser

@@ -329,7 +329,8 @@ def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel
 
 def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLabeling, truth: np.ndarray) -> dict:
     """Write one test scene's PNG (prediction and truth), HTML page and labelled PLY; return its figures."""
-    from scenelabel.eval.render import render_views, write_html_view
+    from scenelabel.eval.html import write_html_view
+    from scenelabel.eval.render import render_views
     from scenelabel.io.ply import write_ply
 
     label_set = labeling.label_set

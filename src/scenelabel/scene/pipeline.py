@@ -203,7 +203,8 @@ class SceneLabeling:
         dict of str -> Path
             ``ply``, ``summary``, ``png``, ``html``.
         """
-        from scenelabel.eval.render import class_legend, render_views, write_html_view
+        from scenelabel.eval.html import write_html_view
+        from scenelabel.eval.render import class_legend, render_views
         from scenelabel.eval.report import write_json
         from scenelabel.geometry.planes import transform_cloud
         from scenelabel.io.ply import write_ply
