@@ -28,6 +28,17 @@ def test_labelset_round_trip_and_colours():
         labels.id_of("sofa")
 
 
+
+def test_default_colours_of_nine_classes_have_distinct_hues():
+    import colorsys
+
+    labels = LabelSet.from_names([f"c{i}" for i in range(9)])
+    hues = sorted(colorsys.rgb_to_hsv(*(np.asarray(c) / 255.0))[0] * 360 for c in labels.colors[1:])
+    gaps = np.diff(hues + [hues[0] + 360])
+    assert gaps.min() >= 25  # no two classes are shades of one hue (once: a navy table, a blue cereal box)
+    assert len({tuple(c) for c in LabelSet.from_names([f"c{i}" for i in range(19)]).colors}) == 20
+
+
 def test_voxelgrid_dense_matches_sparse():
     grid = VoxelGrid(np.zeros(3), 0.1, (2, 3, 4), np.array([[0, 0, 0], [1, 2, 3]]), {"count": np.array([2.0, 5.0])})
     dense = grid.dense("count")

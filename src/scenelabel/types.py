@@ -166,13 +166,16 @@ class RGBDFrame:
             raise InvalidInputError(f"pose must be 4 x 4, got {self.pose.shape}")
 
 
-# A palette close to the HMP3D paper's Fig. 5 for its classes, then distinct extra colours.
+# Background grey, then one hue per HMP3D class in class order (bowl red, cap green, cereal box
+# blue, coffee mug yellow, soda can cyan, chair pink, coffee table purple, sofa lime, table
+# orange): their HSV hues lie at least 25 degrees apart, so no two classes read as shades of
+# one colour (a navy table beside a blue cereal box did). Then distinct extra colours.
 _PALETTE = np.array(
     [
         [160, 160, 160], [230, 25, 25], [30, 180, 60], [30, 60, 230], [240, 220, 20], [20, 220, 230],
-        [245, 130, 200], [145, 30, 180], [140, 90, 40], [0, 0, 128], [245, 130, 48], [210, 245, 60],
-        [0, 128, 128], [170, 110, 40], [128, 0, 0], [128, 128, 0], [255, 215, 180], [70, 240, 240],
-        [220, 190, 255], [60, 60, 60],
+        [245, 130, 200], [145, 30, 180], [130, 210, 20], [245, 130, 20], [140, 90, 40], [0, 0, 128],
+        [0, 128, 128], [128, 0, 0], [128, 128, 0], [255, 215, 180], [170, 255, 195], [220, 190, 255],
+        [60, 60, 60], [255, 250, 200],
     ],
     dtype=np.uint8,
 )

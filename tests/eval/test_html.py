@@ -31,7 +31,7 @@ def test_html_view_is_self_contained_and_carries_points_legend_and_summary(tmp_p
     assert re.search(r"<script[^>]*\bsrc=", page) is None
     assert re.search(r"https?://", page) is None  # nothing to fetch: works offline
     assert "<title>My scene</title>" in page
-    for cell in ("<th>seconds_per_stage</th>", ">12.35<", ">0.4321<", ">1500<", ">10.5, 8.25<"):
+    for cell in ('<th colspan="2">seconds_per_stage</th>', ">12.35<", ">0.4321<", ">1500<", ">10.5, 8.25<"):
         assert cell in page
     assert '"table": 1500' in page and '"energy": [\n' in page  # the raw JSON keeps numbers as numbers
     data = embedded(page)

@@ -55,8 +55,21 @@ def scene_page(tmp_path_factory):
     label_set = LabelSet.from_names(["table", "ball"])
     path = write_html_view(PointCloud(np.concatenate([floor, table, ball]), rgb=rgb), labels, label_set,
                            tmp_path_factory.mktemp("html") / "scene.html", max_points=10_000,
-                           summary={"seconds_per_stage": {"label": 1.5}})
+                           summary=label_summary())
     return path, label_set
+
+
+def label_summary() -> dict:
+    """A summary shaped as ``scenelabel label`` writes it: nested counts, blobs, a 4 x 4 transform."""
+    names = ["background", "bowl", "cap", "cereal_box", "coffee_mug", "soda_can", "chair", "coffee_table", "sofa",
+             "table"]
+    counts = dict(zip(names, [118002, 0, 9671, 16208, 0, 0, 0, 0, 0, 163319]))
+    blob = {"n_voxels": 490, "group": "tabletop", "label": "cereal_box", "support_height": 0.0,
+            "probabilities": {n: 0.0123 for n in names[1:6]}}
+    return {"scene": "a_scene_with_a_rather_long_name_that_does_not_break_by_itself", "classes": names,
+            "mode": "tabletop", "n_points": 307200, "points_per_class": counts, "points_per_class_without_mrf": counts,
+            "energy_initial": 3645.1421400647646, "seconds": {"level": 0.3797, "normals": 1.9735, "total": 3.39},
+            "blobs": [blob] * 3, "transform": np.eye(4).round(6).tolist()}
 
 
 @pytest.fixture(scope="module")
@@ -174,3 +187,35 @@ def test_drag_orbits_legend_hides_and_scan_colours_show(browser, scene_page, fra
     assert view.state()["error"] is None
     view.check_clean()
     view.page.close()
+
+
+def test_side_panel_content_fits_the_panel(browser, scene_page):
+    path, _ = scene_page
+    view = View(browser, path.as_uri())
+    side = view.page.evaluate("() => { const s = document.getElementById('side'); "
+                              "return {client: s.clientWidth, scroll: s.scrollWidth}; }")
+    assert side["client"] >= 300 and side["scroll"] <= side["client"], side  # nothing cut off at the right
+    assert view.page.locator("#side table.matrix").count() == 1  # the transform as a 4 x 4 table
+    view.check_clean()
+    view.page.close()
+
+
+def test_start_view_frames_the_focus_points(browser, tmp_path):
+    rng = np.random.default_rng(1)
+    floor = np.c_[rng.uniform(-3, 3, (8000, 2)), np.zeros(8000)]  # a 6 m floor around a 30 cm box
+    box = np.c_[rng.uniform(-0.15, 0.15, (2000, 2)), rng.uniform(0, 0.3, 2000)]
+    labels = np.repeat([0, 1], [8000, 2000])
+    label_set = LabelSet.from_names(["box"])
+    cloud = PointCloud(np.concatenate([floor, box]))
+    shares = []
+    for focus in (None, np.flatnonzero(labels == 1)):
+        path = write_html_view(cloud, labels, label_set, tmp_path / f"{focus is None}.html", focus=focus)
+        view = View(browser, path.as_uri() + "#renderer=canvas2d")
+        state = view.state()
+        assert state["error"] is None
+        shares.append((state["pointsOnScreen"], share_of(view.pixels(), label_set.colors[1])))
+        view.check_clean()
+        view.page.close()
+    (all_on_screen, box_share), (focused_on_screen, focused_share) = shares
+    assert all_on_screen == 10_000 and focused_on_screen < 10_000  # the floor runs off the framed view
+    assert focused_share > 5 * box_share  # the box is no speck

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -171,6 +172,25 @@ def test_tabletop_mode_labels_the_support_as_table(model):
     # The objects stand above the support in the levelled frame.
     level = cloud.xyz[:-50].astype(np.float64) @ result.transform[:3, :3].T + result.transform[:3, 3]
     assert np.median(level[truth[:-50] != table, 2]) > 0.03
+
+
+
+def test_pictures_frame_what_stands_on_the_floor_and_the_page_keeps_scan_colours(model, tmp_path):
+    room = make_room(np.random.default_rng(3))
+    rgb = np.random.default_rng(0).integers(0, 256, (len(room), 3)).astype(np.uint8)
+    cloud = PointCloud(room.xyz, rgb=rgb, normals=room.normals)
+    result = label_scene(cloud, model, voxel_size=0.03, ground="min-z")
+    view = result.framed(room.xyz)
+    floor = room.fields["label"] == 0
+    standing = room.xyz[~floor]
+    assert np.isin(np.flatnonzero(~floor), view).all()  # everything standing is in the picture
+    lo, hi = standing[:, :2].min(axis=0) - 0.5, standing[:, :2].max(axis=0) + 0.5
+    outside = floor & ~((room.xyz[:, :2] >= lo) & (room.xyz[:, :2] <= hi)).all(axis=1)
+    assert outside.sum() > 1000 and not np.isin(np.flatnonzero(outside), view).any()  # the far floor is not
+    page = result.write(tmp_path, "room", cloud)["html"].read_text(encoding="utf-8")
+    data = json.loads(re.search(r'id="scene-data">(.*?)</script>', page, re.S).group(1))
+    assert data["rgb"] is not None  # the page can switch to the scan's colours
+    assert data["focus"] is not None and data["focus"][1][0] - data["focus"][0][0] < 2.5  # starts on the frame
 
 
 def test_combination_is_a_distribution_favouring_confident_classes():

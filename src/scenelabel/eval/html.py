@@ -42,6 +42,7 @@ def write_html_view(
     title: str | None = None,
     scan_colors: bool = True,
     up: Sequence[float] = (0.0, 0.0, 1.0),
+    focus: np.ndarray | None = None,
     random_state: int = 0,
 ) -> Path:
     """Write one self-contained HTML page with an interactive 3D view of the labelled points.
@@ -77,6 +78,9 @@ def write_html_view(
         Embed the scan's own colours (when the cloud has them) so the view can switch to them.
     up : (3,) float, default (0, 0, 1)
         World direction kept upright while orbiting.
+    focus : ndarray, optional
+        The points the start view frames (a boolean mask or indices, e.g. what was labelled);
+        the start view fits the drawn points inside their bounding box. Default: all points.
     random_state : int, default 0
 
     Returns
@@ -117,6 +121,13 @@ def write_html_view(
     quantised = np.rint((xyz - lo) / span * 65535).astype("<u2")
     rgb = cloud.rgb[keep] if scan_colors and cloud.rgb is not None else None
     n_drawn = len(keep)
+    box = None
+    if focus is not None:
+        inside = np.asarray(cloud.xyz[np.asarray(focus)], dtype=np.float64).reshape(-1, 3)
+        inside = inside[np.isfinite(inside).all(axis=1)]
+        if len(inside):
+            pad = span / 65535  # one quantum, so the quantised positions of its points stay inside
+            box = [(inside.min(axis=0) - pad).tolist(), (inside.max(axis=0) + pad).tolist()]
     data = {
         "count": n_drawn,
         "total": int(np.count_nonzero(finite)),
@@ -128,6 +139,7 @@ def write_html_view(
         "classIndex": _b64(entry.astype("u1" if len(entries) <= 256 else "<u2")),
         "rgb": None if rgb is None else _b64(np.ascontiguousarray(rgb, dtype=np.uint8)),
         "classes": entries,
+        "focus": box,
     }
     title = title or f"Labelled scene, {data['total']} points"
     page = _fill(_asset("page.html"), {
@@ -186,20 +198,62 @@ def _plain(value):
 
 
 def _summary_html(value) -> str:
-    """A JSON-like value as HTML: dicts and lists of dicts become tables, scalars text."""
-    if isinstance(value, (np.generic, np.ndarray)):
-        value = value.tolist()
+    """A JSON-like value as HTML.
+
+    Dicts become key/value tables, lists of dicts tables with a column per key (in a box that
+    scrolls sideways if it must), lists of lists a matrix, scalars text.
+    """
+    value = _listed(value)
     if isinstance(value, Mapping):
-        rows = "".join(f"<tr><th>{html.escape(str(k))}</th>{_summary_cell(v)}</tr>" for k, v in value.items())
-        return f'<table class="summary">{rows}</table>'
-    if isinstance(value, (list, tuple)) and value and all(isinstance(v, Mapping) for v in value):
+        return f'<table class="summary">{"".join(_summary_row(k, v) for k, v in value.items())}</table>'
+    if _is_table(value) and all(isinstance(v, Mapping) for v in value):
         columns = list(dict.fromkeys(k for row in value for k in row))
-        head = "".join(f"<th>{html.escape(str(c))}</th>" for c in columns)
-        body = "".join("<tr>" + "".join(_summary_cell(row.get(c, "")) for c in columns) + "</tr>" for row in value)
-        return f'<table class="summary"><tr>{head}</tr>{body}</table>'
+        head = "".join(f"<th>{_column_name(c)}</th>" for c in columns)
+        body = "".join("<tr>" + "".join(_record_cell(row.get(c, "")) for c in columns) + "</tr>" for row in value)
+        return f'<div class="wide"><table class="summary records"><tr>{head}</tr>{body}</table></div>'
+    if _is_table(value):
+        body = "".join("<tr>" + "".join(_summary_cell(v) for v in row) + "</tr>" for row in value)
+        return f'<table class="matrix">{body}</table>'
     if isinstance(value, (list, tuple)):
         return html.escape(", ".join(_format_scalar(v) for v in value))
     return html.escape(_format_scalar(value))
+
+
+def _listed(value):
+    """numpy arrays and scalars as Python lists and numbers; anything else unchanged."""
+    return value.tolist() if isinstance(value, (np.generic, np.ndarray)) else value
+
+
+def _is_table(value) -> bool:
+    """Whether ``value`` is a non-empty list whose items are all dicts or all lists (drawn as a table)."""
+    return (isinstance(value, (list, tuple)) and bool(value)
+            and (all(isinstance(v, Mapping) for v in value) or all(isinstance(v, (list, tuple)) for v in value)))
+
+
+def _summary_row(key, value) -> str:
+    """One entry of a dict: key and value side by side, or a nested table below its key, full width.
+
+    Nesting tables in the value column halved the width at every level, so the side panel's
+    content grew to 834 px for the label command's summary; below its key a nested table keeps
+    the panel's width.
+    """
+    value, name = _listed(value), html.escape(str(key))
+    if isinstance(value, Mapping) or _is_table(value):
+        return f'<tr><th colspan="2">{name}</th></tr><tr><td colspan="2" class="nest">{_summary_html(value)}</td></tr>'
+    return f"<tr><th>{name}</th>{_summary_cell(value)}</tr>"
+
+
+def _column_name(key) -> str:
+    """A column heading that may break after its underscores (``support_height``), and nowhere else."""
+    return html.escape(str(key)).replace("_", "_<wbr>")
+
+
+def _record_cell(value) -> str:
+    """A cell of a table of dicts; a dict in it as ``key value, ...`` text, which wraps."""
+    value = _listed(value)
+    if isinstance(value, Mapping):
+        return "<td>" + html.escape(", ".join(f"{k} {_format_scalar(v)}" for k, v in value.items())) + "</td>"
+    return _summary_cell(value)
 
 
 def _summary_cell(value) -> str:

@@ -55,6 +55,36 @@ def class_legend(label_set: LabelSet, labels: np.ndarray) -> dict[str, tuple[int
     return legend
 
 
+def frame_points(xyz: np.ndarray, keep: np.ndarray, *, margin: float) -> np.ndarray:
+    """Indices of the points inside the x/y box of the ``keep`` points widened by ``margin``.
+
+    What a picture of a levelled scene (z up) should frame: the furniture and half a metre of
+    the floor around it rather than the whole floor, so that objects are not specks.
+
+    Parameters
+    ----------
+    xyz : ndarray, shape (N, 3)
+        Levelled points, metres; non-finite rows are never inside.
+    keep : ndarray, shape (N,), bool
+        The points to frame.
+    margin : float
+        Metres added on every side of their box.
+
+    Returns
+    -------
+    ndarray, int64
+        Ascending indices; those of all finite points when ``keep`` selects no finite point.
+    """
+    xyz = np.asarray(xyz, dtype=np.float64)
+    finite = np.isfinite(xyz).all(axis=1)
+    chosen = xyz[np.asarray(keep, dtype=bool) & finite, :2]
+    if len(chosen) == 0:
+        return np.flatnonzero(finite)
+    lo, hi = chosen.min(axis=0) - margin, chosen.max(axis=0) + margin
+    with np.errstate(invalid="ignore"):
+        return np.flatnonzero(finite & ((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1))
+
+
 def render_views(
     cloud: PointCloud,
     colors: np.ndarray,

@@ -330,7 +330,7 @@ def choose_lambda(model: SceneModel, scenes: list[tuple[str, PointCloud]], voxel
 def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLabeling, truth: np.ndarray) -> dict:
     """Write one test scene's PNG (prediction and truth), HTML page and labelled PLY; return its figures."""
     from scenelabel.eval.html import write_html_view
-    from scenelabel.eval.render import render_views
+    from scenelabel.eval.render import frame_points, render_views
     from scenelabel.io.ply import write_ply
 
     label_set = labeling.label_set
@@ -339,13 +339,7 @@ def _scene_report(folder: Path, name: str, cloud: PointCloud, labeling: SceneLab
     accuracy_plain = float((labeling.labels_unary == truth).mean())
     summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain)
     # The pictures show what stands on the floor and half a metre around it, not the whole floor.
-    xyz = np.asarray(cloud.xyz, dtype=np.float64)
-    standing = xyz[xyz[:, 2] > 0.05]
-    if len(standing):
-        lo, hi = standing[:, :2].min(axis=0) - 0.5, standing[:, :2].max(axis=0) + 0.5
-        view = np.flatnonzero(((xyz[:, :2] >= lo) & (xyz[:, :2] <= hi)).all(axis=1))
-    else:
-        view = np.arange(len(cloud))
+    view = frame_points(cloud.xyz, cloud.xyz[:, 2] > 0.05, margin=0.5)
     shown = cloud.select(view)
     render_views(shown, label_set.colors_of(labeling.labels[view]), folder / f"{name}.png", title=f"{name}: HMP3D + MRF")
     render_views(shown, label_set.colors_of(truth[view]), folder / f"{name}.truth.png", title=f"{name}: ground truth")

@@ -59,6 +59,8 @@ PROBABILITY_FLOOR = 1e-4
 _HORIZONTAL_DEG = 20.0
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
+# Metres of the surroundings that pictures show around what was labelled, per mode.
+_FRAME_MARGIN = {"floor": 0.5, "tabletop": 0.1}
 
 
 @dataclass
@@ -189,6 +191,28 @@ class SceneLabeling:
             "transform": np.asarray(self.transform).round(6).tolist(),
         }
 
+    def framed(self, levelled_xyz: np.ndarray) -> np.ndarray:
+        """Indices of the points a picture of the labelling frames, shape (M,), ascending.
+
+        In floor mode: what stands on the ground and half a metre around it; in tabletop mode:
+        the support and its objects (every point not labelled background) and 10 cm around them.
+        Both as an x/y box in the levelled frame (:func:`scenelabel.eval.render.frame_points`).
+
+        Parameters
+        ----------
+        levelled_xyz : ndarray, shape (N, 3)
+            The input's points through :attr:`transform`.
+        """
+        from scenelabel.eval.render import frame_points
+
+        if self.mode == "floor":
+            standing = np.zeros(len(self.voxel_labels) + 1, dtype=bool)  # the last entry: invalid points
+            standing[self.mrf_nodes] = True
+            keep = standing[self.point_voxel]
+        else:
+            keep = self.labels != self.label_set.background
+        return frame_points(levelled_xyz, keep, margin=_FRAME_MARGIN[self.mode])
+
     def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
 
@@ -196,7 +220,9 @@ class SceneLabeling:
         hold NaN; red/green/blue the class colours, ``label`` the class id, the scan colours as
         ``scan_red``...),
         ``<name>.summary.json`` (:meth:`summary` plus the class names), ``<name>.png`` (four
-        views of the levelled scene) and ``<name>.html`` (an interactive 3D view, offline).
+        views of the levelled scene, framing what was labelled: :meth:`framed`) and
+        ``<name>.html`` (an interactive 3D view, offline, starting on the same frame, with the
+        scan's colours when the cloud has them).
 
         Returns
         -------
@@ -218,12 +244,13 @@ class SceneLabeling:
         finite = cloud.finite_mask()
         write_ply(paths["ply"], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite), labels=self.label_set)
         write_json(paths["summary"], summary)
-        level = transform_cloud(PointCloud(cloud.xyz, normals=None), self.transform)
+        level = transform_cloud(PointCloud(cloud.xyz, rgb=cloud.rgb), self.transform)
         counts = {k: v for k, v in summary["points_per_class"].items() if v}
         title = f"{name}: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background])
-        render_views(level, self.label_set.colors_of(self.labels), paths["png"], title=title[:160],
-                     legend=class_legend(self.label_set, self.labels))
-        write_html_view(level, self.labels, self.label_set, paths["html"], summary=summary)
+        view = self.framed(level.xyz)
+        render_views(level.select(view), self.label_set.colors_of(self.labels[view]), paths["png"], title=title[:160],
+                     legend=class_legend(self.label_set, self.labels[view]))
+        write_html_view(level, self.labels, self.label_set, paths["html"], summary=summary, focus=view)
         return paths
 
 

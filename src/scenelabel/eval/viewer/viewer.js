@@ -44,20 +44,27 @@ function main() {
   }
   state.renderer = renderer.name;
 
+  // The focus box about the box centre, as the positions; null: fit every point.
+  var focus = data.focus ? data.focus.map(function (c) { return c.map(function (v, m) { return v - centre[m]; }); }) : null;
+
   var FOV = 45 * Math.PI / 180;
   var cam = {};
   function resetCamera() {
     // Look from azimuth 45, elevation 35 degrees, at the middle of the points' extent on screen, from
     // where that extent fills the view: the fitting distance counts from the point nearest the camera.
+    // Only the points inside the focus box (what was labelled), when the page has one, are fitted.
     cam.az = 45 * Math.PI / 180; cam.el = 35 * Math.PI / 180; cam.target = [0, 0, 0]; cam.dist = 1;
     var a = axes(), d = [-a.f[0], -a.f[1], -a.f[2]], aspect = Math.max(canvas.clientWidth, 1) / Math.max(canvas.clientHeight, 1);
     var sLo = Infinity, sHi = -Infinity, uLo = Infinity, uHi = -Infinity, nearest = -Infinity;
     for (var j = 0; j < 3 * n; j += 3) {
       var x = pos[j], y = pos[j + 1], z = pos[j + 2];
+      if (focus && !(x >= focus[0][0] && x <= focus[1][0] && y >= focus[0][1] && y <= focus[1][1] &&
+                     z >= focus[0][2] && z <= focus[1][2])) continue;
       var ps = x * a.s[0] + y * a.s[1] + z * a.s[2], pu = x * a.u[0] + y * a.u[1] + z * a.u[2];
       sLo = Math.min(sLo, ps); sHi = Math.max(sHi, ps); uLo = Math.min(uLo, pu); uHi = Math.max(uHi, pu);
       nearest = Math.max(nearest, x * d[0] + y * d[1] + z * d[2]);
     }
+    if (sLo === Infinity && focus) { focus = null; resetCamera(); return; }  // no drawn point in the box
     for (var m = 0; m < 3; m++) cam.target[m] = a.s[m] * (sLo + sHi) / 2 + a.u[m] * (uLo + uHi) / 2;
     var half = Math.max((uHi - uLo) / 2, (sHi - sLo) / 2 / aspect, radius * 1e-3);
     cam.dist = 1.1 * half / Math.tan(FOV / 2) + Math.max(nearest, 0);
