@@ -62,6 +62,31 @@ def test_label_writes_ply_summary_png_and_html(model_dir, scene_ply, tmp_path, c
     assert "points per class" in capsys.readouterr().out
 
 
+
+def test_labelled_ply_carries_probabilities_blobs_and_class_names(model_dir, scene_ply, tmp_path, capsys):
+    from scenelabel.io.ply import read_ply_label_set
+
+    out = tmp_path / "out"
+    assert main(["-q", "label", str(scene_ply), "--model", str(model_dir), "-o", str(out), "--voxel-size", "0.03",
+                 "--probabilities"]) == 0
+    labelled = read_cloud(out / "room.labelled.ply")
+    names = read_ply_label_set(out / "room.labelled.ply").names
+    assert names == ("background", "soda_can", "cereal_box", "table")
+    probs = np.stack([labelled.fields[f"prob_{n}"] for n in names], axis=1)
+    assert probs.dtype == np.float32
+    np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)
+    blob = labelled.fields["blob"]
+    summary = json.loads((out / "room.summary.json").read_text())
+    assert blob.min() == -1 and blob.max() == len(summary["blobs"]) - 1  # ground points are in no blob
+    assert "alpha" not in labelled.fields
+    html = (out / "room.html").read_text()
+    assert '"rgb":null' not in html  # the page can show the scan's colours
+    capsys.readouterr()
+    assert main(["evaluate", str(out / "room.labelled.ply"), str(out / "room.labelled.ply")]) == 0
+    table = capsys.readouterr().out
+    assert all(names[i] in table for i in np.unique(labelled.fields["label"]))  # the header's names, not bowl, cap
+
+
 def test_label_refuses_a_bad_scene_and_writes_nothing(model_dir, tmp_path, capsys):
     bad = tmp_path / "broken.ply"
     bad.write_bytes(b"ply\nformat nonsense\n")

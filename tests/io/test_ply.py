@@ -7,7 +7,7 @@ import plyfile
 import pytest
 
 from scenelabel.errors import FormatError, InvalidInputError
-from scenelabel.io.ply import read_ply, write_ply
+from scenelabel.io.ply import read_ply, read_ply_label_set, write_ply
 from scenelabel.types import LabelSet, PointCloud
 from tests.conftest import data_path
 
@@ -68,6 +68,49 @@ def test_labelled_ply_has_class_colours_and_keeps_scan_colours(tmp_path):
     back = read_ply(path)
     np.testing.assert_array_equal(back.rgb, cloud.rgb)  # the scan's own colours come back
     np.testing.assert_array_equal(back.fields["label"], cloud.fields["label"])
+
+    assert read_ply_label_set(path) == labels  # names, colours and background from the header
+
+
+def test_class_names_with_spaces_come_back_and_foreign_plys_name_none(tmp_path):
+    labels = LabelSet.from_names(["coffee mug", "table"], background="other stuff")
+    cloud = PointCloud(np.zeros((3, 3)), fields={"label": np.array([0, 1, 2])})
+    write_ply(tmp_path / "a.ply", cloud, labels=labels, binary=False)
+    assert read_ply_label_set(tmp_path / "a.ply") == labels
+    write_ply(tmp_path / "b.ply", cloud)
+    assert read_ply_label_set(tmp_path / "b.ply") is None
+    text = (tmp_path / "a.ply").read_bytes().replace(b"comment class 2 ", b"comment klass 2 ")
+    (tmp_path / "c.ply").write_bytes(text)
+    with pytest.raises(FormatError, match="class comments"):
+        read_ply_label_set(tmp_path / "c.ply")
+
+
+def test_an_alpha_of_zero_everywhere_is_written_opaque(tmp_path):
+    rgb = np.full((4, 3), 200, dtype=np.uint8)
+    for alpha, written in ((np.zeros(4, np.uint8), 255), (np.array([0, 10, 255, 0], np.uint8), None)):
+        write_ply(tmp_path / "a.ply", PointCloud(np.zeros((4, 3)), rgb=rgb, fields={"alpha": alpha}))
+        vertex = plyfile.PlyData.read(str(tmp_path / "a.ply"))["vertex"].data
+        np.testing.assert_array_equal(vertex["alpha"], alpha if written is None else np.full(4, written))
+
+
+
+def test_colour_aware_viewers_load_a_pcd_alpha_of_zero_as_opaque(tmp_path):
+    pymeshlab = pytest.importorskip("pymeshlab", reason="pymeshlab (optional, test only) is not installed")
+    cloud = PointCloud(np.random.default_rng(0).normal(size=(20, 3)), rgb=np.full((20, 3), 90, np.uint8),
+                       fields={"alpha": np.zeros(20, np.uint8), "label": np.zeros(20, np.int32)})
+    alphas = []
+    for name, writer in (("ours.ply", write_ply), ("raw.ply", None)):
+        if writer is None:  # what the writer did before: the PCD's alpha byte as it is
+            record = np.array([(*p, 90, 90, 90, 0) for p in cloud.xyz],
+                              dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
+                                     ("blue", "u1"), ("alpha", "u1")])
+            plyfile.PlyData([plyfile.PlyElement.describe(record, "vertex")]).write(str(tmp_path / name))
+        else:
+            writer(tmp_path / name, cloud, labels=LabelSet.from_names(["table"]))
+        meshes = pymeshlab.MeshSet()
+        meshes.load_new_mesh(str(tmp_path / name))
+        alphas.append(meshes.current_mesh().vertex_color_matrix()[:, 3])
+    assert (alphas[0] == 1.0).all() and (alphas[1] == 0.0).all()
 
 
 def test_real_ply_files_read():

@@ -49,6 +49,8 @@ def register(commands, group) -> None:
     p.add_argument("--no-mrf", action="store_true", help="keep the classifiers' labels (no MRF)")
     p.add_argument("--lambda", dest="lam", type=float, default=None,
                    help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)")
+    p.add_argument("--probabilities", action="store_true",
+                   help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
     p.set_defaults(handler=_label)
 
     p = commands.add_parser("evaluate", help="per-point precision/recall of a labelled cloud against ground truth",
@@ -59,7 +61,8 @@ def register(commands, group) -> None:
     p.add_argument("prediction", type=Path)
     p.add_argument("truth", type=Path)
     p.add_argument("--names", type=lambda s: s.split(","), default=None,
-                   help="comma-separated class names by id (default: the built-in label set when the ids fit)")
+                   help="comma-separated class names by id (default: those a labelled PLY names in its header, "
+                        "else the built-in label set when the ids fit)")
     p.add_argument("--field", default="label", help="label field of both clouds (default label)")
     p.add_argument("--confusion", type=Path, default=None, help="write a confusion-matrix PNG here")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
@@ -129,7 +132,7 @@ def _label(args) -> int:
     _err(f"labelling {args.scene} ({len(cloud)} points) in {mode} mode")
     labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
                            use_mrf=not args.no_mrf, lam=args.lam, log=_err)
-    paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud)
+    paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud, probabilities=args.probabilities)
     for kind, path in paths.items():
         print(f"{kind}: {path}")
     counts = {k: v for k, v in labeling.points_per_class().items() if v}
@@ -154,7 +157,7 @@ def _evaluate(args) -> int:
                                 "the clouds must hold the same points in the same order")
     y_pred = np.asarray(pred_cloud.fields[args.field]).astype(np.int64).ravel()
     y_true = np.asarray(true_cloud.fields[args.field]).astype(np.int64).ravel()
-    names = _names(args.names, max(int(y_pred.max(initial=0)), int(y_true.max(initial=0))) + 1)
+    names = _names(args.names, max(int(y_pred.max(initial=0)), int(y_true.max(initial=0))) + 1, args.prediction)
     for path, y in ((args.prediction, y_pred), (args.truth, y_true)):
         if y.min(initial=0) < 0 or y.max(initial=0) >= len(names):
             raise InvalidInputError(f"{path}: label ids must lie in 0..{len(names) - 1} for {len(names)} names")
@@ -173,9 +176,15 @@ def _evaluate(args) -> int:
     return 0
 
 
-def _names(given, n_ids: int) -> list[str]:
+def _names(given, n_ids: int, prediction: Path) -> list[str]:
     if given is not None:
         return list(given)
+    if prediction.suffix.lower() == ".ply":
+        from scenelabel.io.ply import read_ply_label_set
+
+        named = read_ply_label_set(prediction)
+        if named is not None:
+            return list(named.names)
     from scenelabel.synth.scenes import LABELS
 
     if n_ids <= len(LABELS):

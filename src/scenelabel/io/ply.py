@@ -9,6 +9,10 @@ elements are ignored: meshes are read by :mod:`scenelabel.io.mesh`.
 The header is parsed and checked here first (:func:`read_ply_header`): every element count
 against the bytes that follow and the ceilings of :mod:`scenelabel.io._limits`, so that no
 declared size reaches ``plyfile`` or trimesh unchecked.
+
+A labelled PLY (:func:`write_ply` with ``labels``) names its classes in header comments, one
+line per class id, ``comment class <id> <r> <g> <b> <name>``, after
+``comment classes <count> background <id>``; :func:`read_ply_label_set` reads them back.
 """
 
 from __future__ import annotations
@@ -220,6 +224,10 @@ def _vertex_columns(cloud: PointCloud, labels: LabelSet | None) -> list[tuple[st
             raise InvalidInputError(f"field name {name!r} cannot be written as a PLY vertex property")
         if name == "label" and values.dtype.kind in "iub":
             values = values.astype(np.int32)
+        if name == "alpha" and values.dtype == np.uint8 and len(values) and not values.any():
+            # PCL leaves the alpha byte of packed rgba at 0 for opaque colour (mOSD's clouds do);
+            # as a PLY alpha that makes MeshLab draw every point fully transparent.
+            values = np.full_like(values, 255)
         if values.ndim == 2 and values.shape[1] == 1:
             values = values[:, 0]
         if values.ndim == 1:
@@ -267,6 +275,8 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | 
         With ``cloud.fields["label"]`` present, ``red green blue`` carry the class colours (so
         MeshLab and CloudCompare show the labelling) and the scan's own colours are kept as
         ``scan_red scan_green scan_blue``.
+        The class names, colours and background id go into the header as comments (see the
+        module notes), so that a reader knows what each label id means.
     binary : bool, default True
         binary_little_endian, or ascii when False.
 
@@ -274,7 +284,8 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | 
     -----
     Every field becomes a vertex property (``label`` as int32; an (N, k) field as ``name_0`` ...
     ``name_{k-1}``). PLY has no 64-bit integers, so int64/uint64 fields are written as 32 bits
-    when their values fit and refused otherwise.
+    when their values fit and refused otherwise. A uint8 ``alpha`` field that is 0 on every
+    point (PCL's unused alpha byte of packed rgba) is written as 255, opaque.
     """
     n = len(cloud)
     if n == 0:
@@ -285,7 +296,70 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | 
     for name, values in columns:
         record[name] = values
     element = plyfile.PlyElement.describe(record, "vertex")
-    document = plyfile.PlyData([element], text=not binary, byte_order="<", comments=["written by scenelabel"])
+    comments = ["written by scenelabel"] + ([] if labels is None else _label_set_comments(labels))
+    document = plyfile.PlyData([element], text=not binary, byte_order="<", comments=comments)
     with atomic_path(path) as tmp:
         with open(tmp, "wb") as stream:
             document.write(stream)
+
+
+def _label_set_comments(labels: LabelSet) -> list[str]:
+    """Header comment lines naming the classes of ``labels`` (see the module notes)."""
+    lines = [f"classes {len(labels)} background {labels.background}"]
+    for i, (name, color) in enumerate(zip(labels.names, np.asarray(labels.colors))):
+        if not name or name != name.strip() or any(ch in name for ch in "\r\n"):
+            raise InvalidInputError(f"class name {name!r} cannot be written in a PLY header comment")
+        lines.append(f"class {i} {int(color[0])} {int(color[1])} {int(color[2])} {name}")
+    return lines
+
+
+def read_ply_label_set(path: str | os.PathLike) -> LabelSet | None:
+    """The classes a labelled PLY names in its header (written by :func:`write_ply` with ``labels``).
+
+    Parameters
+    ----------
+    path : path-like
+
+    Returns
+    -------
+    LabelSet or None
+        None when the header names no classes (a PLY from elsewhere).
+
+    Raises
+    ------
+    FormatError
+        The file is not a PLY, or its class comments are incomplete or malformed.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as stream:
+            blob = stream.read(_MAX_HEADER)  # the header's bound, as read_ply_header
+    except OSError as exc:
+        raise FormatError(path, f"cannot read: {exc.strerror or exc}") from None
+    end = blob.find(b"end_header")
+    if not blob.startswith(b"ply") or end < 0:
+        raise FormatError(path, "not a PLY file: expected 'ply' and a header ending in end_header")
+    lines = blob[:end].decode("ascii", errors="replace").splitlines()
+    comments = [line.strip()[len("comment "):] for line in lines if line.strip().startswith("comment ")]
+    head = [c.split() for c in comments if c.startswith("classes ")]
+    if not head:
+        return None
+    try:
+        _, count, word, background = head[0]
+        if word != "background":
+            raise ValueError(word)
+        classes = {}
+        for c in comments:
+            if c.startswith("class "):
+                _, i, r, g, b, name = c.split(" ", 5)
+                classes[int(i)] = (name, (int(r), int(g), int(b)))
+        names = [classes[i][0] for i in range(int(count))]
+        colors = np.array([classes[i][1] for i in range(int(count))], dtype=np.uint8).reshape(-1, 3)
+        background = int(background)
+    except (ValueError, KeyError, OverflowError):
+        raise FormatError(path, "malformed class comments in the PLY header "
+                                "(expected 'classes N background ID' and 'class ID R G B NAME' lines)") from None
+    try:
+        return LabelSet(tuple(names), colors, background)
+    except InvalidInputError as exc:
+        raise FormatError(path, f"class comments in the PLY header: {exc}") from None

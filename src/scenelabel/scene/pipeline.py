@@ -27,6 +27,7 @@ the windows are voxelised and coded a few at a time.
 from __future__ import annotations
 
 import os
+import re
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -161,6 +162,19 @@ class SceneLabeling:
         out[~valid, self.label_set.background] = 1.0
         return out
 
+    @property
+    def point_blobs(self) -> np.ndarray:
+        """Per-point blob id, shape (N,), int32: the index into :attr:`blobs` (and the summary's
+        ``blobs``) of the blob holding the point's voxel, -1 for none (ground, specks, invalid).
+
+        An object on a table top is a blob of its own inside the table's blob and comes after it
+        in :attr:`blobs`, so its points carry the object's id and the table keeps the rest.
+        """
+        voxel_blob = np.full(len(self.voxel_labels) + 1, -1, dtype=np.int32)  # the last entry: invalid points
+        for i, blob in enumerate(self.blobs):
+            voxel_blob[blob.voxels] = i
+        return voxel_blob[self.point_voxel]
+
     def with_mrf(self, *, lam: float, epsilon: float = PAPER_EPSILON) -> "SceneLabeling":
         """The same classifier evidence through the MRF with other parameters (a new labelling)."""
         final, e0, e1 = _solve(self.voxel_coords, self.voxel_normals, self.voxel_unary, self.mrf_nodes,
@@ -213,12 +227,15 @@ class SceneLabeling:
             keep = self.labels != self.label_set.background
         return frame_points(levelled_xyz, keep, margin=_FRAME_MARGIN[self.mode])
 
-    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
+    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud, *,
+              probabilities: bool = False) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, each atomically.
 
         ``<name>.labelled.ply`` (the input's finite points in their order and frame, as PLY cannot
-        hold NaN; red/green/blue the class colours, ``label`` the class id, the scan colours as
-        ``scan_red``...),
+        hold NaN; red/green/blue the class colours, ``label`` the class id, ``blob`` the
+        :attr:`point_blobs` id, the scan colours as ``scan_red``...; with ``probabilities`` also
+        ``prob_<class>``, float32, each point's :attr:`probabilities`; the class names in the
+        header, read back by :func:`scenelabel.io.ply.read_ply_label_set`),
         ``<name>.summary.json`` (:meth:`summary` plus the class names), ``<name>.png`` (four
         views of the levelled scene, framing what was labelled: :meth:`framed`) and
         ``<name>.html`` (an interactive 3D view, offline, starting on the same frame, with the
@@ -242,7 +259,12 @@ class SceneLabeling:
                  (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
         summary = {"scene": name, "classes": list(self.label_set.names), **self.summary()}
         finite = cloud.finite_mask()
-        write_ply(paths["ply"], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite), labels=self.label_set)
+        fields = {"label": self.labels.astype(np.int32), "blob": self.point_blobs}
+        if probabilities:
+            # Property names are single words: "coffee mug" becomes prob_coffee_mug.
+            fields.update({"prob_" + re.sub(r"\W", "_", label): column
+                           for label, column in zip(self.label_set.names, self.probabilities.T)})
+        write_ply(paths["ply"], cloud.with_fields(**fields).select(finite), labels=self.label_set)
         write_json(paths["summary"], summary)
         level = transform_cloud(PointCloud(cloud.xyz, rgb=cloud.rgb), self.transform)
         counts = {k: v for k, v in summary["points_per_class"].items() if v}
