@@ -68,3 +68,41 @@ def test_bad_arguments():
         estimate_normals(np.zeros((5, 3)), k=2)
     with pytest.raises(InvalidInputError):
         estimate_normals(np.zeros((5, 3)), viewpoint=[0, 0, 0], view_origins=np.zeros((5, 3)))
+
+
+def _range_image(height=120, width=160, f=140.0):
+    """A camera at the origin looking along +z at a ball (radius 0.3 m, 1.5 m away) before a tilted
+    wall: the points, their row-major pixels, the true normals (facing the camera), the image shape."""
+    v, u = np.mgrid[0:height, 0:width]
+    rays = np.stack([(u - width / 2 + 0.5) / f, (v - height / 2 + 0.5) / f, np.ones(u.shape)], axis=-1).reshape(-1, 3)
+    rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+    centre, radius = np.array([0.1, 0.0, 1.5]), 0.3
+    b = rays @ centre
+    disc = b ** 2 - (centre @ centre - radius ** 2)
+    t_ball = np.where(disc > 0, b - np.sqrt(np.maximum(disc, 0)), np.inf)
+    wall_n = np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])  # faces the camera
+    t_wall = (wall_n @ np.array([0, 0, 2.5])) / (rays @ wall_n)
+    t = np.minimum(t_ball, t_wall)
+    xyz = rays * t[:, None]
+    truth = np.where((t_ball < t_wall)[:, None], (xyz - centre) / radius, wall_n)
+    keep = np.flatnonzero(np.abs(rays[:, 0]) < 0.45)  # a band of invalid pixels at both sides
+    return xyz[keep], keep, truth[keep], (height, width)
+
+
+def test_organised_normals_match_the_truth_and_the_kd_tree_on_a_ball_before_a_wall():
+    from scenelabel.geometry.normals import estimate_normals_organized, surface_normals
+
+    xyz, pixels, truth, shape = _range_image()
+    image = estimate_normals_organized(xyz, pixels, shape, k=20, viewpoint=np.zeros(3))
+    knn = estimate_normals(xyz, k=20, viewpoint=np.zeros(3))
+    assert image.dtype == np.float32 and np.isfinite(image).all()
+    assert np.percentile(_angles_deg(image, truth), 99) < 3.0
+    between = _angles_deg(image, knn)
+    assert np.median(between) < 1.0 and np.percentile(between, 99) < 3.0
+    np.testing.assert_array_equal(surface_normals(xyz, pixels=pixels, image_shape=shape, k=20, viewpoint=np.zeros(3)),
+                                  image)  # the front door takes the image for an organised cloud
+    np.testing.assert_array_equal(surface_normals(xyz, k=20, viewpoint=np.zeros(3)), knn)
+    with pytest.raises(InvalidInputError, match="organised"):
+        surface_normals(xyz, method="image")
+    with pytest.raises(InvalidInputError, match="distinct"):
+        estimate_normals_organized(xyz, np.zeros(len(xyz), int), shape)

@@ -49,6 +49,9 @@ def register(commands, group) -> None:
     p.add_argument("--no-mrf", action="store_true", help="keep the classifiers' labels (no MRF)")
     p.add_argument("--lambda", dest="lam", type=float, default=None,
                    help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)")
+    p.add_argument("--normals", choices=("auto", "knn", "image"), default="auto",
+                   help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), "
+                        "knn or image")
     p.add_argument("--probabilities", action="store_true",
                    help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
     p.set_defaults(handler=_label)
@@ -131,7 +134,7 @@ def _label(args) -> int:
         up = (0.0, -1.0, 0.0) if mode == "tabletop" and cloud.is_organized else (0.0, 0.0, 1.0)
     _err(f"labelling {args.scene} ({len(cloud)} points) in {mode} mode")
     labeling = label_scene(cloud, model, mode=mode, ground=args.ground, up_hint=up, voxel_size=args.voxel_size,
-                           use_mrf=not args.no_mrf, lam=args.lam, log=_err)
+                           use_mrf=not args.no_mrf, lam=args.lam, normals_method=args.normals, log=_err)
     paths = labeling.write(args.output, args.scene.name.split(".")[0], cloud, probabilities=args.probabilities)
     for kind, path in paths.items():
         print(f"{kind}: {path}")

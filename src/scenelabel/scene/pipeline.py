@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.geometry.normals import estimate_normals
+from scenelabel.geometry.normals import surface_normals
 from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import voxelize
@@ -292,6 +292,7 @@ def label_scene(
     ground_tolerance: float = 0.02,
     min_blob_voxels: int = 15,
     normals_k: int = 20,
+    normals_method: str = "auto",
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
 ) -> SceneLabeling:
@@ -336,6 +337,9 @@ def label_scene(
         Smaller blobs are left to the background.
     normals_k : int, default 20
         Neighbours for estimated normals.
+    normals_method : {"auto", "knn", "image"}
+        Estimator of missing normals (:func:`scenelabel.geometry.normals.surface_normals`):
+        ``"auto"`` takes the image-space one for organised clouds, the k-d tree otherwise.
     random_state : int or None
         Seeds RANSAC.
     log : callable, optional
@@ -410,7 +414,8 @@ def label_scene(
     missing = np.ones(len(xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
     if missing.any():
         view = None if sensor is None else rotation @ sensor + shift
-        estimated = estimate_normals(xyz, k=normals_k, viewpoint=view)
+        organised = dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
+        estimated = surface_normals(xyz, method=normals_method, k=normals_k, viewpoint=view, **organised)
         normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
     normals = np.nan_to_num(normals).astype(np.float32)
     lap("normals")
