@@ -56,6 +56,11 @@ def register(commands, group) -> None:
     p.add_argument("--force", action="store_true", help="label scenes again even when their outputs are there")
     add_jobs(p, "scenes labelled at once")
     add_scheduler(p)
+    p.add_argument("--normals", choices=("auto", "knn", "image"), default="auto",
+                   help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), "
+                        "knn or image")
+    p.add_argument("--probabilities", action="store_true",
+                   help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
     p.set_defaults(handler=_label)
 
     p = commands.add_parser("evaluate", help="per-point precision/recall of a labelled cloud against ground truth",
@@ -71,7 +76,8 @@ def register(commands, group) -> None:
                         "\"KEY\": \"TARGET\" pairs, or pairs like 1-9=table,20-=object,background=table,*=object "
                         "(id ranges for the truth, class names or * for the prediction)")
     p.add_argument("--names", type=lambda s: s.split(","), default=None,
-                   help="comma-separated class names of the prediction's ids (default: the built-in label set)")
+                   help="comma-separated class names by id (default: those a labelled PLY names in its header, "
+                        "else the built-in label set when the ids fit)")
     p.add_argument("--field", default="label", help="label field of both clouds (default label)")
     p.add_argument("--confusion", type=Path, default=None, help="write a confusion-matrix PNG here")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
@@ -154,9 +160,11 @@ def _label(args) -> int:
         stage(f"model: {folder} ({len(model.classes)} classes), loaded once for all scenes")
         return model
 
-    options = {"ground": args.ground, "voxel_size": args.voxel_size, "use_mrf": not args.no_mrf, "lam": args.lam}
+    options = {"ground": args.ground, "voxel_size": args.voxel_size, "use_mrf": not args.no_mrf, "lam": args.lam,
+               "normals_method": args.normals}
     rows = label_files(paths, load, args.output, mode=args.mode, up=args.up, n_jobs=args.jobs,
-                       scheduler=args.scheduler, skip_done=not args.force, log=stage, **options)
+                       scheduler=args.scheduler, skip_done=not args.force, probabilities=args.probabilities,
+                       log=stage, **options)
     table = [[r["scene"], r["status"], r.get("mode", "-"), r.get("points", "-"), r.get("invalid_points", "-"),
               r.get("seconds", "-"), _top_classes(r)] for r in rows]
     print(format_table(table, ["scene", "status", "mode", "points", "invalid", "seconds", "points per class"]))
@@ -199,11 +207,7 @@ def _evaluate(args) -> int:
         from scenelabel.experiments.presets import MAPPING_PRESETS
 
         mapping = LabelMapping.resolve(args.mapping, MAPPING_PRESETS)
-    names = args.names
-    if names is None:
-        from scenelabel.synth.scenes import LABELS
-
-        names = LABELS.names
+    names = _names(args.names, args.prediction)
     report = evaluate_clouds(read_cloud(args.prediction), read_cloud(args.truth), field=args.field, names=names,
                              mapping=mapping, sources=(str(args.prediction), str(args.truth)))
     rows = [[n, _pct(report.precision[i]), _pct(report.recall[i]), int(report.support[i])]
@@ -227,6 +231,21 @@ def _evaluate(args) -> int:
     if args.json is not None:
         print(f"figures: {args.json}")
     return 0
+
+
+def _names(given, prediction: Path) -> list[str]:
+    """The prediction's class names: given, else those its labelled PLY names, else the built-in ones."""
+    if given is not None:
+        return list(given)
+    if prediction.suffix.lower() == ".ply":
+        from scenelabel.io.ply import read_ply_label_set
+
+        named = read_ply_label_set(prediction)
+        if named is not None:
+            return list(named.names)
+    from scenelabel.synth.scenes import LABELS
+
+    return list(LABELS.names)
 
 
 def _pct(value) -> str:

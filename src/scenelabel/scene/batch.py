@@ -80,6 +80,7 @@ def label_files(
     n_jobs: int = 1,
     scheduler: str | None = None,
     skip_done: bool = True,
+    probabilities: bool = False,
     log: Callable[[str], None] | None = None,
     **options,
 ) -> list[dict]:
@@ -102,6 +103,8 @@ def label_files(
         A dask.distributed scheduler to run the scenes on instead.
     skip_done : bool, default True
         Leave a scene whose four outputs exist (a rerun resumes); False labels it again.
+    probabilities : bool, default False
+        Also write each point's class probabilities into the PLY (see :meth:`SceneLabeling.write`).
     log : callable, optional
         Stage lines; used only when the scenes run one at a time in this process.
     **options
@@ -125,12 +128,13 @@ def label_files(
         model = model()
     inline = scheduler is None and (n_jobs == 1 or len(todo) <= 1)
     work = partial(_label_one, model=model, out_dir=out_dir, mode=mode, up=up, log=log if inline else None,
-                   options=options)
+                   probabilities=probabilities, options=options)
     done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes"))
     return [row if row is not None else next(done) for row in rows]
 
 
-def _label_one(path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, options) -> dict:
+def _label_one(path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, probabilities: bool,
+               options) -> dict:
     name = scene_name(path)
     row = {"scene": name, "path": os.fspath(path)}
     say = log or (lambda message: None)
@@ -140,7 +144,7 @@ def _label_one(path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, l
         say(f"labelling {path} ({len(cloud)} points) in {scene_mode} mode")
         started = time.perf_counter()
         labeling = label_scene(cloud, model, mode=scene_mode, up_hint=scene_up, log=log, **options)
-        labeling.write(out_dir, name, cloud)
+        labeling.write(out_dir, name, cloud, probabilities=probabilities)
     except ScenelabelError as exc:
         error = str(exc).splitlines()[0]
         return {**row, "status": "failed", "error": error if error.startswith(os.fspath(path)) else f"{path}: {error}"}

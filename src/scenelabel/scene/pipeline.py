@@ -27,6 +27,7 @@ the windows are voxelised and coded a few at a time.
 from __future__ import annotations
 
 import os
+import re
 import time
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -35,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.geometry.normals import SCENE_NORMALS_K, estimate_normals, orient_outward
+from scenelabel.geometry.normals import SCENE_NORMALS_K, orient_outward, surface_normals
 from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
@@ -59,6 +60,8 @@ PROBABILITY_FLOOR = 1e-4
 _HORIZONTAL_DEG = 20.0
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
+# Metres of the surroundings that pictures show around what was labelled, per mode.
+_FRAME_MARGIN = {"floor": 0.5, "tabletop": 0.1}
 
 
 @dataclass
@@ -159,6 +162,19 @@ class SceneLabeling:
         out[~valid, self.label_set.background] = 1.0
         return out
 
+    @property
+    def point_blobs(self) -> np.ndarray:
+        """Per-point blob id, shape (N,), int32: the index into :attr:`blobs` (and the summary's
+        ``blobs``) of the blob holding the point's voxel, -1 for none (ground, specks, invalid).
+
+        An object on a table top is a blob of its own inside the table's blob and comes after it
+        in :attr:`blobs`, so its points carry the object's id and the table keeps the rest.
+        """
+        voxel_blob = np.full(len(self.voxel_labels) + 1, -1, dtype=np.int32)  # the last entry: invalid points
+        for i, blob in enumerate(self.blobs):
+            voxel_blob[blob.voxels] = i
+        return voxel_blob[self.point_voxel]
+
     def with_mrf(self, *, lam: float, epsilon: float = PAPER_EPSILON) -> "SceneLabeling":
         """The same classifier evidence through the MRF with other parameters (a new labelling)."""
         final, e0, e1 = _solve(self.voxel_coords, self.voxel_normals, self.voxel_unary, self.mrf_nodes,
@@ -213,22 +229,50 @@ class SceneLabeling:
         return {kind: out / f"{name}{suffix}" for kind, suffix in
                 (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
 
-    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud) -> dict[str, Path]:
+    def framed(self, levelled_xyz: np.ndarray) -> np.ndarray:
+        """Indices of the points a picture of the labelling frames, shape (M,), ascending.
+
+        In floor mode: what stands on the ground and half a metre around it; in tabletop mode:
+        the support and its objects (every point not labelled background) and 10 cm around them.
+        Both as an x/y box in the levelled frame (:func:`scenelabel.eval.render.frame_points`).
+
+        Parameters
+        ----------
+        levelled_xyz : ndarray, shape (N, 3)
+            The input's points through :attr:`transform`.
+        """
+        from scenelabel.eval.render import frame_points
+
+        if self.mode == "floor":
+            standing = np.zeros(len(self.voxel_labels) + 1, dtype=bool)  # the last entry: invalid points
+            standing[self.mrf_nodes] = True
+            keep = standing[self.point_voxel]
+        else:
+            keep = self.labels != self.label_set.background
+        return frame_points(levelled_xyz, keep, margin=_FRAME_MARGIN[self.mode])
+
+    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud, *,
+              probabilities: bool = False) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, which land together
         (:func:`~scenelabel.io.atomic.output_unit`): all four or, after an error, none.
 
         ``<name>.labelled.ply`` (the input's finite points in their order and frame, as PLY cannot
-        hold NaN; red/green/blue the class colours, ``label`` the class id, the scan colours as
-        ``scan_red``...),
+        hold NaN; red/green/blue the class colours, ``label`` the class id, ``blob`` the
+        :attr:`point_blobs` id, the scan colours as ``scan_red``...; with ``probabilities`` also
+        ``prob_<class>``, float32, each point's :attr:`probabilities`; the class names in the
+        header, read back by :func:`scenelabel.io.ply.read_ply_label_set`),
         ``<name>.summary.json`` (:meth:`summary` plus the class names), ``<name>.png`` (four
-        views of the levelled scene) and ``<name>.html`` (an interactive 3D view, offline).
+        views of the levelled scene, framing what was labelled: :meth:`framed`) and
+        ``<name>.html`` (an interactive 3D view, offline, starting on the same frame, with the
+        scan's colours when the cloud has them).
 
         Returns
         -------
         dict of str -> Path
             ``ply``, ``summary``, ``png``, ``html``.
         """
-        from scenelabel.eval.render import class_legend, render_views, write_html_view
+        from scenelabel.eval.html import write_html_view
+        from scenelabel.eval.render import class_legend, render_views
         from scenelabel.eval.report import write_json
         from scenelabel.geometry.planes import transform_cloud
         from scenelabel.io.atomic import output_unit
@@ -239,16 +283,21 @@ class SceneLabeling:
         paths = self.output_paths(out_dir, name)
         summary = {"scene": name, "classes": list(self.label_set.names), **self.summary()}
         finite = cloud.finite_mask()
-        level = transform_cloud(PointCloud(cloud.xyz, normals=None), self.transform)
+        fields = {"label": self.labels.astype(np.int32), "blob": self.point_blobs}
+        if probabilities:
+            # Property names are single words: "coffee mug" becomes prob_coffee_mug.
+            fields.update({"prob_" + re.sub(r"\W", "_", label): column
+                           for label, column in zip(self.label_set.names, self.probabilities.T)})
+        level = transform_cloud(PointCloud(cloud.xyz, rgb=cloud.rgb), self.transform)
         counts = {k: v for k, v in summary["points_per_class"].items() if v}
         title = f"{name}: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background])
+        view = self.framed(level.xyz)
         with output_unit(paths.values()) as staged:
-            write_ply(staged[paths["ply"]], cloud.with_fields(label=self.labels.astype(np.int32)).select(finite),
-                      labels=self.label_set)
+            write_ply(staged[paths["ply"]], cloud.with_fields(**fields).select(finite), labels=self.label_set)
             write_json(staged[paths["summary"]], summary)
-            render_views(level, self.label_set.colors_of(self.labels), staged[paths["png"]], title=title[:160],
-                         legend=class_legend(self.label_set, self.labels))
-            write_html_view(level, self.labels, self.label_set, staged[paths["html"]], summary=summary)
+            render_views(level.select(view), self.label_set.colors_of(self.labels[view]), staged[paths["png"]],
+                         title=title[:160], legend=class_legend(self.label_set, self.labels[view]))
+            write_html_view(level, self.labels, self.label_set, staged[paths["html"]], summary=summary, focus=view)
         return paths
 
 
@@ -268,6 +317,7 @@ def label_scene(
     ground_tolerance: float = 0.02,
     min_blob_voxels: int = 15,
     normals_k: int = SCENE_NORMALS_K,
+    normals_method: str = "auto",
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
 ) -> SceneLabeling:
@@ -313,6 +363,9 @@ def label_scene(
         Smaller blobs are left to the background.
     normals_k : int, default 20
         Neighbours for estimated normals.
+    normals_method : {"auto", "knn", "image"}
+        Estimator of missing normals (:func:`scenelabel.geometry.normals.surface_normals`):
+        ``"auto"`` takes the image-space one for organised clouds, the k-d tree otherwise.
     random_state : int or None
         Seeds RANSAC.
     log : callable, optional
@@ -389,7 +442,8 @@ def label_scene(
     missing = np.ones(len(xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
     if missing.any():
         view = None if sensor is None else rotation @ sensor + shift
-        estimated = estimate_normals(xyz, k=normals_k, viewpoint=view)
+        organised = dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
+        estimated = surface_normals(xyz, method=normals_method, k=normals_k, viewpoint=view, **organised)
         normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
     normals = np.nan_to_num(normals).astype(np.float32)
     lap("normals")
