@@ -106,3 +106,22 @@ def test_organised_normals_match_the_truth_and_the_kd_tree_on_a_ball_before_a_wa
         surface_normals(xyz, method="image")
     with pytest.raises(InvalidInputError, match="distinct"):
         estimate_normals_organized(xyz, np.zeros(len(xyz), int), shape)
+
+
+def test_normals_on_a_grid_stay_accurate_on_dense_and_sparse_samplings():
+    # A sphere sampled densely and sparsely: with a spacing, both take their neighbourhoods
+    # among one point per cell, so dense sampling does not shrink the neighbourhood into noise.
+    rng = np.random.default_rng(5)
+
+    def sphere(n):
+        v = rng.normal(size=(n, 3))
+        v /= np.linalg.norm(v, axis=1, keepdims=True)
+        return 0.1 * v + rng.normal(0, 0.001, (n, 3)), v
+
+    for n in (20_000, 200_000):
+        xyz, truth = sphere(n)
+        normals = estimate_normals(xyz, k=20, spacing=0.005, viewpoint=np.zeros(3))
+        cos = np.abs(np.einsum("ij,ij->i", normals, truth))
+        assert np.median(cos) > np.cos(np.radians(8))
+    with pytest.raises(InvalidInputError, match="spacing"):
+        estimate_normals(xyz, spacing=0.0)

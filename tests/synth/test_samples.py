@@ -49,7 +49,7 @@ def test_planned_windows_contain_their_object_and_off_centre_ones_are_off_centre
     task = _task()
     size = np.asarray(task.size)
     rng = np.random.default_rng(0)
-    kinds = set()
+    kinds, shifted = set(), []
     for seed in range(6):
         scene = make_tabletop_scene(LIB, np.random.default_rng(seed), include=["coffee_mug", "coffee_mug"])
         mugs = [o for o in scene.objects if o.class_name == "coffee_mug"]
@@ -70,10 +70,14 @@ def test_planned_windows_contain_their_object_and_off_centre_ones_are_off_centre
                 assert np.linalg.norm(center[:2] - obj.center[:2]) <= OFF_CENTER_RANGE[1] * size[0] + 1e-9
             elif what == "other":
                 assert obj.class_name != "coffee_mug" and obj.support == 1  # an object on the table, not the table
-                np.testing.assert_allclose(center, obj.center)
+                # Standing on the object's support, over the object (off its centre for some).
+                assert center[2] == pytest.approx(obj.pose[2, 3] + min(obj.size[2], size[2]) / 2)
+                assert np.linalg.norm(center[:2] - obj.center[:2]) <= np.max(obj.size[:2]) / 2 + 1e-9
+                shifted.append(bool(np.linalg.norm(center[:2] - obj.center[:2]) > 1e-9))
             else:
                 assert obj is None
     assert kinds == {"positive", "other", "off_center", "background"}
+    assert 0 < sum(shifted) < len(shifted)  # some other-object windows on the centre, some anywhere over it
 
 
 def _arrays(samples):

@@ -29,7 +29,8 @@ from scenelabel.eval.report import format_table, plot_confusion_matrix, write_js
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
-from scenelabel.experiments.synth_bench import BenchScene, format_objects, label_bench_scenes, make_bench_scenes, score_scenes
+from scenelabel.experiments.synth_bench import (BenchScene, format_objects, label_bench_scenes, make_bench_scenes,
+                                                 scene_class_recall, score_scenes)
 from scenelabel.scene.training import train_scene_model
 
 # Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
@@ -306,27 +307,35 @@ LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
 
 def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float,
                   grid: tuple[float, ...] = LAMBDA_GRID) -> tuple[float, dict[float, tuple[float, float]]]:
-    """The MRF lambda of ``grid`` with the best macro precision + recall on labelled scenes.
+    """The MRF lambda of ``grid`` that does best on labelled validation scenes.
 
     Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence.
+    The score is the pooled macro precision + recall plus the mean over scenes of the worst
+    class recall in each: a lambda that merges one scene's small objects into their table
+    loses there even when the pooled figures barely move. Ties go to the smaller lambda.
 
     Returns
     -------
     lam : float
     sweep : dict of float -> (precision, recall)
+        The pooled macro figures of each lambda.
     """
     names = list(model.label_set.names)
+    background = model.label_set.background
     labels = {lam: [] for lam in grid}
     for scene in scenes:
         labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
         for lam in grid:
             labels[lam].append(labeling.with_mrf(lam=lam).labels)
     y = np.concatenate([scene.labels for scene in scenes])
-    sweep = {}
+    sweep, score = {}, {}
     for lam in grid:
         report = evaluate_labels(y, np.concatenate(labels[lam]), names)
         sweep[lam] = (float(report.macro_precision), float(report.macro_recall))
-    best = max(grid, key=lambda lam: (np.nan_to_num(sum(sweep[lam])), -lam))
+        worst = [min(scene_class_recall(s.labels, pred, names, background).values(), default=1.0)
+                 for s, pred in zip(scenes, labels[lam])]
+        score[lam] = float(np.nan_to_num(sum(sweep[lam]))) + float(np.mean(worst))
+    best = max(grid, key=lambda lam: (round(score[lam], 6), -lam))
     return best, sweep
 
 

@@ -21,6 +21,10 @@ from scenelabel.types import PointCloud
 SCENE_NORMALS_K = 20
 """Neighbours of the normals the scene labeller estimates, and of those of its training windows."""
 
+SCENE_NORMALS_SPACING = 0.005
+"""Metres: the labeller and its training windows estimate normals on one point per cell of this
+grid, so that the neighbourhood spans about the same surface whatever the scan's density."""
+
 HORIZONTAL_COS = float(np.cos(np.radians(20.0)))
 """A surface whose normal lies within 20 degrees of vertical counts as horizontal."""
 
@@ -38,6 +42,7 @@ def estimate_normals(
     radius: float | None = None,
     viewpoint: np.ndarray | None = None,
     view_origins: np.ndarray | None = None,
+    spacing: float | None = None,
     workers: int = -1,
 ) -> np.ndarray:
     """Unit normals from the smallest principal axis of each point's neighbourhood.
@@ -55,6 +60,11 @@ def estimate_normals(
         Sensor position: every normal is flipped to face it.
     view_origins : ndarray, shape (N, 3), optional
         Per-point sensor positions (a fused cloud remembers which camera saw each point).
+    spacing : float, optional
+        Metres. When given, the neighbourhoods are taken among one point per cell of a grid of
+        this pitch and every point gets its cell's normal: the ``k`` neighbours then span the
+        same surface in a dense stride-1 capture as in a sparse one, and a dense cloud costs
+        little more than a sparse one.
     workers : int, default -1
         Threads for the k-d tree query (-1: all cores).
 
@@ -84,9 +94,17 @@ def estimate_normals(
     finite = np.flatnonzero(np.isfinite(xyz).all(axis=1))
     if len(finite) < 3:
         return normals
+    if spacing is not None and not spacing > 0:
+        raise InvalidInputError(f"spacing must be positive metres, got {spacing}")
     pts = xyz[finite].astype(np.float64)
     toward = _orientation_targets(n, viewpoint, view_origins)
-    found = _knn_normals(pts, np.arange(len(pts)), k, radius, workers)
+    if spacing is None:
+        found = _knn_normals(pts, np.arange(len(pts)), k, radius, workers)
+    else:
+        cells = np.floor((pts - pts.min(axis=0)) / spacing).astype(np.int64)
+        _, first, cell_of = np.unique(cells, axis=0, return_index=True, return_inverse=True)
+        kept = pts[first]
+        found = _knn_normals(kept, np.arange(len(kept)), k, radius, workers)[cell_of.reshape(-1)]
     normals[finite] = _oriented(found, pts, None if toward is None else toward[finite])
     return normals
 
@@ -284,6 +302,7 @@ def surface_normals(
     image_shape: Sequence[int] | None = None,
     k: int = 30,
     viewpoint: np.ndarray | None = None,
+    spacing: float | None = None,
 ) -> np.ndarray:
     """Unit normals by the estimator of ``method``; the front door of this module.
 
@@ -303,6 +322,9 @@ def surface_normals(
     k : int, default 30
     viewpoint : ndarray, shape (3,), optional
         Sensor position: normals face it.
+    spacing : float, optional
+        The ``"knn"`` estimator's grid (see :func:`estimate_normals`); the image estimator's
+        neighbourhoods are pixels already.
 
     Returns
     -------
@@ -315,7 +337,8 @@ def surface_normals(
         raise InvalidInputError(f"unknown normal estimator {method!r}; estimators are auto, {', '.join(NORMAL_ESTIMATORS)}")
     if method == "image" and not organised:
         raise InvalidInputError("image-space normals need each point's pixel and the image shape (an organised cloud)")
-    return NORMAL_ESTIMATORS[method](xyz, k=k, viewpoint=viewpoint, pixels=pixels, image_shape=image_shape)
+    return NORMAL_ESTIMATORS[method](xyz, k=k, viewpoint=viewpoint, pixels=pixels, image_shape=image_shape,
+                                     spacing=spacing)
 
 
 def orient_outward(xyz: np.ndarray, normals: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -376,9 +399,10 @@ def with_normals(cloud: PointCloud, **kwargs) -> PointCloud:
     return replace(cloud, normals=estimate_normals(cloud.xyz, **kwargs), fields=dict(cloud.fields))
 
 
-# Estimator name -> function(xyz, *, k, viewpoint, pixels, image_shape), for surface_normals.
+# Estimator name -> function(xyz, *, k, viewpoint, pixels, image_shape, spacing), for surface_normals.
 NORMAL_ESTIMATORS: dict[str, Callable[..., np.ndarray]] = {
-    "knn": lambda xyz, *, k, viewpoint, pixels, image_shape: estimate_normals(xyz, k=k, viewpoint=viewpoint),
-    "image": lambda xyz, *, k, viewpoint, pixels, image_shape: estimate_normals_organized(
+    "knn": lambda xyz, *, k, viewpoint, pixels, image_shape, spacing: estimate_normals(
+        xyz, k=k, viewpoint=viewpoint, spacing=spacing),
+    "image": lambda xyz, *, k, viewpoint, pixels, image_shape, spacing: estimate_normals_organized(
         xyz, pixels, image_shape, k=k, viewpoint=viewpoint),
 }

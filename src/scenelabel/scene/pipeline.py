@@ -36,7 +36,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.geometry.normals import SCENE_NORMALS_K, orient_outward, surface_normals
+from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, orient_outward, surface_normals
 from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
@@ -58,6 +58,8 @@ DEFAULT_LAMBDA = 3.0
 PROBABILITY_FLOOR = 1e-4
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
+# A blob lower and narrower than this share of a class's window is no object of the class.
+_SPECK = 0.2
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
 # Metres of the surroundings that pictures show around what was labelled, per mode.
@@ -443,7 +445,8 @@ def label_scene(
     if missing.any():
         view = None if sensor is None else rotation @ sensor + shift
         organised = dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
-        estimated = surface_normals(xyz, method=normals_method, k=normals_k, viewpoint=view, **organised)
+        estimated = surface_normals(xyz, method=normals_method, k=normals_k, viewpoint=view,
+                                    spacing=SCENE_NORMALS_SPACING, **organised)
         normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
     normals = np.nan_to_num(normals).astype(np.float32)
     lap("normals")
@@ -678,9 +681,14 @@ class _Windows:
         offsets = self.xyz[:, :2] - centre
         dist2 = np.einsum("ij,ij->i", offsets, offsets)
         keep = np.ones(len(dist2), dtype=bool) if drop is None else ~drop
+        diagonal = float(np.linalg.norm(points[:, :2].max(axis=0) - points[:, :2].min(axis=0)))
         jobs, grids = [], []
+        out = {}
         for name in classes:
             size = self.model.window_sizes[name]
+            if height < _SPECK * size[2] and diagonal < _SPECK * size[0]:
+                out[name] = 0.0  # a speck far smaller than any object of the class: no window needed
+                continue
             nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
             for yaw in yaws:
                 # As the training windows: centred at the object's mid-height, so the support's
@@ -689,9 +697,12 @@ class _Windows:
                 grids.append(voxelize_window(nearby, box, resolution=self.model.resolution,
                                              attributes=self.model.voxel_attributes))
                 jobs.append(name)
-        features = self.model.features(grids)
-        jobs = np.asarray(jobs)
-        return {name: float(self.model.class_probability(name, features=features[jobs == name]).max()) for name in classes}
+        if grids:
+            features = self.model.features(grids)
+            jobs = np.asarray(jobs)
+            out.update({name: float(self.model.class_probability(name, features=features[jobs == name]).max())
+                        for name in classes if name not in out})
+        return {name: out[name] for name in classes}
 
     def slide(self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float) -> dict[str, np.ndarray]:
         """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.

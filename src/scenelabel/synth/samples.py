@@ -28,7 +28,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
-from scenelabel.geometry.normals import SCENE_NORMALS_K, estimate_normals
+from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, estimate_normals
 from scenelabel.geometry.windows import Box, voxelize_window, window_shape
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 from scenelabel.parallel import parallel_map
@@ -38,7 +38,7 @@ from scenelabel.synth.scenes import PlacedObject, VirtualScene, make_scene, scen
 from scenelabel.types import CameraIntrinsics, PointCloud, VoxelGrid
 
 FORMAT = "scenelabel.samples"
-FORMAT_VERSION = 2  # 2: normals estimated from the captured points, as the labeller estimates them
+FORMAT_VERSION = 2  # 2: estimated normals, as the labeller's; other-object negatives placed as its windows
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
 WINDOW_MARGIN = 0.15
@@ -51,6 +51,9 @@ OFF_CENTER_RANGE = (0.5, 0.8)
 """Off-centre negatives sit this many window sides (horizontally) from every object of the
 class: beyond 0.5 the window centre lies outside the object's footprint circle (the window is
 the footprint diagonal plus 15%), below 0.8 part of the object is still inside."""
+
+OTHER_SHIFTED = 0.5
+"""Share of the other-object negatives centred anywhere over the object instead of on its centre."""
 
 NEGATIVE_MIX = {"other": 0.6, "off_center": 0.3, "background": 0.1}
 """Share of each kind of negative: other objects (classes and distractors), off-centre, empty support."""
@@ -148,7 +151,13 @@ def _plan_windows(scene: VirtualScene, task: _ShardTask, need: dict, rng: np.ran
         offset = _random_offset(rng, POSITIVE_JITTER * side)
         plan.append(("positive", obj.center + np.r_[offset, 0.0], obj, float(np.linalg.norm(offset)) / side))
     for obj in [others[i] for i in rng.permutation(len(others))][: need["other"]]:
-        plan.append(("other", obj.center.copy(), obj, 0.0))
+        # As the labeller places its windows: standing on the object's support, and for half of
+        # them anywhere over the object, since a window sliding over a blob meets parts of
+        # larger objects (a mug's window on a cereal box's corner).
+        center = np.r_[obj.center[:2], obj.pose[2, 3] + min(obj.size[2], size[2]) / 2]
+        if rng.random() < OTHER_SHIFTED:
+            center[:2] += _random_offset(rng, float(np.max(obj.size[:2])) / 2)
+        plan.append(("other", center, obj, 0.0))
     for obj in [targets[i] for i in rng.permutation(len(targets))][: need["off_center"]]:
         for _ in range(20):
             distance = rng.uniform(*OFF_CENTER_RANGE) * side
@@ -181,10 +190,11 @@ def _as_scanned(cloud: PointCloud) -> PointCloud:
     """The capture's exact face normals replaced by the labeller's estimate from the noisy points.
 
     A real scan has no exact normals: the classifiers must learn the normals the labeller will
-    compute (same estimator and neighbours, :data:`~scenelabel.geometry.normals.SCENE_NORMALS_K`).
+    compute (same estimator, neighbours and grid: :data:`~scenelabel.geometry.normals.SCENE_NORMALS_K`,
+    :data:`~scenelabel.geometry.normals.SCENE_NORMALS_SPACING`).
     Their signs are set per window by :func:`~scenelabel.geometry.windows.voxelize_window`.
     """
-    return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K))
+    return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K, spacing=SCENE_NORMALS_SPACING))
 
 
 def _scene_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
@@ -404,7 +414,7 @@ def generate_samples(
         "format": FORMAT, "version": FORMAT_VERSION, "resolution": resolution, "seed": seed,
         "negatives_per_positive": negatives_per_positive, "attributes": list(ATTRIBUTES),
         "capture_mode": capture_mode, "off_center_range": list(OFF_CENTER_RANGE),
-        "positive_jitter": POSITIVE_JITTER, "negative_mix": NEGATIVE_MIX,
+        "positive_jitter": POSITIVE_JITTER, "negative_mix": NEGATIVE_MIX, "other_shifted": OTHER_SHIFTED,
         "classes": _merge_classes(out_dir, resolution, per_class_info),
         "seconds": round(time.perf_counter() - start, 3),
     }
