@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+from sklearn.base import clone
 
 from scenelabel.errors import InvalidInputError, ModelFileError
 from scenelabel.features.hmp import HMP3D
@@ -153,6 +154,56 @@ def test_bad_input_is_refused(model):
         model.transform(_shell("box", 10))
     with pytest.raises(InvalidInputError, match="n_atoms"):
         HMP3D(n_atoms=(8,)).fit([_shell("box", 10)])
+
+
+# The names saved in every HMP3D manifest: model folders written before stay loadable.
+SAVED_PARAMS = {
+    "attributes", "n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
+    "sign_split", "absolute", "n_patches", "ksvd_iter", "random_state", "n_jobs", "scheduler",
+}
+
+
+def test_params_are_the_saved_names_and_clone_keeps_them(tmp_path, model):
+    assert set(HMP3D().get_params()) == SAVED_PARAMS
+    copy = clone(model)
+    assert copy.get_params() == model.get_params() and not hasattr(copy, "dictionaries_")
+    assert copy.set_params(n_jobs=2) is copy and copy.n_jobs == 2
+    with pytest.raises(ValueError, match="colour"):
+        copy.set_params(colour=1)
+    model.save(tmp_path / "hmp")
+    assert set(json.loads((tmp_path / "hmp" / "manifest.json").read_text())["params"]) == SAVED_PARAMS
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ({"n_atoms": (8, 0)}, "n_atoms must be two positive integers"),
+        ({"n_nonzero_coefs": (2, 3, 4)}, "n_nonzero_coefs must be two positive integers"),
+        ({"n_patches": 3000}, "n_patches"),
+        ({"ksvd_iter": (True, 3)}, "ksvd_iter"),
+        ({"patch_size": 0}, "patch_size must be a positive integer"),
+        ({"pool_size": -3}, "pool_size"),
+        ({"layer2_patch": 2.0}, "layer2_patch"),
+        ({"pyramid": ()}, "pyramid must be one or more positive integers"),
+        ({"pyramid": (1, 0)}, "pyramid"),
+        ({"n_atoms": ("8", 16)}, "n_atoms"),
+        ({"patch_size": None}, "patch_size"),
+        ({"attributes": "normal"}, "tuple of attribute-name tuples"),
+    ],
+)
+def test_bad_parameters_are_refused_before_work(params, match):
+    with pytest.raises(InvalidInputError, match=match):
+        HMP3D(**{**TINY, **params}).fit([_shell("box", 10)])
+
+
+def test_saved_parameters_of_the_wrong_type_are_a_model_file_error(tmp_path, model):
+    model.save(tmp_path / "hmp")
+    manifest = json.loads((tmp_path / "hmp" / "manifest.json").read_text())
+    manifest["params"]["n_atoms"] = ["8", 16]
+    save_model(tmp_path / "typed", kind="HMP3D", kind_version=1, params=manifest["params"],
+               arrays={f"set0_layer{i}": d for i, d in enumerate(model.dictionaries_[0], 1)})
+    with pytest.raises(ModelFileError, match="n_atoms"):
+        HMP3D.load(tmp_path / "typed")
 
 
 def test_worker_processes_give_the_same_features(tmp_path, model, grids):

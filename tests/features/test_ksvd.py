@@ -42,7 +42,6 @@ def test_recovers_planted_atoms_in_64_dimensions():
     assert _recovered(model.components_, D) >= 0.95
 
 
-@pytest.mark.skipif(len(SWEEPS) < 2, reason="numba not installed")
 def test_sweep_backends_agree():
     X, _ = _planted(n=800, d=30, n_atoms=40)
     rng = np.random.default_rng(1)
@@ -146,10 +145,12 @@ def test_dct_init_refuses_other_shapes():
 
 @pytest.mark.parametrize(
     "params",
-    [{"n_components": 0}, {"n_nonzero_coefs": 2.5}, {"max_iter": -1}, {"tol": -1.0}, {"init": "pca"}, {"coherence_threshold": 1.5}],
+    [{"n_components": 0}, {"n_nonzero_coefs": 2.5}, {"max_iter": -1}, {"tol": -1.0}, {"init": "pca"}, {"coherence_threshold": 1.5},
+     {"n_components": True}, {"max_iter": None}, {"tol": float("nan")}, {"coherence_threshold": 0}],
 )
 def test_bad_parameters_are_refused(params):
-    with pytest.raises(InvalidInputError):
+    (name, value), = params.items()
+    with pytest.raises(InvalidInputError, match=f"^KSVD {name} must be .*, got {value!r}$"):
         KSVD(**params).fit(np.ones((10, 4)))
 
 

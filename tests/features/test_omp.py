@@ -174,6 +174,12 @@ def test_float64_input_and_precomputed_gram():
         ({"backend": "fortran"}, "backend"),
         ({"gram": np.eye(3)}, "gram"),
         ({"dictionary": np.zeros((10, 8))}, "all-zero atom"),
+        ({"n_nonzero_coefs": True}, "positive integer"),
+        ({"n_nonzero_coefs": 2.5}, "positive integer"),
+        ({"tol": float("nan")}, "tol"),
+        ({"tol": "0.1"}, "tol"),
+        ({"chunk_size": 0}, "chunk_size must be a positive integer"),
+        ({"chunk_size": None}, "chunk_size"),
     ],
 )
 def test_bad_input_is_refused(kwargs, match):

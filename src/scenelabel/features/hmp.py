@@ -20,7 +20,9 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numba import njit, prange
+from sklearn.base import BaseEstimator
 
+from scenelabel._param_validation import Integer, ListOf, check_params
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.ksvd import KSVD
 from scenelabel.features.omp import batch_omp
@@ -48,11 +50,8 @@ _CHUNK_BYTES = 1 << 24
 # Patches whose norm is below this are left out of dictionary learning (nothing to learn).
 _MIN_TRAINING_NORM = 1e-6
 
-_PARAMS = (
-    "attributes", "n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
-    "sign_split", "absolute", "n_patches", "ksvd_iter", "random_state", "n_jobs", "scheduler",
-)
-
+# One positive integer per layer: n_atoms, n_nonzero_coefs, n_patches, ksvd_iter.
+_PER_LAYER = ListOf(Integer(1), length=2, meaning="(layer 1, layer 2)")
 
 
 def _layer_pair(hi: int) -> List:
@@ -275,7 +274,7 @@ def _transform_batch(item: tuple) -> np.ndarray:
     return np.stack([np.concatenate([e.features(g) for e in encoders]) for g in grids]).astype(np.float32)
 
 
-class HMP3D:
+class HMP3D(BaseEstimator):
     """Hierarchical matching pursuit features of voxel grids (HMP3D, paper 000, section III).
 
     Parameters
@@ -366,15 +365,18 @@ class HMP3D:
         self.scheduler = scheduler
 
     # -- parameters ------------------------------------------------------------------------
-    def get_params(self, deep: bool = True) -> dict[str, Any]:
-        return {name: getattr(self, name) for name in _PARAMS}
-
-    def set_params(self, **params: Any) -> "HMP3D":
-        for name, value in params.items():
-            if name not in _PARAMS:
-                raise InvalidInputError(f"HMP3D has no parameter {name!r}")
-            setattr(self, name, value)
-        return self
+    # Checked before any work; ``attributes`` by _attribute_sets, which names the unknown
+    # attributes, and random_state, n_jobs and scheduler by numpy and parallel_map.
+    _constraints = {
+        "n_atoms": _PER_LAYER,
+        "n_nonzero_coefs": _PER_LAYER,
+        "patch_size": Integer(1),
+        "pool_size": Integer(1),
+        "layer2_patch": Integer(1),
+        "pyramid": ListOf(Integer(1)),
+        "n_patches": _PER_LAYER,
+        "ksvd_iter": _PER_LAYER,
+    }
 
     def _attribute_sets(self) -> tuple[tuple[str, ...], ...]:
         sets = self.attributes
@@ -387,19 +389,8 @@ class HMP3D:
                 raise InvalidInputError(f"unknown voxel attributes {unknown}; HMP3D encodes {', '.join(ATTRIBUTE_CHANNELS)}")
         return sets
 
-    def _check_params(self) -> None:
-        for name in ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter"):
-            value = getattr(self, name)
-            if len(tuple(value)) != 2 or min(value) < 1:
-                raise InvalidInputError(f"{name} must be two positive integers (layer 1, layer 2), got {value!r}")
-        for name in ("patch_size", "pool_size", "layer2_patch"):
-            if int(getattr(self, name)) < 1:
-                raise InvalidInputError(f"{name} must be a positive integer, got {getattr(self, name)!r}")
-        if not self.pyramid or min(self.pyramid) < 1:
-            raise InvalidInputError(f"pyramid levels must be positive integers, got {self.pyramid!r}")
-
     def _new_encoders(self) -> list[_SetEncoder]:
-        self._check_params()
+        check_params(self.get_params(deep=False), self._constraints, owner="HMP3D")
         return [
             _SetEncoder(names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid, self.sign_split, self.absolute)
             for names in self._attribute_sets()
@@ -478,7 +469,7 @@ class HMP3D:
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted model as a scenelabel model folder (JSON manifest + ``.npz``)."""
         encoders = self._fitted_encoders()
-        params = {name: _jsonable(getattr(self, name)) for name in _PARAMS}
+        params = {name: _jsonable(value) for name, value in self.get_params(deep=False).items()}
         arrays = {}
         for i, encoder in enumerate(encoders):
             for layer in range(2):

@@ -17,15 +17,17 @@ import contextlib
 import time
 from typing import Callable
 
+import numba
 import numpy as np
 from joblib import effective_n_jobs
 from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils import check_random_state
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
+from scenelabel._param_validation import Integer, Options, Real, check_params
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.omp import batch_omp, batch_omp_sparse, numba, validate_data
+from scenelabel.features.omp import batch_omp, batch_omp_sparse
 
 __all__ = ["INITS", "KSVD", "SWEEPS"]
 
@@ -158,86 +160,84 @@ def _sweep_numpy(X, D, indices, values, slots_of, starts, order) -> np.ndarray:
     return unused
 
 
-SWEEPS: dict[str, Callable] = {"numpy": _sweep_numpy}
+# Reassociating a dot product changes only its rounding; it lets the loop vectorise.
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _dot(a, b):
+    s = 0.0
+    for k in range(a.shape[0]):
+        s += np.float64(a[k]) * np.float64(b[k])
+    return s
 
-if numba is not None:
 
-    # Reassociating a dot product changes only its rounding; it lets the loop vectorise.
-    @numba.njit(cache=True, fastmath={"reassoc"})
-    def _dot(a, b):
-        s = 0.0
-        for k in range(a.shape[0]):
-            s += np.float64(a[k]) * np.float64(b[k])
-        return s
-
-    @numba.njit(cache=True, fastmath=False)
-    def _sweep_numba(X, D, indices, values, slots_of, starts, order):
-        """Same contract as :func:`_sweep_numpy`, touching only the atoms that share signals
-        with the one being updated (their rows of D once each, not all of D)."""
-        n_atoms, d = D.shape
-        width = indices.shape[1]
-        flat_values = values.reshape(-1)
-        unused = np.zeros(n_atoms, dtype=np.bool_)
-        acc = np.empty(d)
-        atom = np.empty(d, dtype=np.float32)
-        weight = np.zeros(n_atoms)
-        proj = np.zeros(n_atoms)
-        seen = np.full(n_atoms, -1, dtype=np.int64)
-        support = np.empty(n_atoms, dtype=np.int64)
-        for step in range(order.shape[0]):
-            j = order[step]
-            lo, hi = starts[j], starts[j + 1]
-            if hi == lo:
-                unused[j] = True
-                continue
-            # acc = E_j g = sum_i g_i x_i - sum_{k != j} weight_k d_k, weight = Gamma_{k,I} g.
-            acc[:] = 0.0
-            n_support = 0
-            for p in range(lo, hi):
-                i = slots_of[p] // width
-                g = np.float64(flat_values[slots_of[p]])
-                xi = X[i]
-                for k in range(d):
-                    acc[k] += g * xi[k]
-                for t in range(width):
-                    a = indices[i, t]
-                    if a >= 0 and a != j:
-                        if seen[a] != step:
-                            seen[a] = step
-                            weight[a] = 0.0
-                            support[n_support] = a
-                            n_support += 1
-                        weight[a] += g * values[i, t]
-            for q in range(n_support):
-                a = support[q]
-                c = weight[a]
-                da = D[a]
-                for k in range(d):
-                    acc[k] -= c * da[k]
-            norm = np.sqrt(_dot(acc, acc))
-            if not norm > 0:
-                unused[j] = True
-                continue
+@numba.njit(cache=True, fastmath=False)
+def _sweep_numba(X, D, indices, values, slots_of, starts, order):
+    """Same contract as :func:`_sweep_numpy`, touching only the atoms that share signals
+    with the one being updated (their rows of D once each, not all of D)."""
+    n_atoms, d = D.shape
+    width = indices.shape[1]
+    flat_values = values.reshape(-1)
+    unused = np.zeros(n_atoms, dtype=np.bool_)
+    acc = np.empty(d)
+    atom = np.empty(d, dtype=np.float32)
+    weight = np.zeros(n_atoms)
+    proj = np.zeros(n_atoms)
+    seen = np.full(n_atoms, -1, dtype=np.int64)
+    support = np.empty(n_atoms, dtype=np.int64)
+    for step in range(order.shape[0]):
+        j = order[step]
+        lo, hi = starts[j], starts[j + 1]
+        if hi == lo:
+            unused[j] = True
+            continue
+        # acc = E_j g = sum_i g_i x_i - sum_{k != j} weight_k d_k, weight = Gamma_{k,I} g.
+        acc[:] = 0.0
+        n_support = 0
+        for p in range(lo, hi):
+            i = slots_of[p] // width
+            g = np.float64(flat_values[slots_of[p]])
+            xi = X[i]
             for k in range(d):
-                atom[k] = acc[k] / norm
-            # g = E_j^T atom: each signal's residual (atom j left out) projected on the atom.
-            for q in range(n_support):
-                proj[support[q]] = _dot(D[support[q]], atom)
-            for p in range(lo, hi):
-                i = slots_of[p] // width
-                gi = _dot(X[i], atom)
-                for t in range(width):
-                    a = indices[i, t]
-                    if a >= 0 and a != j:
-                        gi -= values[i, t] * proj[a]
-                flat_values[slots_of[p]] = gi
-            D[j] = atom
-        return unused
+                acc[k] += g * xi[k]
+            for t in range(width):
+                a = indices[i, t]
+                if a >= 0 and a != j:
+                    if seen[a] != step:
+                        seen[a] = step
+                        weight[a] = 0.0
+                        support[n_support] = a
+                        n_support += 1
+                    weight[a] += g * values[i, t]
+        for q in range(n_support):
+            a = support[q]
+            c = weight[a]
+            da = D[a]
+            for k in range(d):
+                acc[k] -= c * da[k]
+        norm = np.sqrt(_dot(acc, acc))
+        if not norm > 0:
+            unused[j] = True
+            continue
+        for k in range(d):
+            atom[k] = acc[k] / norm
+        # g = E_j^T atom: each signal's residual (atom j left out) projected on the atom.
+        for q in range(n_support):
+            proj[support[q]] = _dot(D[support[q]], atom)
+        for p in range(lo, hi):
+            i = slots_of[p] // width
+            gi = _dot(X[i], atom)
+            for t in range(width):
+                a = indices[i, t]
+                if a >= 0 and a != j:
+                    gi -= values[i, t] * proj[a]
+            flat_values[slots_of[p]] = gi
+        D[j] = atom
+    return unused
 
-    SWEEPS["numba"] = _sweep_numba
+
+SWEEPS: dict[str, Callable] = {"numba": _sweep_numba, "numpy": _sweep_numpy}
 
 
-def _update_atoms(X, D, indices, values, donors, rng, sweep="auto") -> np.ndarray:
+def _update_atoms(X, D, indices, values, donors, rng, sweep="numba") -> np.ndarray:
     """One approximate K-SVD sweep over the atoms in random order, then the unused atoms
     replaced by donor signals; D and values change in place. Returns the replaced mask.
 
@@ -251,8 +251,6 @@ def _update_atoms(X, D, indices, values, donors, rng, sweep="auto") -> np.ndarra
     slots_of = used[np.argsort(flat[used], kind="stable")]
     starts = np.searchsorted(flat[slots_of], np.arange(n_atoms + 1))
     order = rng.permutation(n_atoms)
-    if sweep == "auto":
-        sweep = "numba" if "numba" in SWEEPS else "numpy"
     unused = SWEEPS[sweep](X, D, indices, values, slots_of, starts, order)
     replaced = np.zeros(n_atoms, dtype=bool)
     for j in order[unused[order]]:
@@ -293,15 +291,13 @@ def _thread_limit(n_jobs):
         yield
         return
     n = effective_n_jobs(n_jobs)
-    previous = numba.get_num_threads() if numba is not None else None
+    previous = numba.get_num_threads()
     try:
-        if numba is not None:
-            numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
+        numba.set_num_threads(min(n, numba.config.NUMBA_NUM_THREADS))
         with threadpool_limits(n):
             yield
     finally:
-        if previous is not None:
-            numba.set_num_threads(previous)
+        numba.set_num_threads(previous)
 
 
 # --------------------------------------------------------------------------------------------
@@ -381,21 +377,19 @@ class KSVD(TransformerMixin, BaseEstimator):
         self.random_state = random_state
         self.verbose = verbose
 
-    def _check_params(self) -> None:
-        for name in ("n_components", "n_nonzero_coefs", "max_iter"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
-                raise InvalidInputError(f"KSVD {name} must be a positive integer, got {value!r}")
-        if not np.isfinite(self.tol) or self.tol < 0:
-            raise InvalidInputError(f"KSVD tol must be >= 0, got {self.tol!r}")
-        if not 0 < self.coherence_threshold <= 1:
-            raise InvalidInputError(f"KSVD coherence_threshold must be in (0, 1], got {self.coherence_threshold!r}")
-        if self.init not in INITS:
-            raise InvalidInputError(f"KSVD init must be one of {sorted(INITS)}, got {self.init!r}")
+    # Checked at fit; n_jobs goes to joblib and random_state to scikit-learn, which check them.
+    _constraints = {
+        "n_components": Integer(1),
+        "n_nonzero_coefs": Integer(1),
+        "max_iter": Integer(1),
+        "tol": Real(low=0),
+        "init": Options(INITS),
+        "coherence_threshold": Real(low=0, high=1, low_open=True),
+    }
 
     def fit(self, X, y=None) -> "KSVD":
         """Learn the dictionary from training signals ``X`` (n_samples, n_features); returns self."""
-        self._check_params()
+        check_params(self.get_params(deep=False), self._constraints, owner="KSVD")
         X = validate_data(self, X, dtype=np.float32)
         # One layout for the numba sweep (each layout or a read-only array compiles anew),
         # and contiguous rows make the gathers cheap.

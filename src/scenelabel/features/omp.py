@@ -8,10 +8,11 @@ of signals in one float32 matrix product; after that, each signal's greedy steps
 with a progressive Cholesky factorisation.
 
 The steps run in a numba kernel that releases the GIL (short codes in lockstep groups of
-signals, whose independent chains of scalar work overlap), or in a vectorised numpy fallback
-when numba is absent. Work is cut into blocks of signals; with numba the blocks run side by
-side in threads, each computing its own correlations with a one-thread BLAS product and then
-its steps while the correlations are still in cache.
+signals, whose independent chains of scalar work overlap); a vectorised numpy backend gives
+the same codes (the tests hold the two against each other). Work is cut into blocks of
+signals; with numba the blocks run side by side in threads, each computing its own
+correlations with a one-thread BLAS product and then its steps while the correlations are
+still in cache.
 
 Conventions follow scikit-learn's ``components_``: signals and atoms are ROWS.
 """
@@ -23,25 +24,14 @@ import threading
 from concurrent.futures import ThreadPoolExecutor
 from typing import Callable, NamedTuple
 
+import numba
 import numpy as np
 from sklearn.base import BaseEstimator, TransformerMixin
-from sklearn.utils.validation import check_is_fitted
+from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import ThreadpoolController
 
+from scenelabel._param_validation import Integer, Options, OrNone, Real, check_params
 from scenelabel.errors import InvalidInputError
-
-try:
-    from sklearn.utils.validation import validate_data
-except ImportError:  # scikit-learn < 1.6 has the method form only
-
-    def validate_data(estimator, X, **kwargs):
-        return estimator._validate_data(X, **kwargs)
-
-
-try:
-    import numba
-except ImportError:  # the numpy backend still works
-    numba = None
 
 __all__ = ["BACKENDS", "OMPCoder", "SparseCodes", "batch_omp", "batch_omp_sparse"]
 
@@ -192,317 +182,323 @@ def _omp_steps_numpy(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indice
 _ABS_MASK = np.int32(0x7FFFFFFF)
 _INF_BITS = np.int32(0x7F800000)
 
-if numba is not None:
 
-    # Reassociating a sum of squares changes only its rounding; it lets the loop vectorise.
-    @numba.njit(cache=True, fastmath={"reassoc"})
-    def _sqnorm(row):
-        s = 0.0
-        for j in range(row.shape[0]):
-            v = np.float64(row[j])
-            s += v * v
-        return s
+# Reassociating a sum of squares changes only its rounding; it lets the loop vectorise.
+@numba.njit(cache=True, fastmath={"reassoc"})
+def _sqnorm(row):
+    s = 0.0
+    for j in range(row.shape[0]):
+        v = np.float64(row[j])
+        s += v * v
+    return s
 
-    @numba.njit(cache=True, fastmath=False)
-    def _argmax_abs(bits):
-        """(index, abs-bit-pattern) of the largest |x| of a float32 array seen as int32.
 
-        Kept in int32 throughout (numba would widen to int64 and halve the SIMD width).
-        """
-        n = bits.shape[0]
-        top = np.int32(0)
-        for j in range(n):
-            v = np.int32(bits[j] & _ABS_MASK)
-            top = v if v > top else top
-        none = np.int32(n)
-        lam = none
-        for j in range(n):
-            c = np.int32(j) if np.int32(bits[j] & _ABS_MASK) == top else none
-            lam = c if c < lam else lam
-        return lam, top
+@numba.njit(cache=True, fastmath=False)
+def _argmax_abs(bits):
+    """(index, abs-bit-pattern) of the largest |x| of a float32 array seen as int32.
 
-    @numba.njit(cache=True, fastmath=False)
-    def _residual_correlations(alpha, a0row, gram32, sel, gamma, g, m):
-        """alpha = alpha0 - G[support].T gamma for signal ``g`` of a group, one Gram row at a time.
+    Kept in int32 throughout (numba would widen to int64 and halve the SIMD width).
+    """
+    n = bits.shape[0]
+    top = np.int32(0)
+    for j in range(n):
+        v = np.int32(bits[j] & _ABS_MASK)
+        top = v if v > top else top
+    none = np.int32(n)
+    lam = none
+    for j in range(n):
+        c = np.int32(j) if np.int32(bits[j] & _ABS_MASK) == top else none
+        lam = c if c < lam else lam
+    return lam, top
 
-        ``sel`` and ``gamma`` are (max_atoms, group). A function of its own: inlined in the
-        step loop, the same loops ran about twice slower.
-        """
-        n_atoms = alpha.shape[0]
-        c = np.float32(gamma[0, g])
-        row = gram32[sel[0, g]]
+
+@numba.njit(cache=True, fastmath=False)
+def _residual_correlations(alpha, a0row, gram32, sel, gamma, g, m):
+    """alpha = alpha0 - G[support].T gamma for signal ``g`` of a group, one Gram row at a time.
+
+    ``sel`` and ``gamma`` are (max_atoms, group). A function of its own: inlined in the
+    step loop, the same loops ran about twice slower.
+    """
+    n_atoms = alpha.shape[0]
+    c = np.float32(gamma[0, g])
+    row = gram32[sel[0, g]]
+    for j in range(n_atoms):
+        alpha[j] = a0row[j] - c * row[j]
+    for r in range(1, m):
+        c = np.float32(gamma[r, g])
+        row = gram32[sel[r, g]]
         for j in range(n_atoms):
-            alpha[j] = a0row[j] - c * row[j]
-        for r in range(1, m):
-            c = np.float32(gamma[r, g])
-            row = gram32[sel[r, g]]
-            for j in range(n_atoms):
-                alpha[j] -= c * row[j]
+            alpha[j] -= c * row[j]
 
-    # Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
-    @numba.njit(cache=True, fastmath=False, inline="always")
-    def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2):
-        """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
 
-        ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
-        non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
-        starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal. ``sel2``/``gamma2``
-        are ``sel``/``gamma`` seen as one-lane groups (max_atoms, 1).
-        """
-        lam, top = _argmax_abs(bits0)
-        if top >= _INF_BITS:
-            return -1, 0.0
+# Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2):
+    """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
+
+    ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
+    non-finite correlation. ``chol`` holds the Cholesky factor packed by rows (row r
+    starts at r (r + 1) / 2), ``inv`` the reciprocals of its diagonal. ``sel2``/``gamma2``
+    are ``sel``/``gamma`` seen as one-lane groups (max_atoms, 1).
+    """
+    lam, top = _argmax_abs(bits0)
+    if top >= _INF_BITS:
+        return -1, 0.0
+    res = x2
+    m = 0
+    if use_tol and x2 <= tol:
+        return 0, res
+    thresh = _EPS * x2
+    while True:
+        best = np.float64(abs(a0row[lam])) if m == 0 else np.float64(abs(alpha[lam]))
+        if best * best <= thresh:
+            break
+        dup = False
+        for r in range(m):
+            dup |= sel[r] == lam
+        if dup:
+            break
+        # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
+        base = m * (m + 1) // 2
+        ww = 0.0
+        for r in range(m):
+            rb = r * (r + 1) // 2
+            s = gram64[sel[r], lam]
+            for c in range(r):
+                s -= chol[rb + c] * chol[base + c]
+            s *= inv[r]
+            chol[base + r] = s
+            ww += s * s
+        lkk = gram64[lam, lam] - ww
+        if lkk <= _EPS * gram64[lam, lam]:
+            break
+        chol[base + m] = np.sqrt(lkk)
+        inv[m] = 1.0 / chol[base + m]
+        sel[m] = lam
+        a0[m] = a0row[lam]
+        m += 1
+        # L L^T gamma = alpha0[support]: forward then backward substitution.
+        for r in range(m):
+            rb = r * (r + 1) // 2
+            s = a0[r]
+            for c in range(r):
+                s -= chol[rb + c] * y[c]
+            y[r] = s * inv[r]
+        for r in range(m - 1, -1, -1):
+            s = y[r]
+            for c in range(r + 1, m):
+                s -= chol[c * (c + 1) // 2 + r] * gamma[c]
+            gamma[r] = s * inv[r]
+        # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
         res = x2
-        m = 0
-        if use_tol and x2 <= tol:
-            return 0, res
-        thresh = _EPS * x2
-        while True:
-            best = np.float64(abs(a0row[lam])) if m == 0 else np.float64(abs(alpha[lam]))
-            if best * best <= thresh:
-                break
-            dup = False
+        for r in range(m):
+            res -= gamma[r] * a0[r]
+        if m == max_atoms or (use_tol and res <= tol):
+            break
+        _residual_correlations(alpha, a0row, gram32, sel2, gamma2, 0, m)
+        lam, top = _argmax_abs(bits)
+    return m, max(res, 0.0)
+
+
+@numba.njit(cache=True, fastmath=False)
+def _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    """:func:`_omp_steps_numba` one signal after the other (for long codes)."""
+    n, n_atoms = alpha0.shape
+    bits0 = alpha0.view(np.int32)
+    chol = np.empty(max_atoms * (max_atoms + 1) // 2)
+    inv = np.empty(max_atoms)
+    alpha = np.empty(n_atoms, dtype=np.float32)
+    bits = alpha.view(np.int32)
+    sel = np.empty(max_atoms, dtype=np.int64)
+    a0 = np.empty(max_atoms)
+    y = np.empty(max_atoms)
+    gamma = np.empty(max_atoms)
+    sel2, gamma2 = sel.reshape((max_atoms, 1)), gamma.reshape((max_atoms, 1))
+    for i in range(n):
+        m, res = _omp_one(
+            bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
+            chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2,
+        )
+        counts[i] = m
+        residuals[i] = res
+        for r in range(m):
+            indices[i, r] = sel[r]
+            values[i, r] = gamma[r]
+        if dense.shape[0]:
+            dense[i] = 0
             for r in range(m):
-                dup |= sel[r] == lam
-            if dup:
+                dense[i, sel[r]] = gamma[r]
+
+
+@numba.njit(cache=True, fastmath=False, inline="always")
+def _emit(i, g, m, res, sel, gamma, indices, values, counts, residuals, dense):
+    """Write signal ``g`` of the group (row ``i`` of the block): its first m atoms."""
+    counts[i] = m
+    residuals[i] = res
+    for r in range(m):
+        indices[i, r] = sel[r, g]
+        values[i, r] = gamma[r, g]
+    if dense.shape[0]:
+        for r in range(m):
+            dense[i, sel[r, g]] = gamma[r, g]
+
+
+# Signals whose steps run interleaved: one signal's step is a chain of dependent
+# scalar operations (Gram look-ups, square root, divisions, substitutions), so the core
+# waits on latencies; _GROUP independent chains side by side keep it busy. A group runs
+# until its longest code is done, so only short codes are grouped: with up to
+# _GROUP_MAX_ATOMS atoms the lengths cannot differ much, while in tolerance mode
+# (lengths from 0 to hundreds) the lockstep work on finished lanes took up to about
+# twice the time of one signal at a time.
+_GROUP = 8
+_GROUP_MAX_ATOMS = 16
+
+
+# error_model="numpy": lanes of stopped signals may divide by zero; their results are
+# discarded, and no exception check sits in the loops.
+@numba.njit(cache=True, fastmath=False, error_model="numpy")
+def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    """:func:`_omp_steps_numba` for short codes.
+
+    Signals go through the steps in groups of ``_GROUP`` in lockstep (all live signals
+    of a group hold the same number of atoms); each signal's arithmetic is the same, in
+    the same order, as in :func:`_omp_steps_single`. The Cholesky factor is packed by rows (row r starts at
+    r (r + 1) / 2), ``inv`` holds the reciprocals of its diagonal.
+    """
+    n, n_atoms = alpha0.shape
+    G = _GROUP
+    bits0 = alpha0.view(np.int32)
+    chol = np.empty((max_atoms * (max_atoms + 1) // 2, G))
+    inv = np.empty((max_atoms, G))
+    alpha = np.empty((G, n_atoms), dtype=np.float32)
+    bits = alpha.view(np.int32)
+    sel = np.zeros((max_atoms, G), dtype=np.int64)
+    a0 = np.zeros((max_atoms, G))
+    y = np.empty((max_atoms, G))
+    gamma = np.zeros((max_atoms, G))
+    x2 = np.zeros(G)
+    res = np.zeros(G)
+    lam = np.zeros(G, dtype=np.int64)
+    live = np.zeros(G, dtype=np.bool_)
+    s = np.empty(G)
+    ww = np.empty(G)
+    for i0 in range(0, n, G):
+        size = min(G, n - i0)
+        # The caller's dense rows are not zeroed beforehand: zeroing them here, just
+        # before the codes land, spares a serial pass over the whole output.
+        if dense.shape[0]:
+            dense[i0 : i0 + size] = 0
+        n_live = 0
+        for g in range(G):
+            live[g] = False
+            lam[g] = 0
+            if g >= size:
+                continue
+            i = i0 + g
+            x2[g] = _sqnorm(Xb[i])
+            lam[g], top = _argmax_abs(bits0[i])
+            if top >= _INF_BITS:
+                counts[i] = -1
+                residuals[i] = 0.0
+            elif use_tol and x2[g] <= tol:
+                counts[i] = 0
+                residuals[i] = x2[g]
+            else:
+                live[g] = True
+                n_live += 1
+        m = 0
+        while n_live:
+            # Stop tests that come before the new atom: correlation at round-off level,
+            # atom already chosen.
+            for g in range(size):
+                if live[g]:
+                    best = np.float64(abs(alpha0[i0 + g, lam[g]])) if m == 0 else np.float64(abs(alpha[g, lam[g]]))
+                    stop = best * best <= _EPS * x2[g]
+                    for r in range(m):
+                        stop |= sel[r, g] == lam[g]
+                    if stop:
+                        live[g] = False
+                        n_live -= 1
+                        _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+            if n_live == 0:
                 break
             # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
             base = m * (m + 1) // 2
-            ww = 0.0
+            for g in range(G):
+                ww[g] = 0.0
             for r in range(m):
                 rb = r * (r + 1) // 2
-                s = gram64[sel[r], lam]
+                for g in range(G):
+                    s[g] = gram64[sel[r, g], lam[g]]
                 for c in range(r):
-                    s -= chol[rb + c] * chol[base + c]
-                s *= inv[r]
-                chol[base + r] = s
-                ww += s * s
-            lkk = gram64[lam, lam] - ww
-            if lkk <= _EPS * gram64[lam, lam]:
+                    for g in range(G):
+                        s[g] -= chol[rb + c, g] * chol[base + c, g]
+                for g in range(G):
+                    v = s[g] * inv[r, g]
+                    chol[base + r, g] = v
+                    ww[g] += v * v
+            for g in range(G):
+                d = gram64[lam[g], lam[g]]
+                lkk = d - ww[g]
+                if live[g] and not lkk > _EPS * d:
+                    live[g] = False
+                    n_live -= 1
+                    _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+                root = np.sqrt(lkk) if live[g] else 1.0
+                chol[base + m, g] = root
+                inv[m, g] = 1.0 / root
+                sel[m, g] = lam[g]
+                a0[m, g] = alpha0[i0 + g, lam[g]] if g < size else 0.0
+            if n_live == 0:
                 break
-            chol[base + m] = np.sqrt(lkk)
-            inv[m] = 1.0 / chol[base + m]
-            sel[m] = lam
-            a0[m] = a0row[lam]
             m += 1
             # L L^T gamma = alpha0[support]: forward then backward substitution.
             for r in range(m):
                 rb = r * (r + 1) // 2
-                s = a0[r]
+                for g in range(G):
+                    s[g] = a0[r, g]
                 for c in range(r):
-                    s -= chol[rb + c] * y[c]
-                y[r] = s * inv[r]
+                    for g in range(G):
+                        s[g] -= chol[rb + c, g] * y[c, g]
+                for g in range(G):
+                    y[r, g] = s[g] * inv[r, g]
             for r in range(m - 1, -1, -1):
-                s = y[r]
+                for g in range(G):
+                    s[g] = y[r, g]
                 for c in range(r + 1, m):
-                    s -= chol[c * (c + 1) // 2 + r] * gamma[c]
-                gamma[r] = s * inv[r]
+                    cb = c * (c + 1) // 2 + r
+                    for g in range(G):
+                        s[g] -= chol[cb, g] * gamma[c, g]
+                for g in range(G):
+                    gamma[r, g] = s[g] * inv[r, g]
             # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
-            res = x2
-            for r in range(m):
-                res -= gamma[r] * a0[r]
-            if m == max_atoms or (use_tol and res <= tol):
-                break
-            _residual_correlations(alpha, a0row, gram32, sel2, gamma2, 0, m)
-            lam, top = _argmax_abs(bits)
-        return m, max(res, 0.0)
-
-    @numba.njit(cache=True, fastmath=False)
-    def _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-        """:func:`_omp_steps_numba` one signal after the other (for long codes)."""
-        n, n_atoms = alpha0.shape
-        bits0 = alpha0.view(np.int32)
-        chol = np.empty(max_atoms * (max_atoms + 1) // 2)
-        inv = np.empty(max_atoms)
-        alpha = np.empty(n_atoms, dtype=np.float32)
-        bits = alpha.view(np.int32)
-        sel = np.empty(max_atoms, dtype=np.int64)
-        a0 = np.empty(max_atoms)
-        y = np.empty(max_atoms)
-        gamma = np.empty(max_atoms)
-        sel2, gamma2 = sel.reshape((max_atoms, 1)), gamma.reshape((max_atoms, 1))
-        for i in range(n):
-            m, res = _omp_one(
-                bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
-                chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2,
-            )
-            counts[i] = m
-            residuals[i] = res
-            for r in range(m):
-                indices[i, r] = sel[r]
-                values[i, r] = gamma[r]
-            if dense.shape[0]:
-                dense[i] = 0
-                for r in range(m):
-                    dense[i, sel[r]] = gamma[r]
-
-
-    @numba.njit(cache=True, fastmath=False, inline="always")
-    def _emit(i, g, m, res, sel, gamma, indices, values, counts, residuals, dense):
-        """Write signal ``g`` of the group (row ``i`` of the block): its first m atoms."""
-        counts[i] = m
-        residuals[i] = res
-        for r in range(m):
-            indices[i, r] = sel[r, g]
-            values[i, r] = gamma[r, g]
-        if dense.shape[0]:
-            for r in range(m):
-                dense[i, sel[r, g]] = gamma[r, g]
-
-    # Signals whose steps run interleaved: one signal's step is a chain of dependent
-    # scalar operations (Gram look-ups, square root, divisions, substitutions), so the core
-    # waits on latencies; _GROUP independent chains side by side keep it busy. A group runs
-    # until its longest code is done, so only short codes are grouped: with up to
-    # _GROUP_MAX_ATOMS atoms the lengths cannot differ much, while in tolerance mode
-    # (lengths from 0 to hundreds) the lockstep work on finished lanes took up to about
-    # twice the time of one signal at a time.
-    _GROUP = 8
-    _GROUP_MAX_ATOMS = 16
-
-    # error_model="numpy": lanes of stopped signals may divide by zero; their results are
-    # discarded, and no exception check sits in the loops.
-    @numba.njit(cache=True, fastmath=False, error_model="numpy")
-    def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-        """:func:`_omp_steps_numba` for short codes.
-
-        Signals go through the steps in groups of ``_GROUP`` in lockstep (all live signals
-        of a group hold the same number of atoms); each signal's arithmetic is the same, in
-        the same order, as in :func:`_omp_steps_single`. The Cholesky factor is packed by rows (row r starts at
-        r (r + 1) / 2), ``inv`` holds the reciprocals of its diagonal.
-        """
-        n, n_atoms = alpha0.shape
-        G = _GROUP
-        bits0 = alpha0.view(np.int32)
-        chol = np.empty((max_atoms * (max_atoms + 1) // 2, G))
-        inv = np.empty((max_atoms, G))
-        alpha = np.empty((G, n_atoms), dtype=np.float32)
-        bits = alpha.view(np.int32)
-        sel = np.zeros((max_atoms, G), dtype=np.int64)
-        a0 = np.zeros((max_atoms, G))
-        y = np.empty((max_atoms, G))
-        gamma = np.zeros((max_atoms, G))
-        x2 = np.zeros(G)
-        res = np.zeros(G)
-        lam = np.zeros(G, dtype=np.int64)
-        live = np.zeros(G, dtype=np.bool_)
-        s = np.empty(G)
-        ww = np.empty(G)
-        for i0 in range(0, n, G):
-            size = min(G, n - i0)
-            # The caller's dense rows are not zeroed beforehand: zeroing them here, just
-            # before the codes land, spares a serial pass over the whole output.
-            if dense.shape[0]:
-                dense[i0 : i0 + size] = 0
-            n_live = 0
             for g in range(G):
-                live[g] = False
-                lam[g] = 0
-                if g >= size:
-                    continue
-                i = i0 + g
-                x2[g] = _sqnorm(Xb[i])
-                lam[g], top = _argmax_abs(bits0[i])
-                if top >= _INF_BITS:
-                    counts[i] = -1
-                    residuals[i] = 0.0
-                elif use_tol and x2[g] <= tol:
-                    counts[i] = 0
-                    residuals[i] = x2[g]
-                else:
-                    live[g] = True
-                    n_live += 1
-            m = 0
-            while n_live:
-                # Stop tests that come before the new atom: correlation at round-off level,
-                # atom already chosen.
-                for g in range(size):
-                    if live[g]:
-                        best = np.float64(abs(alpha0[i0 + g, lam[g]])) if m == 0 else np.float64(abs(alpha[g, lam[g]]))
-                        stop = best * best <= _EPS * x2[g]
-                        for r in range(m):
-                            stop |= sel[r, g] == lam[g]
-                        if stop:
-                            live[g] = False
-                            n_live -= 1
-                            _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
-                if n_live == 0:
-                    break
-                # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
-                base = m * (m + 1) // 2
+                s[g] = x2[g]
+            for r in range(m):
                 for g in range(G):
-                    ww[g] = 0.0
-                for r in range(m):
-                    rb = r * (r + 1) // 2
-                    for g in range(G):
-                        s[g] = gram64[sel[r, g], lam[g]]
-                    for c in range(r):
-                        for g in range(G):
-                            s[g] -= chol[rb + c, g] * chol[base + c, g]
-                    for g in range(G):
-                        v = s[g] * inv[r, g]
-                        chol[base + r, g] = v
-                        ww[g] += v * v
-                for g in range(G):
-                    d = gram64[lam[g], lam[g]]
-                    lkk = d - ww[g]
-                    if live[g] and not lkk > _EPS * d:
+                    s[g] -= gamma[r, g] * a0[r, g]
+            for g in range(size):
+                if live[g]:
+                    res[g] = s[g]
+                    if m == max_atoms or (use_tol and s[g] <= tol):
                         live[g] = False
                         n_live -= 1
-                        _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
-                    root = np.sqrt(lkk) if live[g] else 1.0
-                    chol[base + m, g] = root
-                    inv[m, g] = 1.0 / root
-                    sel[m, g] = lam[g]
-                    a0[m, g] = alpha0[i0 + g, lam[g]] if g < size else 0.0
-                if n_live == 0:
-                    break
-                m += 1
-                # L L^T gamma = alpha0[support]: forward then backward substitution.
-                for r in range(m):
-                    rb = r * (r + 1) // 2
-                    for g in range(G):
-                        s[g] = a0[r, g]
-                    for c in range(r):
-                        for g in range(G):
-                            s[g] -= chol[rb + c, g] * y[c, g]
-                    for g in range(G):
-                        y[r, g] = s[g] * inv[r, g]
-                for r in range(m - 1, -1, -1):
-                    for g in range(G):
-                        s[g] = y[r, g]
-                    for c in range(r + 1, m):
-                        cb = c * (c + 1) // 2 + r
-                        for g in range(G):
-                            s[g] -= chol[cb, g] * gamma[c, g]
-                    for g in range(G):
-                        gamma[r, g] = s[g] * inv[r, g]
-                # For the least-squares gamma, ||x - gamma D_I||^2 = ||x||^2 - gamma . alpha0_I.
-                for g in range(G):
-                    s[g] = x2[g]
-                for r in range(m):
-                    for g in range(G):
-                        s[g] -= gamma[r, g] * a0[r, g]
-                for g in range(size):
-                    if live[g]:
-                        res[g] = s[g]
-                        if m == max_atoms or (use_tol and s[g] <= tol):
-                            live[g] = False
-                            n_live -= 1
-                            _emit(i0 + g, g, m, max(s[g], 0.0), sel, gamma, indices, values, counts, residuals, dense)
-                        else:
-                            _residual_correlations(alpha[g], alpha0[i0 + g], gram32, sel, gamma, g, m)
-                            lam[g], top = _argmax_abs(bits[g])
+                        _emit(i0 + g, g, m, max(s[g], 0.0), sel, gamma, indices, values, counts, residuals, dense)
+                    else:
+                        _residual_correlations(alpha[g], alpha0[i0 + g], gram32, sel, gamma, g, m)
+                        lam[g], top = _argmax_abs(bits[g])
 
-    @numba.njit(nogil=True, cache=True)
-    def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
-        """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
 
-        Serial and free of the GIL: blocks run side by side in Python threads.
-        """
-        if max_atoms <= _GROUP_MAX_ATOMS:
-            _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
-        else:
-            _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
+@numba.njit(nogil=True, cache=True)
+def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense):
+    """Batch OMP steps of one block (same contract as :func:`_omp_steps_numpy`).
+
+    Serial and free of the GIL: blocks run side by side in Python threads.
+    """
+    if max_atoms <= _GROUP_MAX_ATOMS:
+        _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
+    else:
+        _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
 
 
 class _Backend(NamedTuple):
@@ -510,9 +506,10 @@ class _Backend(NamedTuple):
     threaded: bool  # releases the GIL: blocks run in parallel threads, one BLAS thread each
 
 
-BACKENDS: dict[str, _Backend] = {"numpy": _Backend(_omp_steps_numpy, threaded=False)}
-if numba is not None:
-    BACKENDS["numba"] = _Backend(_omp_steps_numba, threaded=True)
+BACKENDS: dict[str, _Backend] = {
+    "numba": _Backend(_omp_steps_numba, threaded=True),
+    "numpy": _Backend(_omp_steps_numpy, threaded=False),
+}
 
 
 # --------------------------------------------------------------------------------------------
@@ -547,8 +544,20 @@ def _blas_controller() -> ThreadpoolController:
     return ThreadpoolController()
 
 
+# The rules for the scalar arguments of batch_omp, batch_omp_sparse and OMPCoder.
+_CONSTRAINTS = {
+    "n_nonzero_coefs": OrNone(Integer(1)),
+    "tol": OrNone(Real(low=0)),
+    "chunk_size": Integer(1),
+    "backend": Options({"auto", *BACKENDS}),
+}
+
+
 def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     """Validate the arguments; returns (X, D32, G64, G32, max_atoms, tol, use_tol, backend)."""
+    check_params(
+        {"n_nonzero_coefs": n_nonzero_coefs, "tol": tol, "chunk_size": chunk_size, "backend": backend}, _CONSTRAINTS
+    )
     X = _check_matrix("X", X)
     D = _check_matrix("dictionary", dictionary)
     n_atoms, n_features = D.shape
@@ -573,28 +582,19 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
             raise InvalidInputError("gram contains NaN or infinite values")
     if np.any(np.diag(G64) <= 0):
         raise InvalidInputError("dictionary has an all-zero atom (atoms must be unit-norm rows)")
-    if tol is not None:
-        tol = float(tol)
-        if not np.isfinite(tol) or tol < 0:
-            raise InvalidInputError(f"tol must be a finite squared norm >= 0, got {tol}")
     if n_nonzero_coefs is None:
         # tol alone: at most min(n_atoms, n_features) atoms are linearly independent.
         max_atoms = min(n_atoms, n_features) if tol is not None else max(int(0.1 * n_atoms), 1)
     else:
-        if isinstance(n_nonzero_coefs, bool) or int(n_nonzero_coefs) != n_nonzero_coefs or n_nonzero_coefs < 1:
-            raise InvalidInputError(f"n_nonzero_coefs must be a positive integer, got {n_nonzero_coefs!r}")
         if n_nonzero_coefs > n_atoms:
             raise InvalidInputError(
                 f"n_nonzero_coefs={n_nonzero_coefs} exceeds the number of atoms ({n_atoms})"
             )
         max_atoms = int(n_nonzero_coefs)
-    if isinstance(chunk_size, bool) or int(chunk_size) != chunk_size or chunk_size < 1:
-        raise InvalidInputError(f"chunk_size must be a positive integer, got {chunk_size!r}")
-    if backend == "auto":
-        backend = "numba" if "numba" in BACKENDS else "numpy"
-    if backend not in BACKENDS:
-        raise InvalidInputError(f"unknown or unavailable OMP backend {backend!r}; available: {sorted(BACKENDS)}")
-    return X, D32, G64, G64.astype(np.float32), max_atoms, (0.0 if tol is None else tol), tol is not None, BACKENDS[backend]
+    use_tol = tol is not None
+    tol = float(tol) if use_tol else 0.0
+    steps = BACKENDS["numba" if backend == "auto" else backend]
+    return X, D32, G64, G64.astype(np.float32), max_atoms, tol, use_tol, steps
 
 
 def _blocks(X, D32, G64, G32, max_atoms, tol, use_tol, backend, chunk_size, dense=None):
@@ -693,7 +693,7 @@ def batch_omp(
         Most signals per block: the memory in flight stays below
         ``threads * chunk_size * (n_features + n_atoms)`` floats besides the output.
     backend : {"auto", "numba", "numpy"}, default "auto"
-        Kernel for the OMP steps; "auto" is numba when it is importable.
+        Kernel for the OMP steps; "auto" is numba.
 
     Returns
     -------
