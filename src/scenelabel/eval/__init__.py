@@ -1,1 +1,2 @@
-"""Evaluation: metrics, protocols, reports (arrays in, tables and plots out)."""
+"""Evaluation: metrics, plain-text tables, confusion-matrix PNGs and JSON reports, and renders
+of labelled scenes (PNG, interactive HTML page); arrays in, tables and pictures out."""

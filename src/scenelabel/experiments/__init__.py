@@ -1,1 +1,2 @@
-"""Experiments that reproduce the papers: shape benchmarks, scene benchmarks, segment protocols, the demo."""
+"""Experiments: the shape benchmarks (PSB, ModelNet), the real-scene check on mOSD, the
+segment paper's protocol, and the demo."""

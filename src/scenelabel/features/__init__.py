@@ -1,1 +1,3 @@
-"""Features: sparse coding (OMP, K-SVD, HMP3D/HMP2D), pooling, histograms, SIFT bag-of-words."""
+"""Features: batch OMP and K-SVD sparse coding, HMP3D over voxel grids with max pooling, and
+the segment features (colour histograms, shape and context features, 2D and 3D SIFT with a
+bag-of-words codebook)."""

@@ -1,1 +1,2 @@
-"""Readers and writers for the files of this field: PCD, PLY, meshes, RGB-D frames, model files."""
+"""Readers and writers: PCD, PLY, meshes, RGB-D frames and camera files, Cornell clouds,
+segment datasets, model folders; every write is atomic."""

@@ -1,1 +1,2 @@
-"""Classifiers on features: linear and RBF SVMs, chi-squared kNN, probability calibration."""
+"""Classifiers on features: calibrated linear-SVM voxel classifiers, an RBF SVM with grid
+search, chi-squared kNN, and the trained scene model that holds them."""

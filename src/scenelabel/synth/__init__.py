@@ -1,1 +1,2 @@
-"""Synthetic training data: CAD and procedural models, virtual scenes, ray-cast capture, windows."""
+"""Synthetic training data: procedural and CAD models, virtual scenes, ray-cast capture,
+training windows and model galleries."""
