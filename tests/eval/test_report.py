@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
+from scenelabel.eval.report import format_percent, format_table, plot_confusion_matrix, write_json
 
 
 def test_format_table_aligns_columns():
@@ -19,6 +19,20 @@ def test_format_table_aligns_columns():
     assert lines[2].rstrip().endswith("50.00") and lines[3].rstrip().endswith("    7")
     with pytest.raises(InvalidInputError):
         format_table([[1, 2]], ["only"])
+
+
+def test_format_table_decimals():
+    text = format_table([["ours", 65.43, 7]], ["feature", "NN %", "n"], decimals=1)
+    assert text.splitlines()[2].split() == ["ours", "65.4", "7"]
+
+
+@pytest.mark.parametrize(
+    ("value", "width", "text"),
+    [(0.91234, 0, "91.2"), (1.0, 0, "100.0"), (0.05, 5, "  5.0"), (None, 0, "-"), (float("nan"), 5, "  -  "),
+     (np.float32(np.inf), 0, "-"), (np.float64(0.5), 0, "50.0")],
+)
+def test_format_percent(value, width, text):
+    assert format_percent(value, width) == text
 
 
 def test_confusion_png_is_written(tmp_path):

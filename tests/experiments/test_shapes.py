@@ -127,7 +127,7 @@ def test_real_psb_subset_is_listed():
 
 
 def test_table_prints_the_anchors_of_the_data_set_and_says_subset_only_when_true():
-    from scenelabel.cli.shapes import format_table
+    from scenelabel.cli.shapes import accuracy_table
     from scenelabel.experiments.shapes import ANCHORS, FULL_TEST_SETS
 
     def result(models, classes):
@@ -137,6 +137,6 @@ def test_table_prints_the_anchors_of_the_data_set_and_says_subset_only_when_true
                 "anchors": {n: {"nn": a, "svm": b} for n, (a, b) in ANCHORS["psb"].items()},
                 "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS["psb"]))}
 
-    complete = format_table(result(907, 92))
+    complete = accuracy_table(result(907, 92))
     assert "HMP3D (paper)" in complete and "65.4" in complete and "subset" not in complete
-    assert "subset present: 264 of the 907 test models" in format_table(result(264, 88))
+    assert "subset present: 264 of the 907 test models" in accuracy_table(result(264, 88))

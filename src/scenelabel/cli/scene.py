@@ -197,7 +197,7 @@ def _top_classes(row: dict, shown: int = 4) -> str:
 
 def _evaluate(args) -> int:
     from scenelabel.eval.mapping import LabelMapping, evaluate_clouds
-    from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
+    from scenelabel.eval.report import format_percent, format_table, plot_confusion_matrix, write_json
     from scenelabel.io.clouds import read_cloud
 
     outputs = [p for p in (args.confusion, args.json) if p is not None]
@@ -210,12 +210,13 @@ def _evaluate(args) -> int:
     names = _names(args.names, args.prediction)
     report = evaluate_clouds(read_cloud(args.prediction), read_cloud(args.truth), field=args.field, names=names,
                              mapping=mapping, sources=(str(args.prediction), str(args.truth)))
-    rows = [[n, _pct(report.precision[i]), _pct(report.recall[i]), int(report.support[i])]
+    rows = [[n, format_percent(report.precision[i]), format_percent(report.recall[i]), int(report.support[i])]
             for i, n in enumerate(report.names) if report.support[i] or report.confusion[:, i].sum()]
-    rows.append(["macro average", _pct(report.macro_precision), _pct(report.macro_recall), int(report.support.sum())])
+    rows.append(["macro average", format_percent(report.macro_precision), format_percent(report.macro_recall),
+                 int(report.support.sum())])
     print(format_table(rows, ["class", "precision %", "recall %", "points"]))
     left_out = report.extra["left_out"]
-    print(f"accuracy {_pct(report.accuracy)} % over {report.extra['points']} points; left out: "
+    print(f"accuracy {format_percent(report.accuracy)} % over {report.extra['points']} points; left out: "
           f"{left_out['invalid']} invalid, {left_out['unmapped_truth']} with truth ids the mapping leaves out")
     if report.extra["unmatched_prediction_classes"]:
         print(f"note: predicted classes no truth point has (counted as errors): "
@@ -246,10 +247,6 @@ def _names(given, prediction: Path) -> list[str]:
     from scenelabel.synth.scenes import LABELS
 
     return list(LABELS.names)
-
-
-def _pct(value) -> str:
-    return "-" if value is None or value != value else f"{100 * value:.1f}"
 
 
 def _model(args) -> int:

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
 from scenelabel.errors import InvalidInputError
-from scenelabel.eval.report import write_json
+from scenelabel.eval.report import format_table, write_json
 
 # Dataset name -> its folder under the shared data.
 _DATA_FOLDERS = {"psb": "psb", "modelnet": "modelnet10-subset"}
@@ -51,15 +51,14 @@ def default_root(dataset: str, cwd: Path | None = None) -> Path:
     raise InvalidInputError(f"no {dataset} data found at {candidates[0]} or {candidates[1]}; pass --root DIR")
 
 
-def format_table(result: dict) -> str:
+def accuracy_table(result: dict) -> str:
     """Our NN / SVM accuracy beside the published figures that belong to the data set, if any."""
     counts = result["counts"]
     acc = result["accuracy"]
     s = result["settings"]
     full = result["full_test_set"]
-    rows = [f"{'feature':<28}{'NN %':>8}{'SVM %':>8}", "-" * 44]
-    rows += [f"{name + ' (paper)':<28}{v['nn']:>8.1f}{v['svm']:>8.1f}" for name, v in result["anchors"].items()]
-    rows.append(f"{'HMP3D (ours)':<28}{acc['nn']:>8.1f}{acc['svm']:>8.1f}")
+    rows = [[f"{name} (paper)", v["nn"], v["svm"]] for name, v in result["anchors"].items()]
+    rows.append(["HMP3D (ours)", acc["nn"], acc["svm"]])
     note = (
         f"ours: {s['dataset']}, {acc['protocol']}, {counts['test']['models']} test models in "
         f"{counts['test']['classes']} classes, dictionaries from {counts['train']['models']} training models; "
@@ -71,7 +70,7 @@ def format_table(result: dict) -> str:
     if counts["test"]["models"] < full["models"]:
         note += (f"\nOurs is on the subset present: {counts['test']['models']} of the {full['models']} test models, "
                  f"{counts['test']['classes']} of {full['classes']} classes.")
-    return "\n".join(rows) + "\n" + note
+    return format_table(rows, ["feature", "NN %", "SVM %"], decimals=1) + "\n" + note
 
 
 def _run(args: argparse.Namespace) -> int:
@@ -84,7 +83,7 @@ def _run(args: argparse.Namespace) -> int:
         n_patches=args.patches, ksvd_iter=args.ksvd_iter, density=args.density, svm_c=args.svm_c,
         cache_dir=args.cache, n_jobs=args.jobs, scheduler=args.scheduler, random_state=args.seed, hmp_options=options,
     )
-    print(format_table(result))
+    print(accuracy_table(result))
     output = args.output if args.output is not None else Path(f"shapes-{args.dataset}.json")
     write_json(output, result)
     print(f"results written to {output}")

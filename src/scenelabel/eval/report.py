@@ -1,4 +1,4 @@
-"""Reports of evaluations: aligned plain-text tables, confusion-matrix PNGs, JSON files.
+"""Reports of evaluations: aligned plain-text tables and percentages, confusion-matrix PNGs, JSON files.
 
 Every file is written atomically (:mod:`scenelabel.io.atomic`), so a failed run never leaves
 half a PNG or half a JSON behind.
@@ -19,23 +19,44 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 
 
-def _cell(value: Any) -> str:
+def format_percent(value: float | None, width: int = 0) -> str:
+    """A fraction as a percentage with one decimal, e.g. ``0.9123`` -> ``"91.2"``.
+
+    Parameters
+    ----------
+    value : float or None
+        The fraction; None, NaN and infinities print as ``-``.
+    width : int, default 0
+        Pad to this many characters (numbers right-aligned, ``-`` centred), so that pairs
+        such as ``"P / R"`` line up in a column of text.
+
+    Returns
+    -------
+    str
+    """
+    if value is None or not math.isfinite(value):
+        return "-".center(width)
+    return f"{100 * value:.1f}".rjust(width)
+
+
+def _cell(value: Any, decimals: int) -> str:
     if value is None:
         return "-"
     if isinstance(value, (float, np.floating)):
-        return "-" if math.isnan(value) else f"{value:.2f}"
+        return "-" if math.isnan(value) else f"{value:.{decimals}f}"
     return str(value)
 
 
-def format_table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
+def format_table(rows: Sequence[Sequence[Any]], header: Sequence[str], *, decimals: int = 2) -> str:
     """An aligned plain-text table.
 
     Parameters
     ----------
     rows : sequence of sequences
-        One list of cells per row, as many cells as ``header``. Floats print with two decimals,
-        NaN and None as ``-``; text is left-aligned, numbers right-aligned.
+        One list of cells per row, as many cells as ``header``. Floats print with ``decimals``
+        decimals, NaN and None as ``-``; text is left-aligned, numbers right-aligned.
     header : sequence of str
+    decimals : int, default 2
 
     Returns
     -------
@@ -46,7 +67,7 @@ def format_table(rows: Sequence[Sequence[Any]], header: Sequence[str]) -> str:
     for row in rows:
         if len(row) != len(header):
             raise InvalidInputError(f"table row has {len(row)} cells for {len(header)} columns: {list(row)}")
-    cells = [[_cell(v) for v in row] for row in rows]
+    cells = [[_cell(v, decimals) for v in row] for row in rows]
     numeric = [
         all(isinstance(row[j], (int, float, np.integer, np.floating)) or row[j] is None for row in rows) and bool(rows)
         for j in range(len(header))

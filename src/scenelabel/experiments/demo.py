@@ -25,7 +25,7 @@ import numpy as np
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.metrics import evaluate_labels
-from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
+from scenelabel.eval.report import format_percent, format_table, plot_confusion_matrix, write_json
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
@@ -368,11 +368,7 @@ def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> d
 def _pr(report, name: str) -> str:
     i = report.names.index(name)
     p, r = report.precision[i], report.recall[i]
-    return f"{_pct(p)} / {_pct(r)}"
-
-
-def _pct(value: float) -> str:
-    return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
+    return f"{format_percent(p, 5)} / {format_percent(r, 5)}"
 
 
 def table_one(without, with_mrf, with_paper_mrf, lam: float) -> str:
@@ -383,7 +379,8 @@ def table_one(without, with_mrf, with_paper_mrf, lam: float) -> str:
         if name not in without.names:
             continue
         rows.append([name, *(_pr(r, name) for r in reports), "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D[name])])
-    rows.append(["overall (macro)", *(f"{_pct(r.macro_precision)} / {_pct(r.macro_recall)}" for r in reports),
+    rows.append(["overall (macro)",
+                 *(f"{format_percent(r.macro_precision, 5)} / {format_percent(r.macro_recall, 5)}" for r in reports),
                  "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"])])
     header = ["class", "HMP3D alone", f"HMP3D + MRF (lambda {lam:g})",
               f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})", "paper HMP3D, Table I"]

@@ -26,6 +26,7 @@ import numpy as np
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.mapping import LabelMapping
+from scenelabel.eval.report import format_percent
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.types import LabelSet
 
@@ -166,11 +167,7 @@ def _above_support(cloud, labeling) -> np.ndarray:
 
 
 def _pp(scores: dict) -> str:
-    return f"{_pct(scores['precision'])}/{_pct(scores['recall'])}"
-
-
-def _pct(value: float) -> str:
-    return "-" if not np.isfinite(value) else f"{100 * value:.1f}"
+    return f"{format_percent(scores['precision'])}/{format_percent(scores['recall'])}"
 
 
 def run_mosd_benchmark(
@@ -201,9 +198,11 @@ def run_mosd_benchmark(
     rows = []
     for method in ("ours", "geometry_only"):
         s = result["overall"][method]
-        rows.append([method.replace("_", " "), _pct(s["table"]["precision"]), _pct(s["table"]["recall"]),
-                     _pct(s["object"]["precision"]), _pct(s["object"]["recall"]),
-                     _pct(s["macro"]["precision"]), _pct(s["macro"]["recall"]), _pct(s["accuracy"])])
+        rows.append([method.replace("_", " "),
+                     format_percent(s["table"]["precision"]), format_percent(s["table"]["recall"]),
+                     format_percent(s["object"]["precision"]), format_percent(s["object"]["recall"]),
+                     format_percent(s["macro"]["precision"]), format_percent(s["macro"]["recall"]),
+                     format_percent(s["accuracy"])])
     result["table"] = (f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, "
                        "per point:\n" + format_table(rows, ["labelling", "table P %", "table R %", "object P %",
                                                             "object R %", "macro P %", "macro R %", "accuracy %"]))

@@ -25,6 +25,7 @@ from typing import Callable, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.eval.report import format_percent
 from scenelabel.types import PointCloud
 
 BENCH_SEED = 7_340_033
@@ -225,10 +226,12 @@ def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> 
         for method in methods:
             per_class = result["methods"][method]["points"]["per_class"]
             i = list(names).index(name)
-            cells.append(f"{_pct(per_class['precision'][i])} / {_pct(per_class['recall'][i])}")
+            cells.append(f"{format_percent(per_class['precision'][i], 5)} / "
+                         f"{format_percent(per_class['recall'][i], 5)}")
         rows.append([name, *cells])
-    rows.append(["overall (macro)", *(f"{_pct(result['methods'][m]['points']['macro']['precision'])} / "
-                                      f"{_pct(result['methods'][m]['points']['macro']['recall'])}" for m in methods)])
+    macro = [result["methods"][m]["points"]["macro"] for m in methods]
+    rows.append(["overall (macro)",
+                 *(f"{format_percent(a['precision'], 5)} / {format_percent(a['recall'], 5)}" for a in macro)])
     return "\n".join(["Per-point precision / recall (%)",
                       format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]), "",
                       format_objects(result, names, order)])
@@ -255,18 +258,15 @@ def format_objects(result: dict, names: Sequence[str], order: Sequence[str]) -> 
         worst = m["worst_scene"]
         if worst is not None:
             lines.append(f"{METHOD_TITLES.get(method, method)}: worst scene {worst['scene']} ({worst['worst_class']} "
-                         f"{_pct(worst['worst_recall']).strip()} % recall); {m['scenes_with_a_class_below_half']} of "
+                         f"{format_percent(worst['worst_recall'])} % recall); {m['scenes_with_a_class_below_half']} of "
                          f"{len(m['scenes'])} scenes have a class below 50 % recall")
     return "\n".join(lines)
 
 
 def _share(objects: dict) -> str:
     total = objects["total"]
-    return f"{objects['found']} / {total} ({_pct(objects['found'] / total if total else float('nan'))} %)"
-
-
-def _pct(value) -> str:
-    return "  -  " if value is None or not np.isfinite(value) else f"{100 * value:5.1f}"
+    share = objects["found"] / total if total else None
+    return f"{objects['found']} / {total} ({format_percent(share, 5)} %)"
 
 
 def run_synth_benchmark(
