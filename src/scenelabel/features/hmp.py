@@ -331,6 +331,19 @@ class HMP3D(BaseEstimator):
     pyramid pools the M1 codes themselves (36 x M1), as the text of section III-B describes.
     """
 
+    # Checked before any work; ``attributes`` by _attribute_sets, which names the unknown
+    # attributes, and random_state, n_jobs and scheduler by numpy and parallel_map.
+    _constraints = {
+        "n_atoms": _PER_LAYER,
+        "n_nonzero_coefs": _PER_LAYER,
+        "patch_size": Integer(1),
+        "pool_size": Integer(1),
+        "layer2_patch": Integer(1),
+        "pyramid": ListOf(Integer(1)),
+        "n_patches": _PER_LAYER,
+        "ksvd_iter": _PER_LAYER,
+    }
+
     def __init__(
         self,
         *,
@@ -365,19 +378,6 @@ class HMP3D(BaseEstimator):
         self.scheduler = scheduler
 
     # -- parameters ------------------------------------------------------------------------
-    # Checked before any work; ``attributes`` by _attribute_sets, which names the unknown
-    # attributes, and random_state, n_jobs and scheduler by numpy and parallel_map.
-    _constraints = {
-        "n_atoms": _PER_LAYER,
-        "n_nonzero_coefs": _PER_LAYER,
-        "patch_size": Integer(1),
-        "pool_size": Integer(1),
-        "layer2_patch": Integer(1),
-        "pyramid": ListOf(Integer(1)),
-        "n_patches": _PER_LAYER,
-        "ksvd_iter": _PER_LAYER,
-    }
-
     def _attribute_sets(self) -> tuple[tuple[str, ...], ...]:
         sets = self.attributes
         if isinstance(sets, str) or not sets or any(isinstance(s, str) or not s for s in sets):

@@ -354,6 +354,16 @@ class KSVD(TransformerMixin, BaseEstimator):
     iteration. The training RMSE is the one the OMP step reports, so it costs nothing.
     """
 
+    # Checked at fit; n_jobs goes to joblib and random_state to scikit-learn, which check them.
+    _constraints = {
+        "n_components": Integer(1),
+        "n_nonzero_coefs": Integer(1),
+        "max_iter": Integer(1),
+        "tol": Real(low=0),
+        "init": Options(INITS),
+        "coherence_threshold": Real(low=0, high=1, low_open=True),
+    }
+
     def __init__(
         self,
         *,
@@ -376,16 +386,6 @@ class KSVD(TransformerMixin, BaseEstimator):
         self.n_jobs = n_jobs
         self.random_state = random_state
         self.verbose = verbose
-
-    # Checked at fit; n_jobs goes to joblib and random_state to scikit-learn, which check them.
-    _constraints = {
-        "n_components": Integer(1),
-        "n_nonzero_coefs": Integer(1),
-        "max_iter": Integer(1),
-        "tol": Real(low=0),
-        "init": Options(INITS),
-        "coherence_threshold": Real(low=0, high=1, low_open=True),
-    }
 
     def fit(self, X, y=None) -> "KSVD":
         """Learn the dictionary from training signals ``X`` (n_samples, n_features); returns self."""
