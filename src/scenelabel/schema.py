@@ -1,15 +1,23 @@
-"""Declared shapes of JSON data (model manifests, label sets), checked by one small validator.
+"""Declared shapes of JSON data (model manifests, label sets) and of estimator parameters,
+checked by one small validator.
 
 A schema is a tree of the node types below; ``schema.check(value, where)`` raises
 :class:`SchemaError` naming the first field that breaks it (``params.n_atoms[1]: expected an
 integer in [1, 1048576], got 1e+400``). Loaders validate a whole document before using any of
 it, so a foreign or tampered file is refused with one line instead of failing half way with a
 ``TypeError`` deep in the code that reads it.
+
+Estimators declare their parameter rules the same way, as scikit-learn's
+``_parameter_constraints`` do: an :class:`Obj` of the checked parameters, applied to
+``get_params()`` before any work. For them numbers may also be numpy scalars and lists may be
+tuples (neither occurs in parsed JSON). scikit-learn's own validator is not used: it raises
+its ``InvalidParameterError``, outside the project's exception family.
 """
 
 from __future__ import annotations
 
 import math
+import numbers
 import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -34,14 +42,19 @@ def _fail(where: str, expected: str, value: Any) -> None:
     raise SchemaError(f"{where}: expected {expected}, got {shown}")
 
 
-def _range(lo: float | None, hi: float | None) -> str:
+def _range(lo: float | None, hi: float | None, lo_open: bool = False) -> str:
     if lo is None and hi is None:
         return ""
     if hi is None:
-        return f" >= {lo}"
+        return f" {'>' if lo_open else '>='} {lo}"
     if lo is None:
         return f" <= {hi}"
-    return f" in [{lo}, {hi}]"
+    return f" in {'(' if lo_open else '['}{lo}, {hi}]"
+
+
+def _is_number(value: Any, kind: type) -> bool:
+    # bool is an Integral in Python, but True for a count or a size is a mistake, not a 1.
+    return isinstance(value, kind) and not isinstance(value, bool)
 
 
 class Schema:
@@ -56,16 +69,18 @@ class Schema:
 
 @dataclass(frozen=True)
 class Int(Schema):
-    """An integer (not a bool) in ``[lo, hi]``."""
+    """An integer (int or numpy integer, not a bool) in ``[lo, hi]``."""
 
     lo: int | None = None
     hi: int | None = None
 
     def describe(self) -> str:
+        if self.lo == 1 and self.hi is None:
+            return "a positive integer"
         return "an integer" + _range(self.lo, self.hi)
 
     def check(self, value: Any, where: str) -> None:
-        if isinstance(value, bool) or not isinstance(value, int) or not (
+        if not _is_number(value, numbers.Integral) or not (
             (self.lo is None or value >= self.lo) and (self.hi is None or value <= self.hi)
         ):
             _fail(where, self.describe(), value)
@@ -73,17 +88,20 @@ class Int(Schema):
 
 @dataclass(frozen=True)
 class Num(Schema):
-    """A finite number (integer or float, not a bool) in ``[lo, hi]``."""
+    """A finite number (integer or float, numpy scalars too, not a bool) in ``[lo, hi]``;
+    ``lo_open`` leaves ``lo`` itself out."""
 
     lo: float | None = None
     hi: float | None = None
+    lo_open: bool = False
 
     def describe(self) -> str:
-        return "a finite number" + _range(self.lo, self.hi)
+        return "a finite number" + _range(self.lo, self.hi, self.lo_open)
 
     def check(self, value: Any, where: str) -> None:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value) or not (
-            (self.lo is None or value >= self.lo) and (self.hi is None or value <= self.hi)
+        if not _is_number(value, numbers.Real) or not math.isfinite(value) or not (
+            (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
+            and (self.hi is None or value <= self.hi)
         ):
             _fail(where, self.describe(), value)
 
@@ -148,7 +166,7 @@ class Anything(Schema):
 
 @dataclass(frozen=True)
 class List(Schema):
-    """A list of ``min_len..max_len`` items, each of schema ``item``."""
+    """A list (or tuple) of ``min_len..max_len`` items, each of schema ``item``."""
 
     item: Schema
     min_len: int = 0
@@ -160,7 +178,8 @@ class List(Schema):
         return f"a list of {self.min_len} to {self.max_len if self.max_len is not None else 'any number of'} items"
 
     def check(self, value: Any, where: str) -> None:
-        if not isinstance(value, list) or len(value) < self.min_len or (self.max_len is not None and len(value) > self.max_len):
+        sized = isinstance(value, (list, tuple))
+        if not sized or len(value) < self.min_len or (self.max_len is not None and len(value) > self.max_len):
             _fail(where, self.describe(), value)
         for i, item in enumerate(value):
             self.item.check(item, f"{where}[{i}]")

@@ -177,14 +177,14 @@ def test_params_are_the_saved_names_and_clone_keeps_them(tmp_path, model):
 @pytest.mark.parametrize(
     ("params", "match"),
     [
-        ({"n_atoms": (8, 0)}, "n_atoms must be two positive integers"),
-        ({"n_nonzero_coefs": (2, 3, 4)}, "n_nonzero_coefs must be two positive integers"),
+        ({"n_atoms": (8, 0)}, r"HMP3D.n_atoms\[1\]: expected an integer in \[1, \d+\], got 0"),
+        ({"n_nonzero_coefs": (2, 3, 4)}, "n_nonzero_coefs: expected a list of 2 items"),
         ({"n_patches": 3000}, "n_patches"),
         ({"ksvd_iter": (True, 3)}, "ksvd_iter"),
-        ({"patch_size": 0}, "patch_size must be a positive integer"),
+        ({"patch_size": 0}, "patch_size: expected an integer in"),
         ({"pool_size": -3}, "pool_size"),
         ({"layer2_patch": 2.0}, "layer2_patch"),
-        ({"pyramid": ()}, "pyramid must be one or more positive integers"),
+        ({"pyramid": ()}, "pyramid: expected a list of 1 to"),
         ({"pyramid": (1, 0)}, "pyramid"),
         ({"n_atoms": ("8", 16)}, "n_atoms"),
         ({"patch_size": None}, "patch_size"),

@@ -150,7 +150,7 @@ def test_dct_init_refuses_other_shapes():
 )
 def test_bad_parameters_are_refused(params):
     (name, value), = params.items()
-    with pytest.raises(InvalidInputError, match=f"^KSVD {name} must be .*, got {value!r}$"):
+    with pytest.raises(InvalidInputError, match=f"^KSVD.{name}: expected .*, got {value!r}$"):
         KSVD(**params).fit(np.ones((10, 4)))
 
 

@@ -178,7 +178,7 @@ def test_float64_input_and_precomputed_gram():
         ({"n_nonzero_coefs": 2.5}, "positive integer"),
         ({"tol": float("nan")}, "tol"),
         ({"tol": "0.1"}, "tol"),
-        ({"chunk_size": 0}, "chunk_size must be a positive integer"),
+        ({"chunk_size": 0}, "chunk_size: expected a positive integer, got 0"),
         ({"chunk_size": None}, "chunk_size"),
     ],
 )

@@ -22,7 +22,6 @@ import numpy as np
 from numba import njit, prange
 from sklearn.base import BaseEstimator
 
-from scenelabel._param_validation import Integer, ListOf, check_params
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.ksvd import KSVD
 from scenelabel.features.omp import batch_omp
@@ -49,10 +48,6 @@ _PATCH_EPS = 1e-2
 _CHUNK_BYTES = 1 << 24
 # Patches whose norm is below this are left out of dictionary learning (nothing to learn).
 _MIN_TRAINING_NORM = 1e-6
-
-# One positive integer per layer: n_atoms, n_nonzero_coefs, n_patches, ksvd_iter.
-_PER_LAYER = ListOf(Integer(1), length=2, meaning="(layer 1, layer 2)")
-
 
 def _layer_pair(hi: int) -> List:
     return List(Int(1, hi), 2, 2)
@@ -331,18 +326,14 @@ class HMP3D(BaseEstimator):
     pyramid pools the M1 codes themselves (36 x M1), as the text of section III-B describes.
     """
 
-    # Checked before any work; ``attributes`` by _attribute_sets, which names the unknown
-    # attributes, and random_state, n_jobs and scheduler by numpy and parallel_map.
-    _constraints = {
-        "n_atoms": _PER_LAYER,
-        "n_nonzero_coefs": _PER_LAYER,
-        "patch_size": Integer(1),
-        "pool_size": Integer(1),
-        "layer2_patch": Integer(1),
-        "pyramid": ListOf(Integer(1)),
-        "n_patches": _PER_LAYER,
-        "ksvd_iter": _PER_LAYER,
-    }
+    # The sizes are checked before any work, with the rules of the saved parameters, so that
+    # fit refuses what load would; ``attributes`` by _attribute_sets, which names the unknown
+    # attributes; random_state, n_jobs and scheduler by numpy and parallel_map.
+    _constraints = Obj({
+        name: PARAMS_SCHEMA.required[name]
+        for name in ("n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
+                     "n_patches", "ksvd_iter")
+    }, extra=True)
 
     def __init__(
         self,
@@ -390,7 +381,7 @@ class HMP3D(BaseEstimator):
         return sets
 
     def _new_encoders(self) -> list[_SetEncoder]:
-        check_params(self.get_params(deep=False), self._constraints, owner="HMP3D")
+        self._constraints.check(self.get_params(deep=False), "HMP3D")
         return [
             _SetEncoder(names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid, self.sign_split, self.absolute)
             for names in self._attribute_sets()

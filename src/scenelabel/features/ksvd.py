@@ -25,9 +25,9 @@ from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import threadpool_limits
 
-from scenelabel._param_validation import Integer, Options, Real, check_params
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.omp import batch_omp, batch_omp_sparse
+from scenelabel.schema import Int, Num, Obj, Str
 
 __all__ = ["INITS", "KSVD", "SWEEPS"]
 
@@ -355,14 +355,14 @@ class KSVD(TransformerMixin, BaseEstimator):
     """
 
     # Checked at fit; n_jobs goes to joblib and random_state to scikit-learn, which check them.
-    _constraints = {
-        "n_components": Integer(1),
-        "n_nonzero_coefs": Integer(1),
-        "max_iter": Integer(1),
-        "tol": Real(low=0),
-        "init": Options(INITS),
-        "coherence_threshold": Real(low=0, high=1, low_open=True),
-    }
+    _constraints = Obj({
+        "n_components": Int(1),
+        "n_nonzero_coefs": Int(1),
+        "max_iter": Int(1),
+        "tol": Num(0.0),
+        "init": Str(choices=tuple(INITS)),
+        "coherence_threshold": Num(0.0, 1.0, lo_open=True),
+    }, extra=True)
 
     def __init__(
         self,
@@ -389,7 +389,7 @@ class KSVD(TransformerMixin, BaseEstimator):
 
     def fit(self, X, y=None) -> "KSVD":
         """Learn the dictionary from training signals ``X`` (n_samples, n_features); returns self."""
-        check_params(self.get_params(deep=False), self._constraints, owner="KSVD")
+        self._constraints.check(self.get_params(deep=False), "KSVD")
         X = validate_data(self, X, dtype=np.float32)
         # One layout for the numba sweep (each layout or a read-only array compiles anew),
         # and contiguous rows make the gathers cheap.

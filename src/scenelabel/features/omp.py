@@ -30,8 +30,8 @@ from sklearn.base import BaseEstimator, TransformerMixin
 from sklearn.utils.validation import check_is_fitted, validate_data
 from threadpoolctl import ThreadpoolController
 
-from scenelabel._param_validation import Integer, Options, OrNone, Real, check_params
 from scenelabel.errors import InvalidInputError
+from scenelabel.schema import Int, Num, Obj, Optional, Str
 
 __all__ = ["BACKENDS", "OMPCoder", "SparseCodes", "batch_omp", "batch_omp_sparse"]
 
@@ -545,18 +545,18 @@ def _blas_controller() -> ThreadpoolController:
 
 
 # The rules for the scalar arguments of batch_omp, batch_omp_sparse and OMPCoder.
-_CONSTRAINTS = {
-    "n_nonzero_coefs": OrNone(Integer(1)),
-    "tol": OrNone(Real(low=0)),
-    "chunk_size": Integer(1),
-    "backend": Options({"auto", *BACKENDS}),
-}
+_CONSTRAINTS = Obj({
+    "n_nonzero_coefs": Optional(Int(1)),
+    "tol": Optional(Num(0.0)),
+    "chunk_size": Int(1),
+    "backend": Str(choices=("auto", *BACKENDS)),
+})
 
 
 def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     """Validate the arguments; returns (X, D32, G64, G32, max_atoms, tol, use_tol, backend)."""
-    check_params(
-        {"n_nonzero_coefs": n_nonzero_coefs, "tol": tol, "chunk_size": chunk_size, "backend": backend}, _CONSTRAINTS
+    _CONSTRAINTS.check(
+        {"n_nonzero_coefs": n_nonzero_coefs, "tol": tol, "chunk_size": chunk_size, "backend": backend}, "batch_omp"
     )
     X = _check_matrix("X", X)
     D = _check_matrix("dictionary", dictionary)
