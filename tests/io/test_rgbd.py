@@ -149,5 +149,7 @@ def test_errors(tmp_path):
         read_frame(None, tmp_path / "small.png", CameraIntrinsics.kinect())
     with pytest.raises(FormatError, match="no such file"):
         read_color(tmp_path / "none.png")
+    with pytest.raises(FormatError, match="is a directory, expected a file"):
+        read_intrinsics(tmp_path)
     with pytest.raises(InvalidInputError):
         fuse_frames([])

@@ -35,6 +35,19 @@ MAX_JSON_DEPTH = 16
 MAX_CAMERA_VALUE = 1e9
 
 
+def existing_file(path, expected: str = "a file") -> Path:
+    """``path`` as a Path, or a FormatError when it is a directory or does not exist.
+
+    ``expected`` names the file in the message for a directory, e.g. ``"a PCD file"``.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, f"is a directory, expected {expected}")
+    if not path.is_file():
+        raise FormatError(path, "no such file")
+    return path
+
+
 def check_count(path: Path, what: str, count: int, *, available: int, bytes_each: int) -> int:
     """Refuse a declared count that is negative, over :data:`MAX_ELEMENTS`, or more than the data can hold.
 

@@ -26,7 +26,7 @@ import lzf
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
-from scenelabel.io._limits import MAX_ELEMENTS, MAX_ROW_BYTES
+from scenelabel.io._limits import MAX_ELEMENTS, MAX_ROW_BYTES, existing_file
 from scenelabel.io.atomic import write_bytes_atomic
 from scenelabel.types import PointCloud
 
@@ -205,15 +205,6 @@ def _single(path: Path, key: str, values: tuple[int, ...]) -> int:
     return values[0]
 
 
-def _open_checked(path) -> Path:
-    path = Path(path)
-    if path.is_dir():
-        raise FormatError(path, "is a directory, expected a PCD file")
-    if not path.is_file():
-        raise FormatError(path, "no such file")
-    return path
-
-
 def read_pcd_header(path: str | os.PathLike) -> PCDHeader:
     """Read only the header of a PCD file.
 
@@ -222,7 +213,7 @@ def read_pcd_header(path: str | os.PathLike) -> PCDHeader:
     FormatError
         The file is missing, not a PCD file, or its header is malformed.
     """
-    path = _open_checked(path)
+    path = existing_file(path, "a PCD file")
     with open(path, "rb") as f:
         blob = f.read(_MAX_HEADER)
     return _parse_header(path, blob)[0]
@@ -409,7 +400,7 @@ def read_pcd(path: str | os.PathLike, *, keep_nan: bool = True) -> PointCloud:
     more whole points than the header promises, trailing bytes after the last point. The Cornell
     stitched clouds (Koppula et al.) are known to need this.
     """
-    path = _open_checked(path)
+    path = existing_file(path, "a PCD file")
     blob = path.read_bytes()
     header, offset = _parse_header(path, blob)
     if header.point_size == 0:

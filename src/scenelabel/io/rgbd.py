@@ -18,18 +18,17 @@ import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.io._images import image_dimensions
-from scenelabel.io._limits import MAX_CAMERA_VALUE, MAX_IMAGE_PIXELS, MAX_JSON_BYTES, check_image_size, check_json_text, library_errors
+from scenelabel.io._limits import (
+    MAX_CAMERA_VALUE,
+    MAX_IMAGE_PIXELS,
+    MAX_JSON_BYTES,
+    check_image_size,
+    check_json_text,
+    existing_file,
+    library_errors,
+)
 from scenelabel.io.atomic import write_bytes_atomic, write_text_atomic
 from scenelabel.types import CameraIntrinsics, PointCloud, RGBDFrame
-
-
-def _existing_file(path) -> Path:
-    path = Path(path)
-    if path.is_dir():
-        raise FormatError(path, "is a directory, expected a file")
-    if not path.is_file():
-        raise FormatError(path, "no such file")
-    return path
 
 
 # ------------------------------------------------------------------------------- intrinsics
@@ -49,7 +48,7 @@ def read_intrinsics(path: str | os.PathLike) -> CameraIntrinsics:
         :data:`~scenelabel.io._limits.MAX_IMAGE_PIXELS` in all) or matrix entries that are not
         finite numbers within :data:`~scenelabel.io._limits.MAX_CAMERA_VALUE`.
     """
-    path = _existing_file(path)
+    path = existing_file(path)
     if path.stat().st_size > MAX_JSON_BYTES:
         raise FormatError(path, f"{path.stat().st_size} bytes; a camera JSON is under {MAX_JSON_BYTES}")
     try:
@@ -108,7 +107,7 @@ def read_trajectory(path: str | os.PathLike) -> list[np.ndarray]:
     -------
     list of ndarray, shape (4, 4), float64
     """
-    path = _existing_file(path)
+    path = existing_file(path)
     try:
         lines = [line.split() for line in path.read_text(encoding="ascii").splitlines() if line.strip()]
     except UnicodeDecodeError:
@@ -149,7 +148,7 @@ def write_trajectory(path: str | os.PathLike, poses: Sequence[np.ndarray]) -> No
 
 
 def _imread(path) -> np.ndarray:
-    path = _existing_file(path)
+    path = existing_file(path)
     blob = path.read_bytes()
     check_image_size(path, *image_dimensions(path, blob), len(blob))
     with library_errors(path, "cannot decode the image"):
