@@ -95,10 +95,10 @@ class DemoConfig:
 
 
 CONFIGS: dict[str, DemoConfig] = {
-    # Sized to finish in about five minutes on two cores.
+    # Sized to finish in under ten minutes on two cores.
     "default": DemoConfig(
         resolution=32, n_atoms=(48, 192), n_nonzero_coefs=(4, 8), pool_size=4, layer2_patch=3,
-        n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=40, dictionary_windows=16,
+        n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=80, dictionary_windows=16,
         test_scenes=(3, 3), validation_scenes=(2, 2), stride_factor=1,
     ),
     # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
@@ -303,6 +303,7 @@ def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[BenchScene]:
 
 
 LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
+LAMBDA_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
 
 
 def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float,
@@ -312,7 +313,9 @@ def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float
     Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence.
     The score is the pooled macro precision + recall plus the mean over scenes of the worst
     class recall in each: a lambda that merges one scene's small objects into their table
-    loses there even when the pooled figures barely move. Ties go to the smaller lambda.
+    loses there even when the pooled figures barely move. The smallest lambda within
+    :data:`LAMBDA_MARGIN` of the best score is taken: the sweep is often flat over a wide range,
+    and a larger lambda than the validation scenes need is what erases small objects elsewhere.
 
     Returns
     -------
@@ -335,8 +338,8 @@ def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float
         worst = [min(scene_class_recall(s.labels, pred, names, background).values(), default=1.0)
                  for s, pred in zip(scenes, labels[lam])]
         score[lam] = float(np.nan_to_num(sum(sweep[lam]))) + float(np.mean(worst))
-    best = max(grid, key=lambda lam: (round(score[lam], 6), -lam))
-    return best, sweep
+    top = max(score.values())
+    return min(lam for lam in grid if score[lam] >= top - LAMBDA_MARGIN), sweep
 
 
 def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> dict:

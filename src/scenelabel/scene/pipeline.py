@@ -58,6 +58,9 @@ DEFAULT_LAMBDA = 3.0
 PROBABILITY_FLOOR = 1e-4
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
+# Sliding windows step by this share of their side: every voxel of a blob then lies within a
+# claimed half-footprint (side / 2.3) of some window centre.
+_SLIDE_STEP = 0.4
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
 # Height bins (metres) of the search for a table's top.
@@ -708,8 +711,8 @@ class _Windows:
         """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
 
         A blob wider than one object of a class (touching objects, an object against a larger
-        one) may hold several things: that class's window slides over it on a grid of a third
-        of the window's side, along the blob's principal axes, at two yaws, standing on the
+        one) may hold several things: that class's window slides over it on a grid of
+        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws, standing on the
         support, as the paper's detectors slide over images. Each voxel of the blob takes the
         best response of the windows centred within an object's half-footprint of it (the
         window side / 2.3, the footprint's half-diagonal), or of the nearest window.
@@ -730,7 +733,7 @@ class _Windows:
             side = float(size[0])
             if ((hi - lo) <= side).all():
                 continue
-            step = side / 3
+            step = side * _SLIDE_STEP
             u = np.arange(lo[0], hi[0] + step / 2, step)
             v = np.arange(lo[1], hi[1] + step / 2, step)
             grid_uv = np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
@@ -739,9 +742,14 @@ class _Windows:
             grid_uv = grid_uv[near <= step**2]
             world = centre + grid_uv @ frame.T
             positions[name] = world
+            reach = self.reach[name]
+            # The scene's points that any of these windows can reach, gathered once.
+            region = np.flatnonzero(((self.xyz[:, :2] >= world.min(axis=0) - reach)
+                                     & (self.xyz[:, :2] <= world.max(axis=0) + reach)).all(axis=1))
+            region_xy = self.xyz[region, :2]
             for xy in world:
-                offsets = self.xyz[:, :2] - xy
-                nearby = self.cloud.select(np.flatnonzero(np.einsum("ij,ij->i", offsets, offsets) <= self.reach[name] ** 2))
+                offsets = region_xy - xy
+                nearby = self.cloud.select(region[np.einsum("ij,ij->i", offsets, offsets) <= reach**2])
                 under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
                 height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
                 for yaw in yaws:
