@@ -38,3 +38,10 @@ def test_estimator_parameters_are_checked_by_name():
         rules.check({"n": 1, "tol": 0, "init": "dct"}, "KSVD")
     with pytest.raises(SchemaError, match=r"KSVD.init: expected one of 'dct', 'random', got 'pca'"):
         rules.check({"n": 1, "tol": 1, "init": "pca"}, "KSVD")
+
+
+def test_an_integer_past_float_range_is_refused_not_crashed():
+    # JSON allows integers of any length; the fuzzing of model manifests found 10**400 for a
+    # number field raising OverflowError from math.isfinite.
+    with pytest.raises(SchemaError, match="finite number"):
+        Num(0.0).check(10**400, "manifest.params.x")

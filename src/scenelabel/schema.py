@@ -99,11 +99,19 @@ class Num(Schema):
         return "a finite number" + _range(self.lo, self.hi, self.lo_open)
 
     def check(self, value: Any, where: str) -> None:
-        if not _is_number(value, numbers.Real) or not math.isfinite(value) or not (
+        if not _is_number(value, numbers.Real) or not _finite(value) or not (
             (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
             and (self.hi is None or value <= self.hi)
         ):
             _fail(where, self.describe(), value)
+
+
+def _finite(value: numbers.Real) -> bool:
+    """Whether ``value`` is a finite number (an integer past float range is not: JSON allows it)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 @dataclass(frozen=True)

@@ -186,6 +186,27 @@ def test_tabletop_mode_labels_the_support_as_table(model):
 
 
 
+def test_other_objects_are_labelled_object_instead_of_background(model):
+    room = make_room(np.random.default_rng(4))
+    # A thing no class knows: a wide flat slab on the floor, away from the rest.
+    slab_xyz, slab_normals, _ = _box_surface((-1.0, 1.0, 0.05), (0.5, 0.5, 0.1), None)
+    room = PointCloud(np.r_[room.xyz, slab_xyz].astype(np.float32), normals=np.r_[room.normals, slab_normals],
+                      fields={"label": np.r_[room.fields["label"], np.zeros(len(slab_xyz), np.int32)]})
+    plain = label_scene(room, model, ground="min-z", use_mrf=False)
+    other = label_scene(room, model, ground="min-z", use_mrf=False, other_objects=True)
+    assert other.label_set.names == plain.label_set.names + ("object",)
+    object_id = other.label_set.id_of("object")
+    # Standing things no class took become "object"; the ground stays background, and what a
+    # class took keeps its class.
+    rejected = plain.labels == LABELS.background
+    slab = np.arange(len(room)) >= len(room) - len(slab_xyz)
+    assert (plain.labels[slab] == LABELS.background).all()
+    assert (other.labels[slab & (room.xyz[:, 2] > 0.03)] == object_id).mean() > 0.9
+    assert set(np.unique(other.labels[rejected])) <= {LABELS.background, object_id}
+    np.testing.assert_array_equal(other.labels[~rejected], plain.labels[~rejected])
+    assert other.labels.max() == object_id
+
+
 def test_pictures_frame_what_stands_on_the_floor_and_the_page_keeps_scan_colours(model, tmp_path):
     room = make_room(np.random.default_rng(3))
     rgb = np.random.default_rng(0).integers(0, 256, (len(room), 3)).astype(np.uint8)

@@ -59,6 +59,8 @@ def register(commands, group) -> None:
     p.add_argument("--normals", choices=("auto", "knn", "image"), default="auto",
                    help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), "
                         "knn or image")
+    p.add_argument("--other-objects", action="store_true",
+                   help="label what stands on the ground or a table but fits no class as 'object' (not background)")
     p.add_argument("--probabilities", action="store_true",
                    help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
     p.set_defaults(handler=_label)
@@ -122,6 +124,9 @@ def register(commands, group) -> None:
     p.add_argument("--scenes", type=int_pair, default=(20, 20), help="synth only: tabletop,furniture scene counts "
                                                                       "(default 20,20)")
     p.add_argument("--seed", type=int, default=None, help="synth only: scene seed (default: the benchmark's own)")
+    p.add_argument("--other-objects", action="store_true",
+                   help="label things on a support that fit no class as 'object' (mosd: counted as object; "
+                        "synth: counted as background, to show what it costs the known classes)")
     p.set_defaults(handler=_bench_scenes)
 
 
@@ -161,7 +166,7 @@ def _label(args) -> int:
         return model
 
     options = {"ground": args.ground, "voxel_size": args.voxel_size, "use_mrf": not args.no_mrf, "lam": args.lam,
-               "normals_method": args.normals}
+               "normals_method": args.normals, "other_objects": args.other_objects}
     rows = label_files(paths, load, args.output, mode=args.mode, up=args.up, n_jobs=args.jobs,
                        scheduler=args.scheduler, skip_done=not args.force, probabilities=args.probabilities,
                        log=stage, **options)
@@ -281,11 +286,13 @@ def _bench_scenes(args) -> int:
         from scenelabel.experiments.synth_bench import BENCH_SEED, run_synth_benchmark
 
         result = run_synth_benchmark(model=args.model, counts=args.scenes, out=out, log=stage,
-                                     seed=BENCH_SEED if args.seed is None else args.seed)
+                                     seed=BENCH_SEED if args.seed is None else args.seed,
+                                     other_objects=args.other_objects)
     else:
         from scenelabel.experiments.mosd import run_mosd_benchmark
 
-        result = run_mosd_benchmark(args.root, model=args.model, out=out, use_mrf=not args.no_mrf, log=stage)
+        result = run_mosd_benchmark(args.root, model=args.model, out=out, use_mrf=not args.no_mrf,
+                                    other_objects=args.other_objects, log=stage)
     print(result["table"])
     print(f"results: {out}")
     return 0

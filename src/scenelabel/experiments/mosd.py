@@ -95,6 +95,7 @@ def evaluate_mosd(
     *,
     splits: Sequence[str] = SPLITS,
     use_mrf: bool = True,
+    other_objects: bool = False,
     max_scenes: int | None = None,
     out_dir: str | os.PathLike | None = None,
     log: Callable[[str], None] | None = None,
@@ -110,6 +111,9 @@ def evaluate_mosd(
     splits : sequence of str
         Which sub-folders to use.
     use_mrf : bool
+    other_objects : bool
+        Things on the table that fit no class are ``object`` (see :func:`label_scene`), which
+        the mOSD mapping counts as object.
     max_scenes : int, optional
         Only the first scenes (in :func:`mosd_scenes` order).
     out_dir : path-like, optional
@@ -133,7 +137,8 @@ def evaluate_mosd(
             raise InvalidInputError(f"{path}: no 'label' field; not an mOSD scene")
         truth = truth_sides(cloud.fields["label"])
         started = time.perf_counter()
-        labeling = label_scene(cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf)
+        labeling = label_scene(cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf,
+                               other_objects=other_objects)
         seconds = time.perf_counter() - started
         pred = predicted_sides(labeling.labels, labeling.label_set)
         above = _above_support(cloud, labeling)
@@ -152,6 +157,7 @@ def evaluate_mosd(
     return {
         "mapping": MOSD_MAPPING.to_pairs(),
         "use_mrf": use_mrf,
+        "other_objects": other_objects,
         "scenes": scenes,
         "overall": {"ours": side_scores(truth, np.concatenate(ours)),
                     "geometry_only": side_scores(truth, np.concatenate(geometry))},
@@ -176,6 +182,7 @@ def run_mosd_benchmark(
     model: str | os.PathLike | None = None,
     out: str | os.PathLike = "benchmarks/results/scenes_mosd.json",
     use_mrf: bool = True,
+    other_objects: bool = False,
     log: Callable[[str], None] | None = print,
 ) -> dict:
     """``scenelabel bench scenes --dataset mosd``: label mOSD, score it, write JSON.
@@ -192,8 +199,9 @@ def run_mosd_benchmark(
         scene_model, model = load_default_model(log=say)
     else:
         scene_model = SceneModel.load(model)
-    say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'})")
-    result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, log=say)
+    say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'}"
+        f"{', other objects labelled object' if other_objects else ''})")
+    result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, other_objects=other_objects, log=say)
     result["model"] = os.fspath(model)
     rows = []
     for method in ("ours", "geometry_only"):

@@ -191,20 +191,27 @@ def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.nd
 
 
 def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float | None = None,
+                       other_objects: bool = False,
                        log: Callable[[str], None] | None = None) -> tuple[dict[str, list[np.ndarray]], list]:
-    """Label each scene (floor mode) with and without the MRF; the labellings are returned too."""
+    """Label each scene (floor mode) with and without the MRF; the labellings are returned too.
+
+    With ``other_objects`` the ``object`` label counts as background in the predictions, as the
+    truth has no such class: the figures then say what labelling other objects costs the
+    known classes.
+    """
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
     predictions: dict[str, list[np.ndarray]] = {"hmp3d": [], "hmp3d_mrf": []}
     labelings = []
+    background = model.label_set.background
     for scene in scenes:
         started = time.perf_counter()
-        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size)
-        predictions["hmp3d"].append(labeling.labels_unary)
-        predictions["hmp3d_mrf"].append(labeling.labels)
+        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, other_objects=other_objects)
+        for method, labels in (("hmp3d", labeling.labels_unary), ("hmp3d_mrf", labeling.labels)):
+            predictions[method].append(np.where(labels >= len(model.label_set), background, labels))
         labelings.append(labeling)
-        recall = scene_class_recall(scene.labels, labeling.labels, model.label_set.names, model.label_set.background)
+        recall = scene_class_recall(scene.labels, predictions["hmp3d_mrf"][-1], model.label_set.names, background)
         say(f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, stride {scene.settings.stride}, "
             f"{scene.settings.noise} noise): {len(scene.cloud)} points, "
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
@@ -274,6 +281,7 @@ def run_synth_benchmark(
     model: str | os.PathLike | None = None,
     counts: tuple[int, int] = (20, 20),
     seed: int = BENCH_SEED,
+    other_objects: bool = False,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
 ) -> dict:
@@ -301,9 +309,9 @@ def run_synth_benchmark(
     say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
     scenes = make_bench_scenes(counts, seed=seed)
     say(f"labelling them with {model_path} (positions and colours only)")
-    predictions, _ = label_bench_scenes(scene_model, scenes, log=say)
+    predictions, _ = label_bench_scenes(scene_model, scenes, other_objects=other_objects, log=say)
     result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
-    result.update(model=os.fspath(model_path), seed=seed, counts=list(counts),
+    result.update(model=os.fspath(model_path), seed=seed, counts=list(counts), other_objects=other_objects,
                   settings={s.name: asdict(s.settings) for s in scenes},
                   seconds=round(time.perf_counter() - started, 1))
     write_json(out, result)

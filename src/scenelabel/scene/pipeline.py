@@ -58,6 +58,10 @@ DEFAULT_LAMBDA = 3.0
 PROBABILITY_FLOOR = 1e-4
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
+OBJECT_LABEL = "object"
+"""The label of things that stand on the ground or a support but fit none of the model's classes."""
+_OBJECT_COLOR = (150, 120, 200)
+
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint (side / 2.3) of some window centre.
 _SLIDE_STEP = 0.4
@@ -323,6 +327,7 @@ def label_scene(
     min_blob_voxels: int = 15,
     normals_k: int = SCENE_NORMALS_K,
     normals_method: str = "auto",
+    other_objects: bool = False,
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
 ) -> SceneLabeling:
@@ -371,6 +376,11 @@ def label_scene(
     normals_method : {"auto", "knn", "image"}
         Estimator of missing normals (:func:`scenelabel.geometry.normals.surface_normals`):
         ``"auto"`` takes the image-space one for organised clouds, the k-d tree otherwise.
+    other_objects : bool, default False
+        Label what stands on the ground or a support but fits none of the classes as
+        :data:`OBJECT_LABEL` instead of background, so that objects outside the label set are
+        still segmented; the labelling's ``label_set`` then has that label last. Off by default:
+        distractors the user does not care about (a bin, a lamp) become ``object`` too.
     random_state : int or None
         Seeds RANSAC.
     log : callable, optional
@@ -463,9 +473,11 @@ def label_scene(
     on_support = np.bincount(point_voxel, weights=(np.abs(xyz[:, 2]) <= ground_tolerance), minlength=n_vox) / counts
     lap("voxelize")
 
-    labels = model.label_set
+    labels = with_object_label(model.label_set) if other_objects else model.label_set
     n_labels = len(labels)
     background = labels.background
+    # What stands above the ground or the support and fits no class: background, or "object".
+    rest = labels.id_of(OBJECT_LABEL) if other_objects else background
     probs = _one_hot(n_vox, n_labels, background)
     group = "furniture" if mode == "floor" else "tabletop"
     found = segment_blobs(grid, min_voxels=min_blob_voxels, mask=above >= 0.5)
@@ -498,7 +510,7 @@ def label_scene(
                 hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-        result = _assign(probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0))
+        result = _assign(probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0), rest)
         results.append(result)
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
@@ -510,7 +522,7 @@ def label_scene(
                     normals[points] = _turned_outward(xyz[points], normals[points], height)
                 q = objects.probabilities(xyz[points], height)
                 slid = objects.slide(xyz[points], centres[part, :2], height)
-                results.append(_assign(probs, part, q, "tabletop", height, labels, slid))
+                results.append(_assign(probs, part, q, "tabletop", height, labels, slid, rest))
     if mode == "tabletop" and "table" in labels.names:
         support = (on_support >= 0.5) & (above < 0.5)
         probs[support] = _one_hot(int(support.sum()), n_labels, labels.id_of("table"))
@@ -783,35 +795,36 @@ def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
 
 
 def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet,
-            slid: dict[str, np.ndarray] | None = None) -> BlobResult:
+            slid: dict[str, np.ndarray] | None = None, rest: int | None = None) -> BlobResult:
     """Write a blob's label distribution into its voxels and describe the blob.
 
     ``slid`` gives per-voxel responses of the classes whose windows slid over the blob; the
     blob's label is then its voxels' most common one, and its ``probabilities`` the best
-    response of each class.
+    response of each class. ``rest`` is the label of "none of these classes" (background).
     """
     if not slid:
-        dist = combine_probabilities(p, labels)
+        dist = combine_probabilities(p, labels, rest)
         probs[voxels] = dist
         return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height)
     per_voxel = {name: slid.get(name, np.full(len(voxels), value)) for name, value in p.items()}
-    dists = combine_probabilities_per_voxel(per_voxel, labels, len(voxels))
+    dists = combine_probabilities_per_voxel(per_voxel, labels, len(voxels), rest)
     probs[voxels] = dists
     label = int(np.bincount(np.argmax(dists, axis=1), minlength=len(labels)).argmax())
     return BlobResult(voxels, group, {name: float(np.max(v)) for name, v in per_voxel.items()}, labels.names[label], height)
 
 
-def combine_probabilities_per_voxel(p: dict[str, np.ndarray], labels: LabelSet, n: int) -> np.ndarray:
+def combine_probabilities_per_voxel(p: dict[str, np.ndarray], labels: LabelSet, n: int,
+                                    rest: int | None = None) -> np.ndarray:
     """:func:`combine_probabilities` for ``n`` regions at once: ``p`` maps classes to (n,) arrays."""
     weights = np.zeros((n, len(labels)))
-    weights[:, labels.background] = 1.0
+    weights[:, labels.background if rest is None else rest] = 1.0
     for name, values in p.items():
         values = np.clip(np.asarray(values, dtype=np.float64), 1e-9, 1 - 1e-9)
         weights[:, labels.id_of(name)] = values / (1 - values)
     return weights / weights.sum(axis=1, keepdims=True)
 
 
-def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
+def combine_probabilities(p: dict[str, float], labels: LabelSet, rest: int | None = None) -> np.ndarray:
     """One distribution over ``labels`` from one-vs-rest class probabilities.
 
     Parameters
@@ -819,6 +832,9 @@ def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
     p : dict of str -> float
         ``p_vox(class | window)`` of the classifiers that looked at a region.
     labels : LabelSet
+    rest : int, optional
+        The label of "none of these classes"; default the background (``object`` when
+        :func:`label_scene` labels other objects).
 
     Returns
     -------
@@ -826,7 +842,7 @@ def combine_probabilities(p: dict[str, float], labels: LabelSet) -> np.ndarray:
         ``odds(c) / (1 + sum odds)`` for the classes in ``p``, ``1 / (1 + sum odds)`` for the
         background, 0 elsewhere (see :func:`label_scene`'s Notes).
     """
-    return combine_probabilities_per_voxel({name: np.array([value]) for name, value in p.items()}, labels, 1)[0]
+    return combine_probabilities_per_voxel({name: np.array([value]) for name, value in p.items()}, labels, 1, rest)[0]
 
 
 def _table_top(xyz: np.ndarray, normals: np.ndarray):
@@ -849,6 +865,14 @@ def _table_top(xyz: np.ndarray, normals: np.ndarray):
     near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
     top = xyz[flat][near]
     return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
+
+
+def with_object_label(labels: LabelSet) -> LabelSet:
+    """``labels`` with :data:`OBJECT_LABEL` appended (unchanged when it has one)."""
+    if OBJECT_LABEL in labels.names:
+        return labels
+    return LabelSet(labels.names + (OBJECT_LABEL,), np.vstack([labels.colors, _OBJECT_COLOR]).astype(np.uint8),
+                    labels.background)
 
 
 def _turned_outward(xyz: np.ndarray, normals: np.ndarray, support_height: float) -> np.ndarray:
