@@ -77,7 +77,7 @@ def test_labelled_ply_carries_probabilities_blobs_and_class_names(model_dir, sce
                  "--probabilities"]) == 0
     labelled = read_cloud(out / "room.labelled.ply")
     names = read_ply_label_set(out / "room.labelled.ply").names
-    assert names == ("background", "soda_can", "cereal_box", "table")
+    assert names == ("background", "soda_can", "cereal_box", "table", "object")  # the model's classes and "object"
     probs = np.stack([labelled.fields[f"prob_{n}"] for n in names], axis=1)
     assert probs.dtype == np.float32
     np.testing.assert_allclose(probs.sum(axis=1), 1.0, rtol=1e-5)

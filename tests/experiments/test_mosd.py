@@ -60,8 +60,11 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
     from scenelabel.experiments.mosd import MOSD_MAPPING
     from scenelabel.io.clouds import read_cloud
 
-    report = evaluate_clouds(read_cloud(tmp_path / "out" / "test0.labelled.ply"), read_cloud(root / "test" / "test0.pcd"),
-                             names=model.label_set.names, mapping=MOSD_MAPPING)
+    from scenelabel.io.ply import read_ply_label_set
+
+    labelled = tmp_path / "out" / "test0.labelled.ply"
+    report = evaluate_clouds(read_cloud(labelled), read_cloud(root / "test" / "test0.pcd"),
+                             names=read_ply_label_set(labelled).names, mapping=MOSD_MAPPING)
     assert report.names == ["table", "object"] and report.extra["points"] == scene["ours"]["points"]
     for i, side in enumerate(report.names):
         for key in ("precision", "recall"):

@@ -192,8 +192,8 @@ def test_other_objects_are_labelled_object_instead_of_background(model):
     slab_xyz, slab_normals, _ = _box_surface((-1.0, 1.0, 0.05), (0.5, 0.5, 0.1), None)
     room = PointCloud(np.r_[room.xyz, slab_xyz].astype(np.float32), normals=np.r_[room.normals, slab_normals],
                       fields={"label": np.r_[room.fields["label"], np.zeros(len(slab_xyz), np.int32)]})
-    plain = label_scene(room, model, ground="min-z", use_mrf=False)
-    other = label_scene(room, model, ground="min-z", use_mrf=False, other_objects=True)
+    plain = label_scene(room, model, ground="min-z", use_mrf=False, other_objects=False)
+    other = label_scene(room, model, ground="min-z", use_mrf=False)
     assert other.label_set.names == plain.label_set.names + ("object",)
     object_id = other.label_set.id_of("object")
     # Standing things no class took become "object"; the ground stays background, and what a

@@ -59,8 +59,8 @@ def register(commands, group) -> None:
     p.add_argument("--normals", choices=("auto", "knn", "image"), default="auto",
                    help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), "
                         "knn or image")
-    p.add_argument("--other-objects", action="store_true",
-                   help="label what stands on the ground or a table but fits no class as 'object' (not background)")
+    p.add_argument("--no-other-objects", dest="other_objects", action="store_false",
+                   help="call what stands on the ground or a table but fits no class background, not 'object'")
     p.add_argument("--probabilities", action="store_true",
                    help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
     p.set_defaults(handler=_label)
@@ -124,9 +124,9 @@ def register(commands, group) -> None:
     p.add_argument("--scenes", type=int_pair, default=(20, 20), help="synth only: tabletop,furniture scene counts "
                                                                       "(default 20,20)")
     p.add_argument("--seed", type=int, default=None, help="synth only: scene seed (default: the benchmark's own)")
-    p.add_argument("--other-objects", action="store_true",
-                   help="label things on a support that fit no class as 'object' (mosd: counted as object; "
-                        "synth: counted as background, to show what it costs the known classes)")
+    p.add_argument("--no-other-objects", dest="other_objects", action="store_false",
+                   help="call things on a support that fit no class background, not 'object' (which mosd counts "
+                        "as object and synth as background, the truth of distractors)")
     p.set_defaults(handler=_bench_scenes)
 
 

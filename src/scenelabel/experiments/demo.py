@@ -29,8 +29,8 @@ from scenelabel.eval.report import format_percent, format_table, plot_confusion_
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
-from scenelabel.experiments.synth_bench import (BenchScene, format_objects, label_bench_scenes, make_bench_scenes,
-                                                 scene_class_recall, score_scenes)
+from scenelabel.experiments.synth_bench import (BenchScene, format_objects, known_classes, label_bench_scenes,
+                                                 make_bench_scenes, scene_class_recall, score_scenes)
 from scenelabel.scene.training import train_scene_model
 
 # Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
@@ -174,7 +174,8 @@ def run_demo(
     say(f"[5/6] labelling the test scenes (MRF lambda {lam:g})")
     t = time.perf_counter()
     predictions, labelings = label_bench_scenes(model, scenes, voxel_size=cfg.voxel_size, log=say)
-    predictions["hmp3d_mrf_paper_lambda"] = [labeling.with_mrf(lam=PAPER_LAMBDA).labels for labeling in labelings]
+    predictions["hmp3d_mrf_paper_lambda"] = [known_classes(labeling.with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set)
+                                             for labeling in labelings]
     per_scene = [_scene_report(out / "scenes", scene, labeling) for scene, labeling in zip(scenes, labelings)]
     seconds["labelling"] = time.perf_counter() - t
 
@@ -329,7 +330,7 @@ def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float
     for scene in scenes:
         labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
         for lam in grid:
-            labels[lam].append(labeling.with_mrf(lam=lam).labels)
+            labels[lam].append(known_classes(labeling.with_mrf(lam=lam).labels, labeling.label_set))
     y = np.concatenate([scene.labels for scene in scenes])
     sweep, score = {}, {}
     for lam in grid:
@@ -351,8 +352,8 @@ def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> d
     name, cloud, truth = scene.name, scene.cloud, scene.labels
     label_set = labeling.label_set
     summary = labeling.summary()
-    accuracy = float((labeling.labels == truth).mean())
-    accuracy_plain = float((labeling.labels_unary == truth).mean())
+    accuracy = float((known_classes(labeling.labels, label_set) == truth).mean())
+    accuracy_plain = float((known_classes(labeling.labels_unary, label_set) == truth).mean())
     summary.update(accuracy=accuracy, accuracy_without_mrf=accuracy_plain, capture=asdict(scene.settings))
     # The pictures show what stands on the floor and half a metre around it, not the whole floor.
     view = frame_points(cloud.xyz, cloud.xyz[:, 2] > 0.05, margin=0.5)

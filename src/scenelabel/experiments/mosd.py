@@ -95,7 +95,7 @@ def evaluate_mosd(
     *,
     splits: Sequence[str] = SPLITS,
     use_mrf: bool = True,
-    other_objects: bool = False,
+    other_objects: bool = True,
     max_scenes: int | None = None,
     out_dir: str | os.PathLike | None = None,
     log: Callable[[str], None] | None = None,
@@ -182,7 +182,7 @@ def run_mosd_benchmark(
     model: str | os.PathLike | None = None,
     out: str | os.PathLike = "benchmarks/results/scenes_mosd.json",
     use_mrf: bool = True,
-    other_objects: bool = False,
+    other_objects: bool = True,
     log: Callable[[str], None] | None = print,
 ) -> dict:
     """``scenelabel bench scenes --dataset mosd``: label mOSD, score it, write JSON.

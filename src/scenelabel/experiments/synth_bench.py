@@ -190,8 +190,17 @@ def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.nd
     return result
 
 
+def known_classes(labels: np.ndarray, label_set) -> np.ndarray:
+    """Predicted ids of a labelling's ``label_set`` with its ``object`` label counted as background."""
+    from scenelabel.scene.pipeline import OBJECT_LABEL
+
+    if OBJECT_LABEL not in label_set.names:
+        return labels
+    return np.where(labels == label_set.id_of(OBJECT_LABEL), label_set.background, labels)
+
+
 def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float | None = None,
-                       other_objects: bool = False,
+                       other_objects: bool = True,
                        log: Callable[[str], None] | None = None) -> tuple[dict[str, list[np.ndarray]], list]:
     """Label each scene (floor mode) with and without the MRF; the labellings are returned too.
 
@@ -209,7 +218,7 @@ def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float
         started = time.perf_counter()
         labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, other_objects=other_objects)
         for method, labels in (("hmp3d", labeling.labels_unary), ("hmp3d_mrf", labeling.labels)):
-            predictions[method].append(np.where(labels >= len(model.label_set), background, labels))
+            predictions[method].append(known_classes(labels, labeling.label_set))
         labelings.append(labeling)
         recall = scene_class_recall(scene.labels, predictions["hmp3d_mrf"][-1], model.label_set.names, background)
         say(f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, stride {scene.settings.stride}, "
@@ -281,7 +290,7 @@ def run_synth_benchmark(
     model: str | os.PathLike | None = None,
     counts: tuple[int, int] = (20, 20),
     seed: int = BENCH_SEED,
-    other_objects: bool = False,
+    other_objects: bool = True,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
 ) -> dict:

@@ -327,7 +327,7 @@ def label_scene(
     min_blob_voxels: int = 15,
     normals_k: int = SCENE_NORMALS_K,
     normals_method: str = "auto",
-    other_objects: bool = False,
+    other_objects: bool = True,
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
 ) -> SceneLabeling:
@@ -376,11 +376,12 @@ def label_scene(
     normals_method : {"auto", "knn", "image"}
         Estimator of missing normals (:func:`scenelabel.geometry.normals.surface_normals`):
         ``"auto"`` takes the image-space one for organised clouds, the k-d tree otherwise.
-    other_objects : bool, default False
+    other_objects : bool, default True
         Label what stands on the ground or a support but fits none of the classes as
         :data:`OBJECT_LABEL` instead of background, so that objects outside the label set are
-        still segmented; the labelling's ``label_set`` then has that label last. Off by default:
-        distractors the user does not care about (a bin, a lamp) become ``object`` too.
+        still segmented; the labelling's ``label_set`` then has that label last. On by default:
+        on fresh synthetic scenes it changed no known class's figure (distractors, whose truth
+        is background, become ``object``), and on mOSD it finds the boxes no class fits.
     random_state : int or None
         Seeds RANSAC.
     log : callable, optional
