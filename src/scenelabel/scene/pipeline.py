@@ -65,8 +65,6 @@ _OBJECT_COLOR = (150, 120, 200)
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint (side / 2.3) of some window centre.
 _SLIDE_STEP = 0.4
-# A blob with things on its top is a support when a support class is within this of the best class.
-_SUPPORT_MARGIN = 0.1
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
 # Height bins (metres) of the search for a table's top.
@@ -513,13 +511,7 @@ def label_scene(
                 hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0)
-        if on_top.any() and not on_top.all() and max(p[c] for c in tables) >= max(p.values()) - _SUPPORT_MARGIN:
-            # Things stand on a large flat top and a support class is nearly the best answer:
-            # the paper's prior that tabletop objects stand on tables and coffee tables decides.
-            p = {c: (v if c in tables else 0.0) for c, v in p.items()}
-            slid = {c: v for c, v in slid.items() if c in tables}
-        result = _assign(probs, voxels, p, group, 0.0, labels, slid, rest)
+        result = _assign(probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0), rest)
         results.append(result)
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
