@@ -85,8 +85,9 @@ def main() -> int:
     intersector = mesh.ray
     if type(intersector).__module__.endswith("ray_pyembree"):
         name = "trimesh mesh.ray (Embree wrapper)"
-        rows[name] = n / _median_time(lambda: intersector.intersects_first(origins, world), max(1, args.repeats // 2),
-                                      cpu, name)
+        rows[name] = n / _median_time(
+            lambda: intersector.intersects_first(origins, world), max(1, args.repeats // 2), cpu, name
+        )
         cpu[name] = n / cpu[name]
     pick = rng.choice(n, args.slow_rays, replace=False)
     slow = make_caster(mesh, "trimesh")
@@ -111,15 +112,26 @@ def main() -> int:
     times = {}
     capture_s = _median_time(lambda: capture(scene, n_views=8, random_state=0), args.repeats, times, "cpu")
     points = len(capture(scene, n_views=8, random_state=0).cloud)
-    print(f"\ncapture(): 8 views at 640 x 480, {points:,} points fused: median {capture_s:.3f} s wall, "
-          f"{times['cpu']:.3f} CPU-s (target <= {TARGET_CAPTURE_S} s); ray casting alone {n / base:.3f} s")
-    print(f"scenelabel ray casting: {base / 1e6:.1f} M rays/s wall, {cpu[ours_name] / 1e6:.1f} M rays per CPU-second "
-          f"(target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; embreex traces on one thread)")
+    print(
+        f"\ncapture(): 8 views at 640 x 480, {points:,} points fused: median {capture_s:.3f} s wall, "
+        f"{times['cpu']:.3f} CPU-s (target <= {TARGET_CAPTURE_S} s); ray casting alone {n / base:.3f} s"
+    )
+    print(
+        f"scenelabel ray casting: {base / 1e6:.1f} M rays/s wall, {cpu[ours_name] / 1e6:.1f} M rays per CPU-second "
+        f"(target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; embreex traces on one thread)"
+    )
     print(f"load average while running: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     result = {
-        "benchmark": "capture", "rays": n, "faces": len(mesh.faces), "repeats": args.repeats,
-        "rays_per_second": rows, "rays_per_cpu_second": cpu, "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
-        "capture_seconds_8_views_640x480": capture_s, "capture_cpu_seconds": times["cpu"], "points": points,
+        "benchmark": "capture",
+        "rays": n,
+        "faces": len(mesh.faces),
+        "repeats": args.repeats,
+        "rays_per_second": rows,
+        "rays_per_cpu_second": cpu,
+        "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
+        "capture_seconds_8_views_640x480": capture_s,
+        "capture_cpu_seconds": times["cpu"],
+        "points": points,
         "load_average": os.getloadavg()[0],
         "targets": {"rays_per_second": TARGET_RAYS_PER_S, "capture_seconds": TARGET_CAPTURE_S},
         "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform(), "trimesh": trimesh.__version__},

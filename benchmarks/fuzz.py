@@ -42,8 +42,39 @@ MEMORY_LIMIT = 1 << 30
 TIMEOUT_S = 10.0
 TARGETS = ("pcd", "ply", "text", "mesh", "camera", "trajectory", "depth", "color", "model")
 _SEED_BYTES = 64 * 1024  # larger real files make slow inputs without finding more
-_INTERESTING = [0, 1, -1, 2, 3, 7, 8, 127, 128, 255, 256, 65535, 65536, 2**31 - 1, 2**31, 2**32 - 1, 2**32, 2**63 - 1, 2**63, 2**64]
-_TEXT_VALUES = [str(v) for v in _INTERESTING] + ["-2147483648", "1e400", "-1e400", "nan", "inf", "-0", "0.5", "1" * 400, ""]
+_INTERESTING = [
+    0,
+    1,
+    -1,
+    2,
+    3,
+    7,
+    8,
+    127,
+    128,
+    255,
+    256,
+    65535,
+    65536,
+    2**31 - 1,
+    2**31,
+    2**32 - 1,
+    2**32,
+    2**63 - 1,
+    2**63,
+    2**64,
+]
+_TEXT_VALUES = [str(v) for v in _INTERESTING] + [
+    "-2147483648",
+    "1e400",
+    "-1e400",
+    "nan",
+    "inf",
+    "-0",
+    "0.5",
+    "1" * 400,
+    "",
+]
 _NUMBER = re.compile(rb"-?\d+(?:\.\d+)?(?:e[-+]?\d+)?")
 
 
@@ -75,7 +106,10 @@ def _real(patterns: tuple[str, ...], limit: int = 8) -> list[tuple[str, bytes]]:
     """Up to ``limit`` of the smallest real files matching the patterns, when ../shared/data is there."""
     if not DATA.is_dir():
         return []
-    files = sorted((p for pattern in patterns for p in DATA.rglob(pattern) if p.stat().st_size <= _SEED_BYTES), key=lambda p: p.stat().st_size)
+    files = sorted(
+        (p for pattern in patterns for p in DATA.rglob(pattern) if p.stat().st_size <= _SEED_BYTES),
+        key=lambda p: p.stat().st_size,
+    )
     step = max(1, len(files) // limit)
     return [(p.suffix.lower(), p.read_bytes()) for p in files[::step][:limit]]
 
@@ -92,27 +126,45 @@ def make_seeds(target: str, folder: Path) -> list[tuple[str, bytes]]:
 
     cloud = _cloud()
     if target == "pcd":
-        seeds = [(".pcd", _written(lambda p, d=d: write_pcd(p, cloud, data=d), ".pcd")) for d in ("ascii", "binary", "binary_compressed")]
-        wide = cloud.with_fields(histogram=np.arange(36, dtype=np.float32).reshape(12, 3), big=np.arange(12, dtype=np.int64) << 40)
+        seeds = [
+            (".pcd", _written(lambda p, d=d: write_pcd(p, cloud, data=d), ".pcd"))
+            for d in ("ascii", "binary", "binary_compressed")
+        ]
+        wide = cloud.with_fields(
+            histogram=np.arange(36, dtype=np.float32).reshape(12, 3), big=np.arange(12, dtype=np.int64) << 40
+        )
         seeds += [(".pcd", _written(lambda p: write_pcd(p, wide, data="ascii"), ".pcd"))]
         return seeds + _real(("*.pcd",))
     if target == "ply":
-        seeds = [(".ply", _written(lambda p, b=b: clouds.write_cloud(p, cloud, binary=b), ".ply")) for b in (True, False)]
+        seeds = [
+            (".ply", _written(lambda p, b=b: clouds.write_cloud(p, cloud, binary=b), ".ply")) for b in (True, False)
+        ]
         box = trimesh.creation.box()
         seeds += [(".ply", box.export(file_type="ply", encoding=e)) for e in ("binary", "ascii")]
         return seeds + _real(("*.ply",))
     if target == "text":
         seeds = [(s, _written(lambda p: clouds.write_cloud(p, cloud), s)) for s in (".xyz", ".txt")]
-        return seeds + [(".pts", b"3\n0 0 0 5\n1 0 0 6\n0 1 0 7\n"), (".xyz", b"# x y z i r g b\n0 0 0 1 255 0 0\n1 2 3 0.5 0 255 0\n")]
+        return seeds + [
+            (".pts", b"3\n0 0 0 5\n1 0 0 6\n0 1 0 7\n"),
+            (".xyz", b"# x y z i r g b\n0 0 0 1 255 0 0\n1 2 3 0.5 0 255 0\n"),
+        ]
     if target == "mesh":
         box = trimesh.creation.box()
-        seeds = [(".obj", box.export(file_type="obj").encode()), (".off", box.export(file_type="off").encode()),
-                 (".stl", box.export(file_type="stl")), (".stl", box.export(file_type="stl_ascii").encode()),
-                 (".glb", box.export(file_type="glb")), (".ply", box.export(file_type="ply"))]
+        seeds = [
+            (".obj", box.export(file_type="obj").encode()),
+            (".off", box.export(file_type="off").encode()),
+            (".stl", box.export(file_type="stl")),
+            (".stl", box.export(file_type="stl_ascii").encode()),
+            (".glb", box.export(file_type="glb")),
+            (".ply", box.export(file_type="ply")),
+        ]
         seeds += [(".off", b"OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n4 0 1 2 3 255 0 0\n3 0 2 3\n")]
         return seeds + _real(("*.off", "*.obj", "*.stl", "*.glb"), limit=6)
     if target == "camera":
-        seeds = [(".json", _written(lambda p, k=k: rgbd.write_intrinsics(p, k), ".json")) for k in (CameraIntrinsics.kinect(), CameraIntrinsics(64, 48, 50.0, 51.0, 31.5, 23.5))]
+        seeds = [
+            (".json", _written(lambda p, k=k: rgbd.write_intrinsics(p, k), ".json"))
+            for k in (CameraIntrinsics.kinect(), CameraIntrinsics(64, 48, 50.0, 51.0, 31.5, 23.5))
+        ]
         return seeds + _real(("camera*.json",))
     if target == "trajectory":
         poses = [np.eye(4), np.diag([1.0, -1.0, -1.0, 1.0])]
@@ -120,16 +172,23 @@ def make_seeds(target: str, folder: Path) -> list[tuple[str, bytes]]:
     if target == "depth":
         depth = np.linspace(0.5, 4.0, 16 * 12).reshape(12, 16)
         seeds = [(".png", _written(lambda p: rgbd.write_depth(p, depth), ".png"))]
-        seeds += [(s, _written(lambda p: cv2.imwrite(str(p), (depth * 1000).astype(np.uint16)), s)) for s in (".tiff", ".pgm")]
+        seeds += [
+            (s, _written(lambda p: cv2.imwrite(str(p), (depth * 1000).astype(np.uint16)), s)) for s in (".tiff", ".pgm")
+        ]
         seeds += [(".tiff", _written(lambda p: cv2.imwrite(str(p), depth.astype(np.float32)), ".tiff"))]
         return seeds + _real(("depth*.png", "*depth*.png"), limit=2)
     if target == "color":
         image = np.random.default_rng(0).integers(0, 256, (12, 16, 3), dtype=np.uint8)
-        seeds = [(s, _written(lambda p, s=s: rgbd.write_color(p, image), s)) for s in (".png", ".jpg", ".bmp", ".ppm", ".tiff")]
+        seeds = [
+            (s, _written(lambda p, s=s: rgbd.write_color(p, image), s))
+            for s in (".png", ".jpg", ".bmp", ".ppm", ".tiff")
+        ]
         return seeds + _real(("*.jpg",), limit=2)
     if target == "model":
         path = _tiny_model(folder / "model")
-        files = {str(p.relative_to(path)): p.read_bytes().decode("latin-1") for p in sorted(path.rglob("*")) if p.is_file()}
+        files = {
+            str(p.relative_to(path)): p.read_bytes().decode("latin-1") for p in sorted(path.rglob("*")) if p.is_file()
+        }
         return [("", json.dumps(files).encode())]
     raise ValueError(f"unknown target {target!r}")
 
@@ -148,14 +207,41 @@ def _tiny_model(path: Path) -> Path:
     for k in range(8):
         coords = np.unique(rng.integers(2, 10, (120, 3)), axis=0)
         normals = rng.normal(size=(len(coords), 3))
-        grids.append(VoxelGrid(np.zeros(3), 0.01, (12, 12, 12), coords, {"normal": (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)}))
-    hmp = HMP3D(n_atoms=(6, 8), n_nonzero_coefs=(2, 2), patch_size=3, pool_size=3, layer2_patch=2, n_patches=(500, 100), ksvd_iter=(1, 1), random_state=0).fit(grids)
+        grids.append(
+            VoxelGrid(
+                np.zeros(3),
+                0.01,
+                (12, 12, 12),
+                coords,
+                {"normal": (normals / np.linalg.norm(normals, axis=1, keepdims=True)).astype(np.float32)},
+            )
+        )
+    hmp = HMP3D(
+        n_atoms=(6, 8),
+        n_nonzero_coefs=(2, 2),
+        patch_size=3,
+        pool_size=3,
+        layer2_patch=2,
+        n_patches=(500, 100),
+        ksvd_iter=(1, 1),
+        random_state=0,
+    ).fit(grids)
     X, y = hmp.transform(grids), np.arange(8) % 2
     with warnings.catch_warnings():  # random windows: the calibration falls back to the prior, as it should
         warnings.simplefilter("ignore", RuntimeWarning)
-        classifiers = {"box": VoxelClassifier(random_state=0).fit(X, y), "slab": VoxelClassifier(random_state=0).fit(X, 1 - y)}
-    model = SceneModel(hmp, classifiers, LabelSet.from_names(["box", "slab"]), {"box": [0.12] * 3, "slab": [0.5, 0.5, 0.1]},
-                       {"box": "tabletop", "slab": "furniture"}, 12, ("normal",))
+        classifiers = {
+            "box": VoxelClassifier(random_state=0).fit(X, y),
+            "slab": VoxelClassifier(random_state=0).fit(X, 1 - y),
+        }
+    model = SceneModel(
+        hmp,
+        classifiers,
+        LabelSet.from_names(["box", "slab"]),
+        {"box": [0.12] * 3, "slab": [0.5, 0.5, 0.1]},
+        {"box": "tabletop", "slab": "furniture"},
+        12,
+        ("normal",),
+    )
     return model.save(path)
 
 
@@ -171,7 +257,9 @@ def _mutate_bytes(rng: random.Random, data: bytes) -> bytes:
             i = min(pos, len(data) - 1)
             data[i] ^= 1 << rng.randrange(8)
         elif op == 1 and data:  # an interesting byte
-            data[min(pos, len(data) - 1)] = rng.choice([0, 1, 0x7F, 0x80, 0xFF, ord("-"), ord("9"), ord("\n"), ord(" ")])
+            data[min(pos, len(data) - 1)] = rng.choice(
+                [0, 1, 0x7F, 0x80, 0xFF, ord("-"), ord("9"), ord("\n"), ord(" ")]
+            )
         elif op == 2:  # an interesting binary integer
             size = rng.choice([1, 2, 4, 8])
             value = rng.choice(_INTERESTING) % (1 << (8 * size))
@@ -203,9 +291,16 @@ def _generated_header(rng: random.Random, target: str) -> bytes | None:
     if target == "pcd":
         n = rng.randint(1, 4)
         fields = " ".join(rng.choice(["x", "y", "z", "rgb", "label", "_", "normal_x"]) for _ in range(n))
-        lines = [f"FIELDS {fields}", "SIZE " + " ".join(count() for _ in range(n)), "TYPE " + " ".join(rng.choice("IUFX") for _ in range(n)),
-                 "COUNT " + " ".join(count() for _ in range(n)), f"WIDTH {count()}", f"HEIGHT {count()}", f"POINTS {count()}",
-                 "DATA " + rng.choice(["ascii", "binary", "binary_compressed"])]
+        lines = [
+            f"FIELDS {fields}",
+            "SIZE " + " ".join(count() for _ in range(n)),
+            "TYPE " + " ".join(rng.choice("IUFX") for _ in range(n)),
+            "COUNT " + " ".join(count() for _ in range(n)),
+            f"WIDTH {count()}",
+            f"HEIGHT {count()}",
+            f"POINTS {count()}",
+            "DATA " + rng.choice(["ascii", "binary", "binary_compressed"]),
+        ]
         rng.shuffle(lines[1:7])
         return ("\n".join(lines) + "\n").encode() + body
     if target == "ply":
@@ -215,10 +310,14 @@ def _generated_header(rng: random.Random, target: str) -> bytes | None:
             for prop in rng.sample(["x", "y", "z", "red", "label"], rng.randint(0, 4)):
                 lines.append(f"property {rng.choice(['float', 'uchar', 'int', 'double', 'short'])} {prop}")
             if name == "face" and rng.random() < 0.8:
-                lines.append(f"property list {rng.choice(['uchar', 'int', 'char'])} {rng.choice(['int', 'uint'])} vertex_indices")
+                lines.append(
+                    f"property list {rng.choice(['uchar', 'int', 'char'])} {rng.choice(['int', 'uint'])} vertex_indices"
+                )
         return ("\n".join(lines + ["end_header"]) + "\n").encode() + body
     if target == "mesh":
-        return f"OFF\n{count()} {count()} 0\n".encode() + b"0 0 0\n1 0 0\n0 1 0\n" + f"3 0 1 {count()}\n".encode() + body
+        return (
+            f"OFF\n{count()} {count()} 0\n".encode() + b"0 0 0\n1 0 0\n0 1 0\n" + f"3 0 1 {count()}\n".encode() + body
+        )
     return None
 
 
@@ -230,7 +329,9 @@ def _mutate_model(rng: random.Random, files: dict[str, str]) -> dict[str, str]:
         paths = list(_json_paths(doc))
         if paths:
             keys = rng.choice(paths)
-            odd = rng.choice([None, -1, 0, 5, 2**63, 1e308, "x", "", [], {}, [[[]]], True, "1e400", "../..", "/", [1, 2]])
+            odd = rng.choice(
+                [None, -1, 0, 5, 2**63, 1e308, "x", "", [], {}, [[[]]], True, "1e400", "../..", "/", [1, 2]]
+            )
             target = doc
             for key in keys[:-1]:
                 target = target[key]
@@ -394,8 +495,16 @@ def fuzz(targets: list[str], inputs: int, jobs: int, seed: int, crashes: Path) -
             thread.join()
         wall = time.perf_counter() - start
     return {
-        "targets": {t: {"inputs": sum(results[t].values()), "accepted": results[t]["ok"], "refused": results[t]["refused"],
-                        "crashes": results[t]["crash"], "crash_kinds": dict(signatures[t].most_common())} for t in targets},
+        "targets": {
+            t: {
+                "inputs": sum(results[t].values()),
+                "accepted": results[t]["ok"],
+                "refused": results[t]["refused"],
+                "crashes": results[t]["crash"],
+                "crash_kinds": dict(signatures[t].most_common()),
+            }
+            for t in targets
+        },
         "seeds": {t: len(seeds[t]) for t in targets},
         "wall_s": round(wall, 1),
     }
@@ -428,14 +537,23 @@ def main() -> None:
     for name in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "NUMBA_NUM_THREADS"):
         os.environ[name] = "1"  # one thread per worker: --jobs sets the parallelism
     report = fuzz(targets, args.inputs, args.jobs, args.seed, args.crashes)
-    report.update(inputs_per_target=args.inputs, jobs=args.jobs, seed=args.seed, memory_limit_bytes=MEMORY_LIMIT, timeout_s=TIMEOUT_S,
-                  real_data=DATA.is_dir())
+    report.update(
+        inputs_per_target=args.inputs,
+        jobs=args.jobs,
+        seed=args.seed,
+        memory_limit_bytes=MEMORY_LIMIT,
+        timeout_s=TIMEOUT_S,
+        real_data=DATA.is_dir(),
+    )
     print(f"{'target':<12}{'inputs':>9}{'accepted':>10}{'refused':>10}{'crashes':>9}  kinds of crash")
     for t, row in report["targets"].items():
         kinds = "; ".join(f"{n} x {k}" for k, n in list(row["crash_kinds"].items())[:3])
         print(f"{t:<12}{row['inputs']:>9}{row['accepted']:>10}{row['refused']:>10}{row['crashes']:>9}  {kinds}")
     total = sum(r["inputs"] for r in report["targets"].values())
-    print(f"{total} inputs, {sum(r['crashes'] for r in report['targets'].values())} crashes, {report['wall_s']} s on {args.jobs} workers")
+    print(
+        f"{total} inputs, {sum(r['crashes'] for r in report['targets'].values())} crashes, "
+        f"{report['wall_s']} s on {args.jobs} workers"
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=1) + "\n")
 

@@ -105,9 +105,18 @@ def main() -> int:
     sk = statistics.median(sk_times) if sk_times else float("nan")
     voxels = [len(g) for g in test]
     result = {
-        "settings": {"resolution": args.resolution, "n_atoms": [m1, m2], "n_nonzero_coefs": [5, 10], "meshes": [str(p.relative_to(args.data)) for p in test_paths]},
-        "machine": {"python": platform.python_version(), "processor": platform.processor(), "cpus": os.cpu_count(),
-                    "load_average_1min": [load_before, os.getloadavg()[0]]},
+        "settings": {
+            "resolution": args.resolution,
+            "n_atoms": [m1, m2],
+            "n_nonzero_coefs": [5, 10],
+            "meshes": [str(p.relative_to(args.data)) for p in test_paths],
+        },
+        "machine": {
+            "python": platform.python_version(),
+            "processor": platform.processor(),
+            "cpus": os.cpu_count(),
+            "load_average_1min": [load_before, os.getloadavg()[0]],
+        },
         "occupied_voxels": {"median": statistics.median(voxels), "min": min(voxels), "max": max(voxels)},
         "seconds_per_object": {"median": ours, "mean": statistics.fmean(times), "max": max(times), "all": times},
         "cpu_seconds_per_object": {"median": statistics.median(cpu_times), "all": cpu_times},
@@ -121,17 +130,26 @@ def main() -> int:
         "quick_fit_seconds": fit_s,
         "n_features": model.n_features_,
     }
-    print(f"HMP3D transform, {args.resolution} voxels, M1={m1}, M2={m2}, {len(test)} PSB test meshes "
-          f"({result['occupied_voxels']['median']:.0f} occupied voxels median)")
+    print(
+        f"HMP3D transform, {args.resolution} voxels, M1={m1}, M2={m2}, {len(test)} PSB test meshes "
+        f"({result['occupied_voxels']['median']:.0f} occupied voxels median)"
+    )
     print(f"{'':32}{'s / object':>12}{'ratio':>10}")
     print(f"{'scenelabel (median)':32}{ours:>12.3f}{1.0:>10.2f}")
     print(f"{'paper, MATLAB 1 thread':32}{PAPER_SECONDS_PER_OBJECT:>12.3f}{PAPER_SECONDS_PER_OBJECT / ours:>10.1f}x")
-    print(f"{'scikit-learn OMP encoder':32}{sk:>12.3f}{sk / ours_same:>10.1f}x  (on {len(sk_times)} of the meshes; ours there {ours_same:.3f})")
-    print(f"CPU time (all threads) per object: {statistics.median(cpu_times):.3f} s median; "
-          f"machine load average {load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
+    print(
+        f"{'scikit-learn OMP encoder':32}{sk:>12.3f}{sk / ours_same:>10.1f}x  "
+        f"(on {len(sk_times)} of the meshes; ours there {ours_same:.3f})"
+    )
+    print(
+        f"CPU time (all threads) per object: {statistics.median(cpu_times):.3f} s median; "
+        f"machine load average {load_before:.1f} -> {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    )
     print(f"peak memory: {traced_peak / 2**30:.3f} GiB traced (numpy), {maxrss_gib:.3f} GiB max RSS (whole process)")
-    print(f"target: <= {TARGET_SECONDS} s / object and <= {TARGET_PEAK_GIB} GiB: "
-          f"{'met' if ours <= TARGET_SECONDS and maxrss_gib <= TARGET_PEAK_GIB else 'NOT met'}")
+    print(
+        f"target: <= {TARGET_SECONDS} s / object and <= {TARGET_PEAK_GIB} GiB: "
+        f"{'met' if ours <= TARGET_SECONDS and maxrss_gib <= TARGET_PEAK_GIB else 'NOT met'}"
+    )
     args.out.parent.mkdir(parents=True, exist_ok=True)
     write_text_atomic(args.out, json.dumps(result, indent=2) + "\n")
     print(f"results written to {args.out}")

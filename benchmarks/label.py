@@ -80,7 +80,18 @@ def main() -> int:
         scene = Path(tmp) / "million.ply"
         write_cloud(scene, cloud)
         out = Path(tmp) / "out"
-        command = [sys.executable, "-m", "scenelabel.cli", "-q", "label", str(scene), "--model", str(model), "-o", str(out)]
+        command = [
+            sys.executable,
+            "-m",
+            "scenelabel.cli",
+            "-q",
+            "label",
+            str(scene),
+            "--model",
+            str(model),
+            "-o",
+            str(out),
+        ]
         t = time.perf_counter()
         child = subprocess.run(command, capture_output=True, text=True)
         wall = time.perf_counter() - t
@@ -106,10 +117,20 @@ def main() -> int:
         "target_bytes": TARGET_BYTES,
         "model": str(model),
     }
-    print(format_table([
-        ["whole label command, s", f"{wall:.1f}", f"{TARGET_SECONDS:.0f}", f"{wall / TARGET_SECONDS:.2f}"],
-        ["peak memory, GiB", f"{peak / 2**30:.2f}", f"{TARGET_BYTES / 2**30:.0f}", f"{peak / TARGET_BYTES:.2f}"],
-    ], ["measure", "scenelabel", "target", "ratio"]))
+    print(
+        format_table(
+            [
+                ["whole label command, s", f"{wall:.1f}", f"{TARGET_SECONDS:.0f}", f"{wall / TARGET_SECONDS:.2f}"],
+                [
+                    "peak memory, GiB",
+                    f"{peak / 2**30:.2f}",
+                    f"{TARGET_BYTES / 2**30:.0f}",
+                    f"{peak / TARGET_BYTES:.2f}",
+                ],
+            ],
+            ["measure", "scenelabel", "target", "ratio"],
+        )
+    )
     write_json(args.out, results)
     print(f"results: {args.out}")
     return 0

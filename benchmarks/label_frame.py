@@ -56,8 +56,9 @@ def main() -> int:
         for _ in range(args.repeats):
             for name, method in METHODS.items():
                 out = Path(tmp) / method
-                wall, child = timed(cli + ["-q", "label", str(args.frame), "--model", str(model), "-o", str(out),
-                                           "--normals", method])
+                wall, child = timed(
+                    cli + ["-q", "label", str(args.frame), "--model", str(model), "-o", str(out), "--normals", method]
+                )
                 if child.returncode != 0:
                     print(child.stderr, file=sys.stderr)
                     return child.returncode
@@ -65,22 +66,34 @@ def main() -> int:
                 runs[name].append({**summary["seconds"], "command": wall})
     stages = list(runs["k-d tree"][0])
     medians = {name: {s: statistics.median(r[s] for r in rs) for s in stages} for name, rs in runs.items()}
-    rows = [[stage, f"{medians['k-d tree'][stage]:.2f}", f"{medians['image'][stage]:.2f}",
-             f"{medians['k-d tree'][stage] / max(medians['image'][stage], 1e-9):.1f}"] for stage in stages]
+    rows = [
+        [
+            stage,
+            f"{medians['k-d tree'][stage]:.2f}",
+            f"{medians['image'][stage]:.2f}",
+            f"{medians['k-d tree'][stage] / max(medians['image'][stage], 1e-9):.1f}",
+        ]
+        for stage in stages
+    ]
     rows.append(["start-up (--version)", f"{statistics.median(startup):.2f}", "", ""])
-    print(f"{args.frame.name}, median of {args.repeats} runs each, seconds (load average "
-          f"{os.getloadavg()[0]:.1f} at the end):")
+    print(
+        f"{args.frame.name}, median of {args.repeats} runs each, seconds (load average "
+        f"{os.getloadavg()[0]:.1f} at the end):"
+    )
     print(format_table(rows, ["stage", "k-d tree normals", "image normals", "ratio"]))
-    write_json(args.out, {
-        "frame": args.frame.name,
-        "model": str(model),
-        "repeats": args.repeats,
-        "median_seconds": medians,
-        "startup_seconds": statistics.median(startup),
-        "runs": runs,
-        "load_average": os.getloadavg()[0],
-        "cpus": os.cpu_count(),
-    })
+    write_json(
+        args.out,
+        {
+            "frame": args.frame.name,
+            "model": str(model),
+            "repeats": args.repeats,
+            "median_seconds": medians,
+            "startup_seconds": statistics.median(startup),
+            "runs": runs,
+            "load_average": os.getloadavg()[0],
+            "cpus": os.cpu_count(),
+        },
+    )
     print(f"results: {args.out}")
     return 0
 

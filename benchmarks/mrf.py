@@ -3,8 +3,9 @@
 The scene is the surface voxels (2 cm) of a 5 m x 5 m floor with furniture-sized boxes and
 table-top objects standing on it, 10 labels, 26 neighbours, the paper's lambda = 50 and
 epsilon = 1/4 (and a lambda ten times smaller). The unary costs are -ln p of a simulated
-voxel classifier that is right on average but noisy per voxel and biased per object. Reported: seconds to build the pairs and
-weights, seconds to solve, energies before and after, the per-voxel error rate, median of
+voxel classifier that is right on average but noisy per voxel and biased per object.
+Reported: seconds to build the pairs and weights, seconds to solve, energies before and
+after, the per-voxel error rate, median of
 ``--repeats`` runs, for our PyMaxflow alpha-expansion (full moves, and with local retries) and
 for the competitors run in the same process: GCO's alpha-expansion (``gco-wrapper``, when
 importable; GCO's licence is for research use only, so it is no dependency of ours) and a plain
@@ -72,7 +73,9 @@ def make_scene(target_voxels: int, seed: int = 0, noise: float = 0.7):
         if len(voxels) >= target_voxels:
             break
         size = rng.integers([20, 20, 15], [46, 46, 40])
-        lo = np.r_[(k // 5) * cell + rng.integers(1, cell - size[0]), (k % 5) * cell + rng.integers(1, cell - size[1]), 1]
+        lo = np.r_[
+            (k // 5) * cell + rng.integers(1, cell - size[0]), (k % 5) * cell + rng.integers(1, cell - size[1]), 1
+        ]
         add_box(lo, size, 1 + k % 4)
         for _ in range(rng.integers(0, 4)):
             small = rng.integers([3, 3, 3], [9, 9, 12])
@@ -168,6 +171,7 @@ def run(voxels: int, repeats: int, lams: list[float]) -> dict:
     gco_solve = _gco_solver()
     results["gco_available"] = gco_solve is not None
     for lam in lams:
+
         def build():
             pairs = neighbour_pairs(coords)
             return pairs, pairwise_weights(coords, normals, pairs, lam=lam)
@@ -229,7 +233,8 @@ def main() -> None:
         for name, r in run_result["solvers"].items():
             print(
                 f"  {name:32s} {r['solve_seconds']:8.3f} {r['total_seconds']:8.3f} {r['total_cpu_seconds']:12.3f} "
-                f"{r['solve_cpu_seconds'] / ours['solve_cpu_seconds']:10.2f}x {r['energy_final']:12.1f} {r['error']:6.3f}"
+                f"{r['solve_cpu_seconds'] / ours['solve_cpu_seconds']:10.2f}x "
+                f"{r['energy_final']:12.1f} {r['error']:6.3f}"
             )
     if not results["gco_available"]:
         print("\nGCO competitor skipped: gco-wrapper is not importable (pip install gco-wrapper)")

@@ -109,8 +109,16 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
     rows: list[dict] = []
 
     def add(method, signals, timing, note=""):
-        rows.append({"method": method, "signals": signals, **timing, "patches_per_second": signals / timing["seconds"],
-                     "patches_per_cpu_second": signals / timing["cpu_seconds"], "note": note})
+        rows.append(
+            {
+                "method": method,
+                "signals": signals,
+                **timing,
+                "patches_per_second": signals / timing["seconds"],
+                "patches_per_cpu_second": signals / timing["cpu_seconds"],
+                "note": note,
+            }
+        )
 
     product = np.empty((n, k), dtype=np.float32)
     np.matmul(X[:100], D.T, out=product[:100])
@@ -131,8 +139,12 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
     gram64 = D64 @ D64.T
     timing = _timed(lambda: _sklearn_codes(X64, D64, gram64, T), max(1, min(repeats, 3)))
     sk_codes = _sklearn_codes(X64, D64, gram64, T)
-    add("scikit-learn orthogonal_mp_gram", n_sk, timing,
-        f"float64, on the first {n_sk} signals (their X·D included, Gram precomputed), rate per signal")
+    add(
+        "scikit-learn orthogonal_mp_gram",
+        n_sk,
+        timing,
+        f"float64, on the first {n_sk} signals (their X·D included, Gram precomputed), rate per signal",
+    )
     checks = {"scenelabel_vs_sklearn": _agreement(ours, sk_codes)}
 
     spams_info = _run_spams(X, D, T, repeats, n_sk, sk_codes, add)
@@ -155,18 +167,27 @@ def run_case(name: str, case: dict, repeats: int, rng: np.random.Generator) -> d
         "omp_steps_over_xd": (numba_row["seconds"] - xd) / xd,
         "omp_total_over_xd_cpu": numba_row["cpu_seconds"] / rows[0]["cpu_seconds"],
     }
-    print(f"{'method':<33}{'signals':>8}{'wall s':>9}{'patches/s':>12}{'ours is':>9}{'CPU s':>9}{'per CPU-s':>12}{'ours is':>9}  note")
+    print(
+        f"{'method':<33}{'signals':>8}{'wall s':>9}{'patches/s':>12}{'ours is':>9}"
+        f"{'CPU s':>9}{'per CPU-s':>12}{'ours is':>9}  note"
+    )
     for r in rows:
         wall_ratio = numba_row["patches_per_second"] / r["patches_per_second"]
         cpu_ratio = numba_row["patches_per_cpu_second"] / r["patches_per_cpu_second"]
-        print(f"{r['method']:<33}{r['signals']:>8}{r['seconds']:>9.4f}{r['patches_per_second']:>12,.0f}{wall_ratio:>8.2f}x"
-              f"{r['cpu_seconds']:>9.4f}{r['patches_per_cpu_second']:>12,.0f}{cpu_ratio:>8.2f}x  {r['note']}")
-    print(f"OMP total / X·D = {summary['omp_total_over_xd']:.2f} wall, {summary['omp_total_over_xd_cpu']:.2f} CPU"
-          f"  (steps beyond X·D: {summary['omp_steps_over_xd']:.2f} x X·D wall)")
+        print(
+            f"{r['method']:<33}{r['signals']:>8}{r['seconds']:>9.4f}{r['patches_per_second']:>12,.0f}{wall_ratio:>8.2f}x"
+            f"{r['cpu_seconds']:>9.4f}{r['patches_per_cpu_second']:>12,.0f}{cpu_ratio:>8.2f}x  {r['note']}"
+        )
+    print(
+        f"OMP total / X·D = {summary['omp_total_over_xd']:.2f} wall, {summary['omp_total_over_xd_cpu']:.2f} CPU"
+        f"  (steps beyond X·D: {summary['omp_steps_over_xd']:.2f} x X·D wall)"
+    )
     for key, value in checks.items():
         print(f"codes {key}: {value}")
     if "spams_float32_nonzero_codes" in spams_info:
-        print(f"SPAMS float32 path: {spams_info['spams_float32_nonzero_codes']} non-zero coefficients on {n_sk} signals")
+        print(
+            f"SPAMS float32 path: {spams_info['spams_float32_nonzero_codes']} non-zero coefficients on {n_sk} signals"
+        )
     return {"case": name, **case, "rows": rows, "summary": summary, "checks": checks, **spams_info}
 
 
@@ -221,7 +242,9 @@ def main(argv=None) -> int:
     env = environment()
     print("environment:", json.dumps({k: v for k, v in env.items() if k != "blas"}))
     for lib in env["blas"]:
-        print(f"  BLAS {lib['internal_api']} {lib['version']} kernel={lib['architecture']} threads={lib['num_threads']}")
+        print(
+            f"  BLAS {lib['internal_api']} {lib['version']} kernel={lib['architecture']} threads={lib['num_threads']}"
+        )
     rng = np.random.default_rng(0)
     table = QUICK if args.quick else CASES
     results = [run_case(name, table[name], args.repeats, rng) for name in args.cases]

@@ -52,7 +52,16 @@ def main() -> None:
         ours = median_seconds(lambda: read_pcd(path), args.repeat)
         theirs = median_seconds(lambda: Pypcd4Cloud.from_path(path).numpy(), args.repeat) if Pypcd4Cloud else None
         ratio = theirs / ours if theirs else None
-        rows.append({"file": name, "data": header.data, "points": header.points, "ours_s": ours, "pypcd4_s": theirs, "pypcd4_over_ours": ratio})
+        rows.append(
+            {
+                "file": name,
+                "data": header.data,
+                "points": header.points,
+                "ours_s": ours,
+                "pypcd4_s": theirs,
+                "pypcd4_over_ours": ratio,
+            }
+        )
         shown = f"{theirs * 1e3:10.1f} {ratio:6.2f}x" if theirs else f"{'n/a':>10s} {'':>7s}"
         print(f"{name:48s} {header.data:18s} {header.points:8d} {ours * 1e3:9.1f} {shown}")
     args.out.parent.mkdir(parents=True, exist_ok=True)

@@ -31,8 +31,7 @@ REPO = Path(__file__).resolve().parents[1]
 def _run(classes, per_class, resolution, mode, library) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         start = time.perf_counter()
-        manifest = generate_samples(classes, per_class, tmp, library=library, resolution=resolution,
-                                    capture_mode=mode)
+        manifest = generate_samples(classes, per_class, tmp, library=library, resolution=resolution, capture_mode=mode)
         seconds = time.perf_counter() - start
     windows = sum(info["count"] for info in manifest["classes"].values())
     scenes = sum(info["scenes"] for info in manifest["classes"].values())
@@ -57,20 +56,33 @@ def main() -> int:
         paper = _run([args.class_name], args.per_class, resolution, "window", library)
         for mode, r in (("capture once per scene", ours), ("capture per window (paper)", paper)):
             ratio = r["windows_per_second"] / ours["windows_per_second"]
-            print(f"{resolution:>10} {mode:<28} {r['windows_per_second']:>10.1f} {r['scenes']:>7} {r['seconds']:>8.2f} "
-                  f"{ratio:>6.2f}x")
+            print(
+                f"{resolution:>10} {mode:<28} {r['windows_per_second']:>10.1f} {r['scenes']:>7} {r['seconds']:>8.2f} "
+                f"{ratio:>6.2f}x"
+            )
         results[str(resolution)] = {"scene": ours, "window": paper}
     if args.demo:
         for name in CLASSES:
             library.typical_size(name)
         demo = _run(list(CLASSES), 20, 24, "scene", library)
-        print(f"demo workload: 9 classes x 40 windows at resolution 24: {demo['windows']} windows in "
-              f"{demo['seconds']:.1f} s ({demo['windows_per_second']:.1f} windows/s)")
+        print(
+            f"demo workload: 9 classes x 40 windows at resolution 24: {demo['windows']} windows in "
+            f"{demo['seconds']:.1f} s ({demo['windows_per_second']:.1f} windows/s)"
+        )
         results["demo"] = demo
-    write_text_atomic(args.out, json.dumps({"benchmark": "samples", "class": args.class_name,
-                                            "per_class": args.per_class, "results": results,
-                                            "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform()}},
-                                           indent=1))
+    write_text_atomic(
+        args.out,
+        json.dumps(
+            {
+                "benchmark": "samples",
+                "class": args.class_name,
+                "per_class": args.per_class,
+                "results": results,
+                "machine": {"cpu_count": os.cpu_count(), "platform": platform.platform()},
+            },
+            indent=1,
+        ),
+    )
     print(f"wrote {args.out}")
     return 0
 

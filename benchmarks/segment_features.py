@@ -116,8 +116,16 @@ def naive_sift3d(image: np.ndarray, keypoints: np.ndarray, subcube: int = 4, cli
             for dy in range(-subcube, subcube):
                 for dz in range(-subcube, subcube):
                     x, y, z = cx + dx, cy + dy, cz + dz
-                    g = np.array([padded[x + 1, y, z] - padded[x - 1, y, z], padded[x, y + 1, z] - padded[x, y - 1, z],
-                                  padded[x, y, z + 1] - padded[x, y, z - 1]]) * 0.5
+                    g = (
+                        np.array(
+                            [
+                                padded[x + 1, y, z] - padded[x - 1, y, z],
+                                padded[x, y + 1, z] - padded[x, y - 1, z],
+                                padded[x, y, z + 1] - padded[x, y, z - 1],
+                            ]
+                        )
+                        * 0.5
+                    )
                     magnitude = float(np.sqrt(g @ g))
                     if magnitude == 0.0:
                         continue
@@ -143,7 +151,9 @@ def _time_each(func, items) -> tuple[list[float], list]:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--n", type=int, default=1000, help="segments (default 1000)")
-    parser.add_argument("--naive-sift3d", type=int, default=10, help="segments for the Python-loop 3D SIFT (default 10)")
+    parser.add_argument(
+        "--naive-sift3d", type=int, default=10, help="segments for the Python-loop 3D SIFT (default 10)"
+    )
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--out", type=Path, default=Path(__file__).parent / "results" / "segment_features.json")
     args = parser.parse_args()
@@ -159,8 +169,12 @@ def main() -> None:
 
     # warm up numba / OpenCV / imports outside the timings
     p0, c0 = segments[0]
-    for f in (lambda: rgb_histogram(c0), lambda: shape_features(p0), lambda: segment_sift2d(p0, c0),
-              lambda: segment_sift3d(p0, c0, random_state=0)):
+    for f in (
+        lambda: rgb_histogram(c0),
+        lambda: shape_features(p0),
+        lambda: segment_sift2d(p0, c0),
+        lambda: segment_sift3d(p0, c0, random_state=0),
+    ):
         f()
 
     families = {
@@ -171,8 +185,13 @@ def main() -> None:
         "sift3d": (lambda p, c, i: segment_sift3d(p, c, random_state=i), None),
     }
     items = [(p, c, i) for i, (p, c) in enumerate(segments)]
-    report = {"n_segments": args.n, "points": {"min": min(sizes), "median": float(np.median(sizes)), "max": max(sizes)},
-              "machine": platform.platform(), "clock": "process_time (CPU seconds, one thread)", "families": {}}
+    report = {
+        "n_segments": args.n,
+        "points": {"min": min(sizes), "median": float(np.median(sizes)), "max": max(sizes)},
+        "machine": platform.platform(),
+        "clock": "process_time (CPU seconds, one thread)",
+        "families": {},
+    }
     print("CPU seconds, one thread")
     print(f"{'family':<8} {'ours s':>9} {'per seg ms':>11} {'naive s':>9} {'naive/ours':>10}  check")
     for name, (ours, naive) in families.items():
@@ -185,7 +204,10 @@ def main() -> None:
             entry["naive_median_ms"] = 1000 * statistics.median(naive_seconds)
             entry["ratio"] = entry["naive_seconds"] / entry["seconds"]
             entry["max_abs_diff"] = float(max(np.abs(a - b).max() for a, b in zip(results, naive_results)))
-            naive_text, check = f"{entry['naive_seconds']:9.2f} {entry['ratio']:10.1f}", f"max |diff| {entry['max_abs_diff']:.1e}"
+            naive_text, check = (
+                f"{entry['naive_seconds']:9.2f} {entry['ratio']:10.1f}",
+                f"max |diff| {entry['max_abs_diff']:.1e}",
+            )
         if name == "sift3d":
             subset = items[: args.naive_sift3d]
             ours_core, naive_core, diffs = [], [], []
@@ -202,14 +224,20 @@ def main() -> None:
                 naive_core.append(t2 - t1)
                 diffs.append(float(np.abs(fast - slow).max()))
             ratio = statistics.median(naive_core) / statistics.median(ours_core)
-            entry.update({"descriptor_median_ms": 1000 * statistics.median(ours_core),
-                          "naive_descriptor_median_ms": 1000 * statistics.median(naive_core),
-                          "naive_segments": len(subset), "ratio": ratio,
-                          "naive_seconds_extrapolated": statistics.median(naive_core) * args.n,
-                          "max_abs_diff": max(diffs)})
+            entry.update(
+                {
+                    "descriptor_median_ms": 1000 * statistics.median(ours_core),
+                    "naive_descriptor_median_ms": 1000 * statistics.median(naive_core),
+                    "naive_segments": len(subset),
+                    "ratio": ratio,
+                    "naive_seconds_extrapolated": statistics.median(naive_core) * args.n,
+                    "max_abs_diff": max(diffs),
+                }
+            )
             naive_text = f"{entry['naive_seconds_extrapolated']:9.1f} {ratio:10.1f}"
-            check = (f"descriptors only, Python loop on {len(subset)} segments, extrapolated; "
-                     f"max |diff| {max(diffs):.1e}")
+            check = (
+                f"descriptors only, Python loop on {len(subset)} segments, extrapolated; max |diff| {max(diffs):.1e}"
+            )
         report["families"][name] = entry
         print(f"{name:<8} {entry['seconds']:9.2f} {entry['median_ms']:11.2f} {naive_text:>20}  {check}")
     total = sum(e["seconds"] for e in report["families"].values())

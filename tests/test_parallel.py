@@ -14,7 +14,9 @@ def test_parallel_map_keeps_order(n_jobs):
 
 def test_parallel_map_on_a_local_dask_cluster():
     distributed = pytest.importorskip("dask.distributed")
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None) as cluster:
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=1, processes=False, dashboard_address=None
+    ) as cluster:
         assert parallel_map(_square, range(5), scheduler=cluster.scheduler_address) == [0, 1, 4, 9, 16]
 
 

@@ -28,7 +28,6 @@ def test_labelset_round_trip_and_colours():
         labels.id_of("sofa")
 
 
-
 def test_default_colours_of_nine_classes_have_distinct_hues():
     import colorsys
 

@@ -6,7 +6,7 @@ segments) -> ``features`` (HMP3D, bag-of-words, histograms) -> ``learn`` (classi
 ``eval`` turns predictions into tables and plots, ``parallel`` maps work over joblib or Dask.
 """
 
-from scenelabel.errors import FormatError, ModelFileError, ScenelabelError, InvalidInputError
+from scenelabel.errors import FormatError, InvalidInputError, ModelFileError, ScenelabelError
 
 __version__ = "0.1.0"
 

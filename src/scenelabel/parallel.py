@@ -63,8 +63,10 @@ def _dask_map(func: Callable[..., Any], items: Sequence[Any], scheduler: str, de
     try:
         from dask.distributed import Client, as_completed
     except ImportError:
-        raise InvalidInputError(f"running on the Dask scheduler {scheduler} needs dask.distributed, which is not "
-                                "installed: pip install 'scenelabel[distributed]'") from None
+        raise InvalidInputError(
+            f"running on the Dask scheduler {scheduler} needs dask.distributed, which is not "
+            "installed: pip install 'scenelabel[distributed]'"
+        ) from None
 
     with Client(scheduler) as client:
         futures = client.map(func, items, pure=False)

@@ -24,8 +24,21 @@ from typing import Any, Mapping
 
 from scenelabel.errors import InvalidInputError
 
-__all__ = ["SchemaError", "Schema", "Int", "Num", "Str", "Bool", "Null", "List", "MapOf", "Obj", "OneOf", "Anything",
-           "Optional"]
+__all__ = [
+    "SchemaError",
+    "Schema",
+    "Int",
+    "Num",
+    "Str",
+    "Bool",
+    "Null",
+    "List",
+    "MapOf",
+    "Obj",
+    "OneOf",
+    "Anything",
+    "Optional",
+]
 
 # How much of an offending value a message shows.
 _SHOWN = 40
@@ -99,9 +112,13 @@ class Num(Schema):
         return "a finite number" + _range(self.lo, self.hi, self.lo_open)
 
     def check(self, value: Any, where: str) -> None:
-        if not _is_number(value, numbers.Real) or not _finite(value) or not (
-            (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
-            and (self.hi is None or value <= self.hi)
+        if (
+            not _is_number(value, numbers.Real)
+            or not _finite(value)
+            or not (
+                (self.lo is None or (value > self.lo if self.lo_open else value >= self.lo))
+                and (self.hi is None or value <= self.hi)
+            )
         ):
             _fail(where, self.describe(), value)
 
@@ -131,9 +148,12 @@ class Str(Schema):
         return f"a string of {self.min_len} to {self.max_len} characters"
 
     def check(self, value: Any, where: str) -> None:
-        if not isinstance(value, str) or not self.min_len <= len(value) <= self.max_len or (
-            self.choices is not None and value not in self.choices
-        ) or (self.pattern is not None and re.fullmatch(self.pattern, value) is None):
+        if (
+            not isinstance(value, str)
+            or not self.min_len <= len(value) <= self.max_len
+            or (self.choices is not None and value not in self.choices)
+            or (self.pattern is not None and re.fullmatch(self.pattern, value) is None)
+        ):
             _fail(where, self.describe(), value)
 
 

@@ -145,8 +145,9 @@ def _open3d():
     try:
         import open3d
     except ImportError:
-        raise InvalidInputError("Open3D is not installed (pip install open3d); it is needed only to "
-                                "exchange clouds with it") from None
+        raise InvalidInputError(
+            "Open3D is not installed (pip install open3d); it is needed only to exchange clouds with it"
+        ) from None
     return open3d
 
 
@@ -174,15 +175,21 @@ def as_point_cloud(points) -> PointCloud:
         return points
     if hasattr(points, "points") and hasattr(points, "has_colors"):  # open3d.geometry.PointCloud
         colors = np.asarray(points.colors) if points.has_colors() else None
-        return PointCloud(np.asarray(points.points), rgb=None if colors is None else colors * 255.0,
-                          normals=np.asarray(points.normals) if points.has_normals() else None)
+        return PointCloud(
+            np.asarray(points.points),
+            rgb=None if colors is None else colors * 255.0,
+            normals=np.asarray(points.normals) if points.has_normals() else None,
+        )
     if isinstance(points, (str, bytes)) or not hasattr(points, "__len__"):
-        raise InvalidInputError(f"expected a PointCloud, an (N, 3) or (N, 6) array or an Open3D point cloud, "
-                                f"got {type(points).__name__} (read files with scenelabel.io.clouds.read_cloud)")
+        raise InvalidInputError(
+            f"expected a PointCloud, an (N, 3) or (N, 6) array or an Open3D point cloud, "
+            f"got {type(points).__name__} (read files with scenelabel.io.clouds.read_cloud)"
+        )
     array = np.asarray(points)
     if array.ndim != 2 or array.shape[1] not in (3, 6) or array.dtype.kind not in "iuf":
-        raise InvalidInputError(f"a point array must be numeric with shape (N, 3) or (N, 6), got {array.dtype} "
-                                f"{array.shape}")
+        raise InvalidInputError(
+            f"a point array must be numeric with shape (N, 3) or (N, 6), got {array.dtype} {array.shape}"
+        )
     rgb = None
     if array.shape[1] == 6:
         rgb = array[:, 3:].astype(np.float64)
@@ -251,10 +258,26 @@ class RGBDFrame:
 # one colour (a navy table beside a blue cereal box did). Then distinct extra colours.
 _PALETTE = np.array(
     [
-        [160, 160, 160], [230, 25, 25], [30, 180, 60], [30, 60, 230], [240, 220, 20], [20, 220, 230],
-        [245, 130, 200], [145, 30, 180], [130, 210, 20], [245, 130, 20], [140, 90, 40], [0, 0, 128],
-        [0, 128, 128], [128, 0, 0], [128, 128, 0], [255, 215, 180], [170, 255, 195], [220, 190, 255],
-        [60, 60, 60], [255, 250, 200],
+        [160, 160, 160],
+        [230, 25, 25],
+        [30, 180, 60],
+        [30, 60, 230],
+        [240, 220, 20],
+        [20, 220, 230],
+        [245, 130, 200],
+        [145, 30, 180],
+        [130, 210, 20],
+        [245, 130, 20],
+        [140, 90, 40],
+        [0, 0, 128],
+        [0, 128, 128],
+        [128, 0, 0],
+        [128, 128, 0],
+        [255, 215, 180],
+        [170, 255, 195],
+        [220, 190, 255],
+        [60, 60, 60],
+        [255, 250, 200],
     ],
     dtype=np.uint8,
 )
@@ -342,11 +365,13 @@ class LabelSet:
 
 
 # The JSON form of a LabelSet (its ids are label values: at most 65536 classes).
-LABEL_SET_SCHEMA = Obj({
-    "names": List(Str(min_len=1, max_len=200), 1, 1 << 16),
-    "colors": List(List(Int(0, 255), 3, 3), 1, 1 << 16),
-    "background": Int(0, (1 << 16) - 1),
-})
+LABEL_SET_SCHEMA = Obj(
+    {
+        "names": List(Str(min_len=1, max_len=200), 1, 1 << 16),
+        "colors": List(List(Int(0, 255), 3, 3), 1, 1 << 16),
+        "background": Int(0, (1 << 16) - 1),
+    }
+)
 
 
 @dataclass

@@ -113,13 +113,33 @@ def test_convert_drop_nan(tmp_path):
         ("good", ["info", "{d}/good.doc"], "unknown suffix"),
         ("empty", ["info", "{d}/empty.pcd"], "empty.pcd: empty cloud"),
         ("bad", ["voxelize", "{d}/bad.pcd", "--voxel-size", "0.1", "-o", "{d}/out.ply"], "bad.pcd: unknown DATA kind"),
-        ("good", ["voxelize", "{d}/good.pcd", "--voxel-size", "-1", "-o", "{d}/out.ply"], "--voxel-size must be a positive"),
-        ("good", ["voxelize", "{d}/good.pcd", "--voxel-size", "1e-12", "-o", "{d}/out.ply"], "good.pcd: a voxel size of 1e-12 m"),
-        ("good", ["voxelize", "{d}/good.pcd", "--resolution", "1000000000", "-o", "{d}/out.ply"], "--resolution must lie in"),
-        ("good", ["voxelize", "{d}/good.pcd", "--resolution", "4", "-o", "{d}/good.pcd/out.ply"], "good.pcd: is a file, not a folder"),
+        (
+            "good",
+            ["voxelize", "{d}/good.pcd", "--voxel-size", "-1", "-o", "{d}/out.ply"],
+            "--voxel-size must be a positive",
+        ),
+        (
+            "good",
+            ["voxelize", "{d}/good.pcd", "--voxel-size", "1e-12", "-o", "{d}/out.ply"],
+            "good.pcd: a voxel size of 1e-12 m",
+        ),
+        (
+            "good",
+            ["voxelize", "{d}/good.pcd", "--resolution", "1000000000", "-o", "{d}/out.ply"],
+            "--resolution must lie in",
+        ),
+        (
+            "good",
+            ["voxelize", "{d}/good.pcd", "--resolution", "4", "-o", "{d}/good.pcd/out.ply"],
+            "good.pcd: is a file, not a folder",
+        ),
         ("good", ["convert", "{d}/good.pcd", "{d}/good.pcd/sub/out.ply"], "good.pcd: is a file, not a folder"),
         ("good", ["convert", "{d}/good.pcd", "{d}/folder"], "folder: is a folder, expected a file"),
-        ("nan", ["voxelize", "{d}/nan.pcd", "--resolution", "10", "-o", "{d}/out.ply"], "nan.pcd: cannot voxelise a cloud with no finite points"),
+        (
+            "nan",
+            ["voxelize", "{d}/nan.pcd", "--resolution", "10", "-o", "{d}/out.ply"],
+            "nan.pcd: cannot voxelise a cloud with no finite points",
+        ),
     ],
 )
 def test_user_mistakes_are_one_line_exit_2_and_write_nothing(tmp_path, capsys, setup, args, message):

@@ -10,11 +10,13 @@ from scenelabel.cli import COMMAND_MODULES, build_parser, main
 
 
 def test_version_imports_no_command_module():
-    code = ("import sys; from scenelabel.cli import main\n"
-            "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
-            "heavy = [m for m in sys.modules if m.startswith('scenelabel.cli.') or m.split('.')[0] in "
-            "('numpy', 'trimesh', 'sklearn', 'scipy', 'numba', 'tqdm', 'matplotlib')]\n"
-            "print('HEAVY', heavy)")
+    code = (
+        "import sys; from scenelabel.cli import main\n"
+        "try:\n    main(['--version'])\nexcept SystemExit:\n    pass\n"
+        "heavy = [m for m in sys.modules if m.startswith('scenelabel.cli.') or m.split('.')[0] in "
+        "('numpy', 'trimesh', 'sklearn', 'scipy', 'numba', 'tqdm', 'matplotlib')]\n"
+        "print('HEAVY', heavy)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
     assert "scenelabel 0.1.0" in out and "HEAVY []" in out
 

@@ -21,15 +21,30 @@ from scenelabel.synth.samples import generate_samples
 from scenelabel.synth.scenes import make_scene
 from scenelabel.types import PointCloud
 
-TINY_TRAIN = ["--atoms", "8,16", "--sparsity", "2,3", "--patches", "2000,500", "--ksvd-iter", "2,2",
-              "--pool-size", "3", "--layer2-patch", "2", "--dictionary-windows", "6"]
+TINY_TRAIN = [
+    "--atoms",
+    "8,16",
+    "--sparsity",
+    "2,3",
+    "--patches",
+    "2000,500",
+    "--ksvd-iter",
+    "2,2",
+    "--pool-size",
+    "3",
+    "--layer2-patch",
+    "2",
+    "--dictionary-windows",
+    "6",
+]
 
 
 @pytest.fixture(scope="module")
 def model_dir(tmp_path_factory):
     root = tmp_path_factory.mktemp("cli")
-    generate_samples(["soda_can", "cereal_box", "table"], 4, root / "samples", library=ModelLibrary.builtin(0),
-                     resolution=16, seed=0)
+    generate_samples(
+        ["soda_can", "cereal_box", "table"], 4, root / "samples", library=ModelLibrary.builtin(0), resolution=16, seed=0
+    )
     assert main(["-q", "train", "--samples", str(root / "samples"), "-o", str(root / "model"), *TINY_TRAIN]) == 0
     return root / "model"
 
@@ -68,13 +83,27 @@ def test_label_writes_ply_summary_png_and_html(model_dir, scene_ply, tmp_path, c
     assert "points per class" in capsys.readouterr().out
 
 
-
 def test_labelled_ply_carries_probabilities_blobs_and_class_names(model_dir, scene_ply, tmp_path, capsys):
     from scenelabel.io.ply import read_ply_label_set
 
     out = tmp_path / "out"
-    assert main(["-q", "label", str(scene_ply), "--model", str(model_dir), "-o", str(out), "--voxel-size", "0.03",
-                 "--probabilities"]) == 0
+    assert (
+        main(
+            [
+                "-q",
+                "label",
+                str(scene_ply),
+                "--model",
+                str(model_dir),
+                "-o",
+                str(out),
+                "--voxel-size",
+                "0.03",
+                "--probabilities",
+            ]
+        )
+        == 0
+    )
     labelled = read_cloud(out / "room.labelled.ply")
     names = read_ply_label_set(out / "room.labelled.ply").names
     assert names == ("background", "soda_can", "cereal_box", "table", "object")  # the model's classes and "object"
@@ -115,8 +144,19 @@ def test_evaluate_reports_per_class_and_macro(tmp_path, capsys):
     pred = np.array([0, 1, 1, 1, 2, 2, 0, 0])
     write_cloud(tmp_path / "gt.ply", PointCloud(xyz, fields={"label": truth.astype(np.int32)}))
     write_cloud(tmp_path / "pred.ply", PointCloud(xyz, fields={"label": pred.astype(np.int32)}))
-    code = main(["evaluate", str(tmp_path / "pred.ply"), str(tmp_path / "gt.ply"), "--names", "bg,mug,bowl",
-                 "--confusion", str(tmp_path / "cm.png"), "--json", str(tmp_path / "figures.json")])
+    code = main(
+        [
+            "evaluate",
+            str(tmp_path / "pred.ply"),
+            str(tmp_path / "gt.ply"),
+            "--names",
+            "bg,mug,bowl",
+            "--confusion",
+            str(tmp_path / "cm.png"),
+            "--json",
+            str(tmp_path / "figures.json"),
+        ]
+    )
     assert code == 0
     out = capsys.readouterr().out
     assert "macro average" in out and "mug" in out
@@ -140,8 +180,12 @@ def test_evaluate_refuses_mismatched_clouds(tmp_path, capsys):
 @pytest.mark.parametrize("case", ["one point", "identical points", "all NaN", "1e30 coordinates"])
 def test_label_refuses_degenerate_clouds_quietly_naming_the_file(model_dir, tmp_path, capsys, case):
     rng = np.random.default_rng(0)
-    xyz = {"one point": np.zeros((1, 3)), "identical points": np.full((300, 3), 0.5), "all NaN": np.full((300, 3), np.nan),
-           "1e30 coordinates": rng.normal(size=(300, 3)) * 1e30}[case]
+    xyz = {
+        "one point": np.zeros((1, 3)),
+        "identical points": np.full((300, 3), 0.5),
+        "all NaN": np.full((300, 3), np.nan),
+        "1e30 coordinates": rng.normal(size=(300, 3)) * 1e30,
+    }[case]
     scene = tmp_path / "degenerate.pcd"
     write_cloud(scene, PointCloud(xyz))
     assert main(["-q", "label", str(scene), "--model", str(model_dir), "-o", str(tmp_path / "out")]) == 2
@@ -227,21 +271,31 @@ def test_killed_label_and_convert_leave_all_outputs_or_none(model_dir, tmp_path)
     big = tmp_path / "big.ply"
     write_cloud(big, PointCloud(rng.random((1_000_000, 3)), rgb=rng.integers(0, 256, (1_000_000, 3))))
     scenelabel = [sys.executable, "-m", "scenelabel.cli", "-q"]
-    seen = _killed_at_random_moments([*scenelabel, "convert", str(big), str(tmp_path / "big.pcd")],
-                                     [tmp_path / "big.pcd"], tmp_path, trials=8, seed=1)
+    seen = _killed_at_random_moments(
+        [*scenelabel, "convert", str(big), str(tmp_path / "big.pcd")],
+        [tmp_path / "big.pcd"],
+        tmp_path,
+        trials=8,
+        seed=1,
+    )
     print("convert", seen)
     scene = tmp_path / "scene" / "room.ply"
     scene.parent.mkdir()
     write_cloud(scene, PointCloud(rng.random((20_000, 3)) * [3, 3, 1]))
     out = tmp_path / "scene" / "out"
-    seen = _killed_at_random_moments([*scenelabel, "label", str(scene), "--model", str(model_dir), "-o", str(out),
-                                      "--ground", "min-z"],
-                                     list(SceneLabeling.output_paths(out, "room").values()), scene.parent, trials=8, seed=2)
+    seen = _killed_at_random_moments(
+        [*scenelabel, "label", str(scene), "--model", str(model_dir), "-o", str(out), "--ground", "min-z"],
+        list(SceneLabeling.output_paths(out, "room").values()),
+        scene.parent,
+        trials=8,
+        seed=2,
+    )
     print("label", seen)
 
 
-def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(model_dir, scene_ply, tmp_path, monkeypatch,
-                                                                        capsys):
+def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
+    model_dir, scene_ply, tmp_path, monkeypatch, capsys
+):
     import shutil
 
     from scenelabel.learn.model import SceneModel
@@ -252,8 +306,18 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(model_di
     loads = []
     real_load = SceneModel.load
     monkeypatch.setattr(SceneModel, "load", classmethod(lambda cls, path: loads.append(path) or real_load(path)))
-    argv = ["label", str(scene_ply), str(folder), "--model", str(model_dir), "-o", str(tmp_path / "out"),
-            "--voxel-size", "0.03", "-q"]
+    argv = [
+        "label",
+        str(scene_ply),
+        str(folder),
+        "--model",
+        str(model_dir),
+        "-o",
+        str(tmp_path / "out"),
+        "--voxel-size",
+        "0.03",
+        "-q",
+    ]
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert len(loads) == 1 and out.count("points per class") == 1  # one model load, one table
@@ -272,7 +336,9 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
     builds = []  # stands in for the demo's training, so the test trains nothing
     monkeypatch.setattr(demo, "build_demo_model", lambda *a, **k: builds.append(a) or SceneModel.load(model_dir))
     for _ in range(2):
-        assert main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
+        assert (
+            main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
+        )
     assert len(builds) == 1
     where = tmp_path / "cache" / "scenelabel" / "models" / "tiny"
     assert (where / "manifest.json").is_file() and not list(where.parent.glob(".tiny-build-*"))

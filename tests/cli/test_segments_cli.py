@@ -16,8 +16,13 @@ def _write_scenes(folder, n_scenes=3):
             n = 120
             pts = rng.uniform(0, 1, (n, 3)) * ([0.5, 0.5, 0.01] if label else [0.05, 0.05, 0.6]) + instance
             rgb = np.tile([[200, 30, 30]] if label else [[30, 30, 200]], (n, 1)) + rng.integers(0, 30, (n, 3))
-            parts.append(PointCloud(pts, rgb=rgb.astype(np.uint8),
-                                    fields={"label": np.full(n, label + 1, np.int32), "instance": np.full(n, instance, np.int32)}))
+            parts.append(
+                PointCloud(
+                    pts,
+                    rgb=rgb.astype(np.uint8),
+                    fields={"label": np.full(n, label + 1, np.int32), "instance": np.full(n, instance, np.int32)},
+                )
+            )
         write_cloud(folder / f"scene{s}.ply", PointCloud.concatenate(parts))
     (folder / "labels.json").write_text(json.dumps({"names": ["background", "pole", "plate"]}))
 
@@ -26,9 +31,29 @@ def test_evaluate_prints_the_table_and_writes_json_and_png(tmp_path, capsys):
     _write_scenes(tmp_path)
     out = tmp_path / "results.json"
     png = tmp_path / "cm.png"
-    code = main(["--quiet", "segments", "evaluate", "--dataset", "synthetic", "--data", str(tmp_path),
-                 "--features", "rgb4", "--features", "rgb4,shape,context", "--classifier", "knn-chi2", "--k", "1,3",
-                 "-o", str(out), "--confusion", str(png)])
+    code = main(
+        [
+            "--quiet",
+            "segments",
+            "evaluate",
+            "--dataset",
+            "synthetic",
+            "--data",
+            str(tmp_path),
+            "--features",
+            "rgb4",
+            "--features",
+            "rgb4,shape,context",
+            "--classifier",
+            "knn-chi2",
+            "--k",
+            "1,3",
+            "-o",
+            str(out),
+            "--confusion",
+            str(png),
+        ]
+    )
     assert code == 0
     text = capsys.readouterr().out
     assert "synthetic: 24 segments in 3 scenes (12 pole, 12 plate)" in text

@@ -13,8 +13,26 @@ from scenelabel.synth.scenes import LABELS
 
 
 def test_synth_scenes_writes_labelled_ply_with_four_classes(tmp_path, capsys):
-    assert main(["--quiet", "synth", "scenes", "--kind", "tabletop", "--n", "2", "-o", str(tmp_path),
-                 "--stride", "2", "--seed", "0"]) == 0
+    assert (
+        main(
+            [
+                "--quiet",
+                "synth",
+                "scenes",
+                "--kind",
+                "tabletop",
+                "--n",
+                "2",
+                "-o",
+                str(tmp_path),
+                "--stride",
+                "2",
+                "--seed",
+                "0",
+            ]
+        )
+        == 0
+    )
     folders = sorted(p for p in tmp_path.iterdir() if p.is_dir())
     assert [p.name for p in folders] == ["tabletop_000", "tabletop_001"]
     for folder in folders:
@@ -28,16 +46,37 @@ def test_synth_scenes_writes_labelled_ply_with_four_classes(tmp_path, capsys):
 
 
 def test_synth_scenes_with_frames(tmp_path):
-    assert main(["--quiet", "synth", "scenes", "--kind", "furniture", "--n", "1", "-o", str(tmp_path), "--frames",
-                 "--views", "3", "--stride", "8"]) == 0
+    assert (
+        main(
+            [
+                "--quiet",
+                "synth",
+                "scenes",
+                "--kind",
+                "furniture",
+                "--n",
+                "1",
+                "-o",
+                str(tmp_path),
+                "--frames",
+                "--views",
+                "3",
+                "--stride",
+                "8",
+            ]
+        )
+        == 0
+    )
     folder = tmp_path / "furniture_000"
     assert len(list((folder / "color").glob("*.png"))) == 3 and len(list((folder / "depth").glob("*.png"))) == 3
     assert (folder / "intrinsics.json").is_file() and (folder / "trajectory.log").is_file()
 
 
 def test_synth_gallery_writes_a_png_per_class(tmp_path, capsys):
-    assert main(["--quiet", "synth", "gallery", "-o", str(tmp_path), "--per-class", "2",
-                 "--classes", "coffee_mug,sofa"]) == 0
+    assert (
+        main(["--quiet", "synth", "gallery", "-o", str(tmp_path), "--per-class", "2", "--classes", "coffee_mug,sofa"])
+        == 0
+    )
     assert sorted(p.name for p in tmp_path.iterdir()) == ["coffee_mug.png", "sofa.png"]
     image = np.asarray(Image.open(tmp_path / "coffee_mug.png").convert("RGB"))
     assert image.shape[0] > 100 and (image < 200).any(axis=2).mean() > 0.02  # something was drawn
@@ -45,8 +84,24 @@ def test_synth_gallery_writes_a_png_per_class(tmp_path, capsys):
 
 
 def test_synth_samples_prints_a_summary(tmp_path, capsys):
-    assert main(["--quiet", "synth", "samples", "--classes", "soda_can,chair", "--per-class", "2", "-o", str(tmp_path),
-                 "--resolution", "10"]) == 0
+    assert (
+        main(
+            [
+                "--quiet",
+                "synth",
+                "samples",
+                "--classes",
+                "soda_can,chair",
+                "--per-class",
+                "2",
+                "-o",
+                str(tmp_path),
+                "--resolution",
+                "10",
+            ]
+        )
+        == 0
+    )
     out = capsys.readouterr().out
     assert "soda_can" in out and "chair" in out and "wrote 8 windows" in out
     assert set(json.loads((tmp_path / "manifest.json").read_text())["classes"]) == {"soda_can", "chair"}

@@ -23,9 +23,11 @@ def embedded(page: str) -> dict:
 
 def test_html_view_is_self_contained_and_carries_points_legend_and_summary(tmp_path):
     cloud, labels, label_set = tabletop(6_000)
-    summary = {"points_per_class": {"table": np.int64(1500), "ball": 1500},
-               "seconds_per_stage": {"hmp3d": 12.3456, "mrf": np.float32(0.4321)},
-               "energy": np.array([10.5, 8.25])}
+    summary = {
+        "points_per_class": {"table": np.int64(1500), "ball": 1500},
+        "seconds_per_stage": {"hmp3d": 12.3456, "mrf": np.float32(0.4321)},
+        "energy": np.array([10.5, 8.25]),
+    }
     out = write_html_view(cloud, labels, label_set, tmp_path / "view.html", summary=summary, title="My scene")
     page = out.read_text(encoding="utf-8")
     assert re.search(r"<script[^>]*\bsrc=", page) is None
@@ -75,7 +77,10 @@ def test_html_view_gathers_unknown_ids_and_escapes_names(tmp_path):
     assert "&lt;/script&gt;&lt;b&gt;x" in page
     data = embedded(page)
     assert [(c["name"], c["count"]) for c in data["classes"]] == [
-        ("background", 20), ("</script><b>x", 20), ("unlabelled", 10)]
+        ("background", 20),
+        ("</script><b>x", 20),
+        ("unlabelled", 10),
+    ]
     entry = np.frombuffer(base64.b64decode(data["classIndex"]), dtype=np.uint8)
     np.testing.assert_array_equal(entry, np.r_[np.zeros(20), np.ones(20), np.full(10, 2)])
 
@@ -93,7 +98,9 @@ def test_html_view_inlines_the_package_viewer_files_and_keeps_slot_names_in_titl
     from importlib import resources
 
     cloud, labels, label_set = tabletop(200)
-    page = write_html_view(cloud, labels, label_set, tmp_path / "v.html", title="__DATA__ of __SCRIPT__").read_text("utf-8")
+    page = write_html_view(cloud, labels, label_set, tmp_path / "v.html", title="__DATA__ of __SCRIPT__").read_text(
+        "utf-8"
+    )
     viewer = resources.files("scenelabel.eval").joinpath("viewer")
     for name in ("viewer.js", "viewer.css"):
         assert viewer.joinpath(name).read_text("utf-8") in page

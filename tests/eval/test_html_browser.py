@@ -34,9 +34,16 @@ if CHROMIUM is None:
 sync_api = pytest.importorskip("playwright.sync_api", reason="the playwright package is not installed")
 
 ARGS = [
-    "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-dev-shm-usage",
-    "--disable-background-networking", "--disable-component-update", "--disable-sync", "--no-first-run",
-    "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
+    "--headless=new",
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-dev-shm-usage",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+    "--no-first-run",
+    "--use-angle=swiftshader",
+    "--enable-unsafe-swiftshader",
 ]
 VIEWPORT = {"width": 900, "height": 600}
 DRAWN = "() => window.__sceneView && (window.__sceneView.frames > 0 || window.__sceneView.error !== null)"
@@ -53,23 +60,51 @@ def scene_page(tmp_path_factory):
     labels = np.repeat([0, 1, 2], [6000, 3000, 3000])
     rgb = rng.integers(40, 90, (12000, 3)).astype(np.uint8)  # dark greys, unlike every class colour
     label_set = LabelSet.from_names(["table", "ball"])
-    path = write_html_view(PointCloud(np.concatenate([floor, table, ball]), rgb=rgb), labels, label_set,
-                           tmp_path_factory.mktemp("html") / "scene.html", max_points=10_000,
-                           summary=label_summary())
+    path = write_html_view(
+        PointCloud(np.concatenate([floor, table, ball]), rgb=rgb),
+        labels,
+        label_set,
+        tmp_path_factory.mktemp("html") / "scene.html",
+        max_points=10_000,
+        summary=label_summary(),
+    )
     return path, label_set
 
 
 def label_summary() -> dict:
     """A summary shaped as ``scenelabel label`` writes it: nested counts, blobs, a 4 x 4 transform."""
-    names = ["background", "bowl", "cap", "cereal_box", "coffee_mug", "soda_can", "chair", "coffee_table", "sofa",
-             "table"]
+    names = [
+        "background",
+        "bowl",
+        "cap",
+        "cereal_box",
+        "coffee_mug",
+        "soda_can",
+        "chair",
+        "coffee_table",
+        "sofa",
+        "table",
+    ]
     counts = dict(zip(names, [118002, 0, 9671, 16208, 0, 0, 0, 0, 0, 163319]))
-    blob = {"n_voxels": 490, "group": "tabletop", "label": "cereal_box", "support_height": 0.0,
-            "probabilities": {n: 0.0123 for n in names[1:6]}}
-    return {"scene": "a_scene_with_a_rather_long_name_that_does_not_break_by_itself", "classes": names,
-            "mode": "tabletop", "n_points": 307200, "points_per_class": counts, "points_per_class_without_mrf": counts,
-            "energy_initial": 3645.1421400647646, "seconds": {"level": 0.3797, "normals": 1.9735, "total": 3.39},
-            "blobs": [blob] * 3, "transform": np.eye(4).round(6).tolist()}
+    blob = {
+        "n_voxels": 490,
+        "group": "tabletop",
+        "label": "cereal_box",
+        "support_height": 0.0,
+        "probabilities": {n: 0.0123 for n in names[1:6]},
+    }
+    return {
+        "scene": "a_scene_with_a_rather_long_name_that_does_not_break_by_itself",
+        "classes": names,
+        "mode": "tabletop",
+        "n_points": 307200,
+        "points_per_class": counts,
+        "points_per_class_without_mrf": counts,
+        "energy_initial": 3645.1421400647646,
+        "seconds": {"level": 0.3797, "normals": 1.9735, "total": 3.39},
+        "blobs": [blob] * 3,
+        "transform": np.eye(4).round(6).tolist(),
+    }
 
 
 @pytest.fixture(scope="module")
@@ -131,7 +166,9 @@ def test_page_draws_with_webgl_where_the_browser_has_it(browser, scene_page):
     view = View(browser, path.as_uri())
     state = view.state()
     has_webgl = view.page.evaluate(
-        "() => { const c = document.createElement('canvas'); return !!(c.getContext('webgl2') || c.getContext('webgl')); }")
+        "() => { const c = document.createElement('canvas'); "
+        "return !!(c.getContext('webgl2') || c.getContext('webgl')); }"
+    )
     print(f"renderer: {state['renderer']}")  # which path ran, for the log
     assert state["error"] is None
     assert state["renderer"] in (("webgl", "webgl2") if has_webgl else ("canvas2d",))
@@ -192,8 +229,9 @@ def test_drag_orbits_legend_hides_and_scan_colours_show(browser, scene_page, fra
 def test_side_panel_content_fits_the_panel(browser, scene_page):
     path, _ = scene_page
     view = View(browser, path.as_uri())
-    side = view.page.evaluate("() => { const s = document.getElementById('side'); "
-                              "return {client: s.clientWidth, scroll: s.scrollWidth}; }")
+    side = view.page.evaluate(
+        "() => { const s = document.getElementById('side'); return {client: s.clientWidth, scroll: s.scrollWidth}; }"
+    )
     assert side["client"] >= 300 and side["scroll"] <= side["client"], side  # nothing cut off at the right
     assert view.page.locator("#side table.matrix").count() == 1  # the transform as a 4 x 4 table
     view.check_clean()

@@ -62,7 +62,7 @@ def test_render_views_panels_see_the_scene_from_different_sides(tmp_path):
     cloud, labels, label_set = tabletop(10_000)
     out = render_views(cloud, label_set.colors_of(labels), tmp_path / "views.png", views=4, size=(600, 600))
     image = np.asarray(Image.open(out).convert("RGB"))
-    panels = [image[r:r + 300, c:c + 300] for r in (0, 300) for c in (0, 300)]
+    panels = [image[r : r + 300, c : c + 300] for r in (0, 300) for c in (0, 300)]
     masks = [np.any(p != 255, axis=-1) for p in panels]
     for a in range(4):
         assert masks[a].mean() > 0.1
@@ -73,10 +73,16 @@ def test_render_views_panels_see_the_scene_from_different_sides(tmp_path):
 def test_render_views_draws_the_legend_and_title(tmp_path):
     cloud, labels, label_set = tabletop(5_000)
     legend = {**class_legend(label_set, labels), "marker": (3, 200, 101)}
-    plain = np.asarray(Image.open(render_views(cloud, label_set.colors_of(labels), tmp_path / "a.png",
-                                               size=(500, 400))).convert("RGB"))
-    marked = np.asarray(Image.open(render_views(cloud, label_set.colors_of(labels), tmp_path / "b.png",
-                                                size=(500, 400), legend=legend, title="T")).convert("RGB"))
+    plain = np.asarray(
+        Image.open(render_views(cloud, label_set.colors_of(labels), tmp_path / "a.png", size=(500, 400))).convert("RGB")
+    )
+    marked = np.asarray(
+        Image.open(
+            render_views(
+                cloud, label_set.colors_of(labels), tmp_path / "b.png", size=(500, 400), legend=legend, title="T"
+            )
+        ).convert("RGB")
+    )
     assert pixels_of(plain, (3, 200, 101)) == 0
     assert pixels_of(marked, (3, 200, 101)) > 20  # the swatch of a colour no point has
 
@@ -98,8 +104,9 @@ def test_top_view_shows_the_higher_surface(tmp_path):
     xy = rng.uniform(0, 1, (8000, 2))
     xyz = np.r_[np.c_[xy[:4000], np.ones(4000)], np.c_[xy[4000:], np.zeros(4000)]]
     colors = np.repeat(np.array([[255, 0, 0], [0, 0, 255]], dtype=np.uint8), 4000, axis=0)
-    image = np.asarray(Image.open(render_views(PointCloud(xyz), colors, tmp_path / "top.png", views=2,
-                                               size=(400, 200))).convert("RGB"))
+    image = np.asarray(
+        Image.open(render_views(PointCloud(xyz), colors, tmp_path / "top.png", views=2, size=(400, 200))).convert("RGB")
+    )
     top = image[:, 200:]
     assert pixels_of(top, (255, 0, 0), tol=120) > 8 * pixels_of(top, (0, 0, 255), tol=120)
 

@@ -28,8 +28,15 @@ def test_format_table_decimals():
 
 @pytest.mark.parametrize(
     ("value", "width", "text"),
-    [(0.91234, 0, "91.2"), (1.0, 0, "100.0"), (0.05, 5, "  5.0"), (None, 0, "-"), (float("nan"), 5, "  -  "),
-     (np.float32(np.inf), 0, "-"), (np.float64(0.5), 0, "50.0")],
+    [
+        (0.91234, 0, "91.2"),
+        (1.0, 0, "100.0"),
+        (0.05, 5, "  5.0"),
+        (None, 0, "-"),
+        (float("nan"), 5, "  -  "),
+        (np.float32(np.inf), 0, "-"),
+        (np.float64(0.5), 0, "50.0"),
+    ],
 )
 def test_format_percent(value, width, text):
     assert format_percent(value, width) == text
@@ -47,6 +54,15 @@ def test_confusion_png_is_written(tmp_path):
 
 
 def test_write_json_handles_numpy_and_nan(tmp_path):
-    path = write_json(tmp_path / "r.json", {"a": np.arange(3), "b": np.float32(0.5), "c": float("nan"),
-                                             "d": np.int64(4), "e": [np.nan, 1.0], "f": np.bool_(True)})
+    path = write_json(
+        tmp_path / "r.json",
+        {
+            "a": np.arange(3),
+            "b": np.float32(0.5),
+            "c": float("nan"),
+            "d": np.int64(4),
+            "e": [np.nan, 1.0],
+            "f": np.bool_(True),
+        },
+    )
     assert json.loads(path.read_text()) == {"a": [0, 1, 2], "b": 0.5, "c": None, "d": 4, "e": [None, 1.0], "f": True}

@@ -4,11 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import data_path
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.experiments.mosd import IGNORED, OBJECT, TABLE, evaluate_mosd, mosd_scenes, predicted_sides, side_scores, truth_sides
+from scenelabel.experiments.mosd import (
+    IGNORED,
+    OBJECT,
+    TABLE,
+    evaluate_mosd,
+    mosd_scenes,
+    predicted_sides,
+    side_scores,
+    truth_sides,
+)
 from scenelabel.types import LabelSet
-from conftest import data_path
 
 
 def test_truth_sides_follow_the_mosd_readme():
@@ -44,9 +53,19 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.samples import generate_samples
 
-    generate_samples(["soda_can", "cereal_box"], 4, tmp_path / "samples", library=ModelLibrary.builtin(0), resolution=16)
-    hmp = HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
-                n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0)
+    generate_samples(
+        ["soda_can", "cereal_box"], 4, tmp_path / "samples", library=ModelLibrary.builtin(0), resolution=16
+    )
+    hmp = HMP3D(
+        n_atoms=(8, 16),
+        n_nonzero_coefs=(2, 3),
+        patch_size=3,
+        pool_size=3,
+        layer2_patch=2,
+        n_patches=(2000, 500),
+        ksvd_iter=(2, 2),
+        random_state=0,
+    )
     model = train_scene_model(tmp_path / "samples", hmp=hmp)
     result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False, out_dir=tmp_path / "out")
     scene = result["scenes"][0]
@@ -59,15 +78,17 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
     from scenelabel.eval.mapping import evaluate_clouds
     from scenelabel.experiments.mosd import MOSD_MAPPING
     from scenelabel.io.clouds import read_cloud
-
     from scenelabel.io.ply import read_ply_label_set
 
     labelled = tmp_path / "out" / "test0.labelled.ply"
-    report = evaluate_clouds(read_cloud(labelled), read_cloud(root / "test" / "test0.pcd"),
-                             names=read_ply_label_set(labelled).names, mapping=MOSD_MAPPING)
+    report = evaluate_clouds(
+        read_cloud(labelled),
+        read_cloud(root / "test" / "test0.pcd"),
+        names=read_ply_label_set(labelled).names,
+        mapping=MOSD_MAPPING,
+    )
     assert report.names == ["table", "object"] and report.extra["points"] == scene["ours"]["points"]
     for i, side in enumerate(report.names):
         for key in ("precision", "recall"):
             expected, got = scene["ours"][side][key], getattr(report, key)[i]
             assert (np.isnan(expected) and np.isnan(got)) or got == pytest.approx(expected)
-

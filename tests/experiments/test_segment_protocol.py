@@ -43,8 +43,9 @@ def test_knn_on_colour_separates_the_classes_and_controls_are_the_papers():
 
 def test_svm_on_shape_and_context_by_scene():
     data = _dataset()
-    result = evaluate_segments(data, features=("shape", "context"), classifier="svm-rbf", split="scene",
-                               classifier_options=SMALL_GRID)
+    result = evaluate_segments(
+        data, features=("shape", "context"), classifier="svm-rbf", split="scene", classifier_options=SMALL_GRID
+    )
     assert result["result"]["weighted"]["f"] > 0.8
     assert len(result["fold_details"]) == 4
     assert all(d["best_params"]["C"] in SMALL_GRID["C_grid"] for d in result["fold_details"])
@@ -91,8 +92,9 @@ def test_bad_settings_are_refused():
 
 def test_block_scaling_keeps_wide_histograms_from_drowning_shape():
     data = _dataset()
-    result = evaluate_segments(data, features=("rgb16", "shape"), classifier="svm-rbf", scaling="block",
-                               classifier_options=SMALL_GRID)
+    result = evaluate_segments(
+        data, features=("rgb16", "shape"), classifier="svm-rbf", scaling="block", classifier_options=SMALL_GRID
+    )
     assert result["scaling"] == "block" and result["result"]["weighted"]["f"] > 0.9
     with pytest.raises(InvalidInputError, match="scaling"):
         evaluate_segments(data, features="rgb4", scaling="bins")

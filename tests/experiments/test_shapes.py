@@ -36,7 +36,9 @@ def modelnet(tmp_path_factory):
     for c, kind in enumerate(("box", "ball", "rod")):
         for split, n in (("train", 3), ("test", 2)):
             for i in range(n):
-                _write(_primitive(kind, 100 * c + 10 * (split == "test") + i), root / kind / split / f"{kind}_{i:04d}.off")
+                _write(
+                    _primitive(kind, 100 * c + 10 * (split == "test") + i), root / kind / split / f"{kind}_{i:04d}.off"
+                )
     return root
 
 
@@ -88,18 +90,40 @@ def test_psb_leave_one_out_and_dask(psb, tmp_path):
     assert local["counts"] == {"train": {"models": 6, "classes": 3}, "test": {"models": 9, "classes": 3}}
     assert local["accuracy"]["protocol"] == "leave-one-out over test"
     with LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
-        remote = run_shape_benchmark("psb", psb, cache_dir=tmp_path / "dask", scheduler=cluster.scheduler_address, **TINY)
+        remote = run_shape_benchmark(
+            "psb", psb, cache_dir=tmp_path / "dask", scheduler=cluster.scheduler_address, **TINY
+        )
     assert remote["cache"]["features_computed"] == 9
     assert remote["accuracy"] == local["accuracy"]
 
 
 def test_cli_prints_the_table_and_writes_json(modelnet, tmp_path, capsys):
     out = tmp_path / "r.json"
-    code = main([
-        "--quiet", "bench", "shapes", "--dataset", "modelnet", "--root", str(modelnet), "--resolution", "24",
-        "--atoms", "8,16", "--sparsity", "2,3", "--patches", "3000,300", "--ksvd-iter", "2,2",
-        "--cache", str(tmp_path / "cache"), "-o", str(out),
-    ])
+    code = main(
+        [
+            "--quiet",
+            "bench",
+            "shapes",
+            "--dataset",
+            "modelnet",
+            "--root",
+            str(modelnet),
+            "--resolution",
+            "24",
+            "--atoms",
+            "8,16",
+            "--sparsity",
+            "2,3",
+            "--patches",
+            "3000,300",
+            "--ksvd-iter",
+            "2,2",
+            "--cache",
+            str(tmp_path / "cache"),
+            "-o",
+            str(out),
+        ]
+    )
     assert code == 0
     printed = capsys.readouterr().out
     assert "(paper)" not in printed and "HMP3D (ours)" in printed  # the PSB paper's rows are not ModelNet's
@@ -131,11 +155,13 @@ def test_table_prints_the_anchors_of_the_data_set_and_says_subset_only_when_true
     from scenelabel.experiments.shapes import ANCHORS, FULL_TEST_SETS
 
     def result(models, classes):
-        return {"counts": {"train": {"models": 907, "classes": 92}, "test": {"models": models, "classes": classes}},
-                "accuracy": {"nn": 60.0, "svm": 70.0, "protocol": "leave-one-out"},
-                "settings": {"dataset": "psb", "n_atoms": (150, 1000), "resolution": 80},
-                "anchors": {n: {"nn": a, "svm": b} for n, (a, b) in ANCHORS["psb"].items()},
-                "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS["psb"]))}
+        return {
+            "counts": {"train": {"models": 907, "classes": 92}, "test": {"models": models, "classes": classes}},
+            "accuracy": {"nn": 60.0, "svm": 70.0, "protocol": "leave-one-out"},
+            "settings": {"dataset": "psb", "n_atoms": (150, 1000), "resolution": 80},
+            "anchors": {n: {"nn": a, "svm": b} for n, (a, b) in ANCHORS["psb"].items()},
+            "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS["psb"])),
+        }
 
     complete = accuracy_table(result(907, 92))
     assert "HMP3D (paper)" in complete and "65.4" in complete and "subset" not in complete

@@ -11,8 +11,14 @@ from scenelabel.types import VoxelGrid
 
 # Tiny settings: 3^3 patches, 3^3 pooling cells, 2^3 layer-2 patches, 8 and 16 atoms.
 TINY = dict(
-    n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
-    n_patches=(3000, 600), ksvd_iter=(3, 3), random_state=0,
+    n_atoms=(8, 16),
+    n_nonzero_coefs=(2, 3),
+    patch_size=3,
+    pool_size=3,
+    layer2_patch=2,
+    n_patches=(3000, 600),
+    ksvd_iter=(3, 3),
+    random_state=0,
 )
 SHAPE = (24, 24, 24)
 
@@ -37,7 +43,12 @@ def _shell(kind: str, size: int, offset=(4, 4, 4), shape=SHAPE, gray: float | No
 
 @pytest.fixture(scope="module")
 def grids():
-    return [_shell("box", 10), _shell("ball", 12, (6, 5, 4)), _shell("box", 8, (9, 9, 9)), _shell("ball", 14, (3, 3, 3))]
+    return [
+        _shell("box", 10),
+        _shell("ball", 12, (6, 5, 4)),
+        _shell("box", 8, (9, 9, 9)),
+        _shell("ball", 14, (3, 3, 3)),
+    ]
 
 
 @pytest.fixture(scope="module")
@@ -158,8 +169,20 @@ def test_bad_input_is_refused(model):
 
 # The names saved in every HMP3D manifest: model folders written before stay loadable.
 SAVED_PARAMS = {
-    "attributes", "n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
-    "sign_split", "absolute", "n_patches", "ksvd_iter", "random_state", "n_jobs", "scheduler",
+    "attributes",
+    "n_atoms",
+    "n_nonzero_coefs",
+    "patch_size",
+    "pool_size",
+    "layer2_patch",
+    "pyramid",
+    "sign_split",
+    "absolute",
+    "n_patches",
+    "ksvd_iter",
+    "random_state",
+    "n_jobs",
+    "scheduler",
 }
 
 
@@ -200,8 +223,13 @@ def test_saved_parameters_of_the_wrong_type_are_a_model_file_error(tmp_path, mod
     model.save(tmp_path / "hmp")
     manifest = json.loads((tmp_path / "hmp" / "manifest.json").read_text())
     manifest["params"]["n_atoms"] = ["8", 16]
-    save_model(tmp_path / "typed", kind="HMP3D", kind_version=1, params=manifest["params"],
-               arrays={f"set0_layer{i}": d for i, d in enumerate(model.dictionaries_[0], 1)})
+    save_model(
+        tmp_path / "typed",
+        kind="HMP3D",
+        kind_version=1,
+        params=manifest["params"],
+        arrays={f"set0_layer{i}": d for i, d in enumerate(model.dictionaries_[0], 1)},
+    )
     with pytest.raises(ModelFileError, match="n_atoms"):
         HMP3D.load(tmp_path / "typed")
 

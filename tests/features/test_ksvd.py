@@ -53,7 +53,9 @@ def test_sweep_backends_agree():
     results = []
     for name in sorted(SWEEPS):
         atoms, values = D.copy(), codes.values.copy()
-        replaced = _update_atoms(X, atoms, codes.indices, values, _Donors(X, codes.residuals), np.random.RandomState(0), sweep=name)
+        replaced = _update_atoms(
+            X, atoms, codes.indices, values, _Donors(X, codes.residuals), np.random.RandomState(0), sweep=name
+        )
         results.append((atoms, values, replaced))
     (a1, v1, r1), (a2, v2, r2) = results
     np.testing.assert_array_equal(r1, r2)
@@ -145,11 +147,21 @@ def test_dct_init_refuses_other_shapes():
 
 @pytest.mark.parametrize(
     "params",
-    [{"n_components": 0}, {"n_nonzero_coefs": 2.5}, {"max_iter": -1}, {"tol": -1.0}, {"init": "pca"}, {"coherence_threshold": 1.5},
-     {"n_components": True}, {"max_iter": None}, {"tol": float("nan")}, {"coherence_threshold": 0}],
+    [
+        {"n_components": 0},
+        {"n_nonzero_coefs": 2.5},
+        {"max_iter": -1},
+        {"tol": -1.0},
+        {"init": "pca"},
+        {"coherence_threshold": 1.5},
+        {"n_components": True},
+        {"max_iter": None},
+        {"tol": float("nan")},
+        {"coherence_threshold": 0},
+    ],
 )
 def test_bad_parameters_are_refused(params):
-    (name, value), = params.items()
+    ((name, value),) = params.items()
     with pytest.raises(InvalidInputError, match=f"^KSVD.{name}: expected .*, got {value!r}$"):
         KSVD(**params).fit(np.ones((10, 4)))
 

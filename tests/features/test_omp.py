@@ -38,7 +38,9 @@ def _planted_data(seed=1, n=400, sparsity=4, noise=0.01):
     D = _dct_dictionary().astype(np.float32)
     codes = np.zeros((n, D.shape[0]))
     for row in codes:
-        row[rng.choice(D.shape[0], sparsity, replace=False)] = rng.uniform(0.5, 2, sparsity) * rng.choice([-1, 1], sparsity)
+        row[rng.choice(D.shape[0], sparsity, replace=False)] = rng.uniform(0.5, 2, sparsity) * rng.choice(
+            [-1, 1], sparsity
+        )
     X = codes @ D + noise * rng.standard_normal((n, D.shape[1]))
     return X.astype(np.float32), D
 

@@ -4,8 +4,8 @@ from scipy.spatial.transform import Rotation
 
 from scenelabel.features.sift3d import (
     ORIENTATION_BINS,
-    icosahedron_face_centres,
     _normalise_clip,
+    icosahedron_face_centres,
     segment_sift3d,
     sift3d_descriptors,
     voxel_image,

@@ -78,7 +78,7 @@ def _range_image(height=120, width=160, f=140.0):
     rays /= np.linalg.norm(rays, axis=1, keepdims=True)
     centre, radius = np.array([0.1, 0.0, 1.5]), 0.3
     b = rays @ centre
-    disc = b ** 2 - (centre @ centre - radius ** 2)
+    disc = b**2 - (centre @ centre - radius**2)
     t_ball = np.where(disc > 0, b - np.sqrt(np.maximum(disc, 0)), np.inf)
     wall_n = np.array([0.2, 0.1, -1.0]) / np.linalg.norm([0.2, 0.1, -1.0])  # faces the camera
     t_wall = (wall_n @ np.array([0, 0, 2.5])) / (rays @ wall_n)
@@ -99,8 +99,9 @@ def test_organised_normals_match_the_truth_and_the_kd_tree_on_a_ball_before_a_wa
     assert np.percentile(_angles_deg(image, truth), 99) < 3.0
     between = _angles_deg(image, knn)
     assert np.median(between) < 1.0 and np.percentile(between, 99) < 3.0
-    np.testing.assert_array_equal(surface_normals(xyz, pixels=pixels, image_shape=shape, k=20, viewpoint=np.zeros(3)),
-                                  image)  # the front door takes the image for an organised cloud
+    np.testing.assert_array_equal(
+        surface_normals(xyz, pixels=pixels, image_shape=shape, k=20, viewpoint=np.zeros(3)), image
+    )  # the front door takes the image for an organised cloud
     np.testing.assert_array_equal(surface_normals(xyz, k=20, viewpoint=np.zeros(3)), knn)
     with pytest.raises(InvalidInputError, match="organised"):
         surface_normals(xyz, method="image")

@@ -56,8 +56,9 @@ def test_point_lands_in_expected_voxel_after_yaw():
     assert got == expected
     # In the box frame, and turned away from the box's bottom centre: the second point lies on
     # the -x side of it, so its normal flips.
-    np.testing.assert_allclose(grid.attributes["normal"][grid.point_voxel[:4]], [[1, 0, 0], [-1, 0, 0], [1, 0, 0], [1, 0, 0]],
-                               atol=1e-6)
+    np.testing.assert_allclose(
+        grid.attributes["normal"][grid.point_voxel[:4]], [[1, 0, 0], [-1, 0, 0], [1, 0, 0], [1, 0, 0]], atol=1e-6
+    )
     np.testing.assert_allclose(grid.attributes["rgb"][:, 0], 1.0)
 
 

@@ -178,8 +178,9 @@ def test_random_kills_leave_all_outputs_or_none(tmp_path):
     rng = random.Random(0)
     for trial in range(6):
         folder = tmp_path / f"t{trial}"
-        writer = subprocess.Popen([sys.executable, "-c", textwrap.dedent(_SLOW_UNIT), str(folder), *NAMES],
-                                  stdout=subprocess.PIPE, text=True)
+        writer = subprocess.Popen(
+            [sys.executable, "-c", textwrap.dedent(_SLOW_UNIT), str(folder), *NAMES], stdout=subprocess.PIPE, text=True
+        )
         writer.stdout.readline()
         time.sleep(rng.uniform(0.0, 0.15))
         writer.kill()

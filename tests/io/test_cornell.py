@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
-
 from conftest import data_path
+
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.io.cornell import load_cornell, read_label_map
 
@@ -20,8 +20,18 @@ def write_label_maps(folder):
 
 def write_cornell_pcd(path, segments):
     """A binary PCD in the Cornell stitched-cloud layout; segments = [(segment id, raw label, n points)]."""
-    dtype = np.dtype([("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("cameraIndex", "<u4"),
-                      ("distance", "<f4"), ("segment", "<u4"), ("label", "<u4")])
+    dtype = np.dtype(
+        [
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("rgb", "<f4"),
+            ("cameraIndex", "<u4"),
+            ("distance", "<f4"),
+            ("segment", "<u4"),
+            ("label", "<u4"),
+        ]
+    )
     rng = np.random.default_rng(0)
     rows = []
     for seg, label, n in segments:
@@ -63,8 +73,13 @@ def test_cornell_layout_pcd_loads_with_the_right_classes(tmp_path):
     data = load_cornell(scenes, maps, "office")
     assert data.class_names[0] == "everything else" and data.background == 0 and data.paper == "office"
     got = {(s.scene, s.segment_id): data.class_names[s.label] for s in data.segments}
-    assert got == {("scene1", 1): "wall", ("scene1", 2): "tableTop", ("scene1", 3): "everything else",
-                   ("scene1", 5): "monitor", ("scene2", 7): "floor"}
+    assert got == {
+        ("scene1", 1): "wall",
+        ("scene1", 2): "tableTop",
+        ("scene1", 3): "everything else",
+        ("scene1", 5): "monitor",
+        ("scene2", 7): "floor",
+    }
     wall = data.segments[0]
     assert len(wall) == 50 and wall.points.shape == (50, 3)
     np.testing.assert_array_equal(wall.rgb[0], [200, 20, 10])
@@ -75,8 +90,10 @@ def test_cornell_layout_pcd_loads_with_the_right_classes(tmp_path):
 def test_cloud_without_a_segment_field_is_refused(tmp_path):
     maps = write_label_maps(tmp_path / "maps")
     path = tmp_path / "bad.pcd"
-    path.write_bytes(b"VERSION .7\nFIELDS x y z label\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 1\n"
-                     b"HEIGHT 1\nPOINTS 1\nDATA ascii\n0 0 0 1\n")
+    path.write_bytes(
+        b"VERSION .7\nFIELDS x y z label\nSIZE 4 4 4 4\nTYPE F F F U\nCOUNT 1 1 1 1\nWIDTH 1\n"
+        b"HEIGHT 1\nPOINTS 1\nDATA ascii\n0 0 0 1\n"
+    )
     with pytest.raises(FormatError, match="segment"):
         load_cornell(path, maps)
 

@@ -11,7 +11,9 @@ ANY = Obj({}, extra=True)
 
 
 def test_round_trip(tmp_path):
-    path = save_model(tmp_path / "m", kind="Test", kind_version=1, params={"a": 1}, arrays={"w": np.arange(6.0).reshape(2, 3)})
+    path = save_model(
+        tmp_path / "m", kind="Test", kind_version=1, params={"a": 1}, arrays={"w": np.arange(6.0).reshape(2, 3)}
+    )
     model = load_model(path, kind="Test", max_kind_version=1, params_schema=ANY)
     assert model.params == {"a": 1}
     np.testing.assert_array_equal(model.arrays["w"], np.arange(6.0).reshape(2, 3))

@@ -75,7 +75,9 @@ def test_every_real_pcd_reads_with_its_header_count(data_root):
             cloud = read_pcd(path)
         kinds.add(header.data)
         assert len(cloud) == header.points, path
-        named = [f for f in header.fields if f not in ("_", "x", "y", "z", "rgb", "rgba") and not f.startswith("normal_")]
+        named = [
+            f for f in header.fields if f not in ("_", "x", "y", "z", "rgb", "rgba") and not f.startswith("normal_")
+        ]
         assert [f for f in cloud.fields if f != "alpha"] == named, path
         for name, dtype, count in zip(header.fields, header.dtypes, header.counts):
             if name in cloud.fields:
@@ -175,12 +177,33 @@ def test_round_trip_all_data_kinds_and_types(tmp_path, cloud, data):
 
 def test_read_write_keeps_file_field_order_and_packing(tmp_path):
     n = 4
-    body = np.zeros(n, dtype=[("label", "<u2"), ("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("pad", "u1", (3,)), ("h", "<i8", (2,))])
+    body = np.zeros(
+        n,
+        dtype=[
+            ("label", "<u2"),
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("rgb", "<f4"),
+            ("pad", "u1", (3,)),
+            ("h", "<i8", (2,)),
+        ],
+    )
     body["x"] = np.arange(n)
     body["rgb"] = np.array([0x00FF8010] * n, dtype="<u4").view("<f4")
     body["h"] = [[-(2**62), 2**62]] * n
     path = tmp_path / "in.pcd"
-    path.write_bytes(pcd_bytes(["label", "x", "y", "z", "rgb", "_", "h"], [2, 4, 4, 4, 4, 1, 8], list("UFFFFUI"), [1, 1, 1, 1, 1, 3, 2], n, "binary", body.tobytes()))
+    path.write_bytes(
+        pcd_bytes(
+            ["label", "x", "y", "z", "rgb", "_", "h"],
+            [2, 4, 4, 4, 4, 1, 8],
+            list("UFFFFUI"),
+            [1, 1, 1, 1, 1, 3, 2],
+            n,
+            "binary",
+            body.tobytes(),
+        )
+    )
     cloud = read_pcd(path)
     np.testing.assert_array_equal(cloud.rgb, [[0xFF, 0x80, 0x10]] * n)
     assert cloud.fields["h"].shape == (n, 2) and cloud.fields["h"][0, 0] == -(2**62)
@@ -231,7 +254,19 @@ def test_points_and_width_disagree_uses_count_the_data_holds(tmp_path):
 
 def test_more_points_than_header_promises_are_read_with_warning(tmp_path):
     fields = ["x", "y", "z", "rgb", "cameraIndex", "distance", "segment", "label"]
-    record = np.zeros(7, dtype=[("x", "<f4"), ("y", "<f4"), ("z", "<f4"), ("rgb", "<f4"), ("cameraIndex", "<u4"), ("distance", "<f4"), ("segment", "<u4"), ("label", "<u4")])
+    record = np.zeros(
+        7,
+        dtype=[
+            ("x", "<f4"),
+            ("y", "<f4"),
+            ("z", "<f4"),
+            ("rgb", "<f4"),
+            ("cameraIndex", "<u4"),
+            ("distance", "<f4"),
+            ("segment", "<u4"),
+            ("label", "<u4"),
+        ],
+    )
     record["segment"] = np.arange(7)
     record["label"] = 3
     path = tmp_path / "scene.pcd"
@@ -248,7 +283,11 @@ def test_trailing_garbage_warns_and_zero_padding_is_silent(tmp_path):
     path.write_bytes(pcd_bytes("xyz", [4] * 3, "FFF", [1] * 3, 2, "binary", xyz_binary(2) + b"junk"))
     with pytest.warns(UserWarning, match="t.pcd.*ignoring 4 bytes"):
         assert len(read_pcd(path)) == 2
-    path.write_bytes(pcd_bytes("xyz", [4] * 3, "FFF", [1] * 3, 2, "binary_compressed", compressed(xyz_binary(2)) + b"\0" * 100 + b"\n"))
+    path.write_bytes(
+        pcd_bytes(
+            "xyz", [4] * 3, "FFF", [1] * 3, 2, "binary_compressed", compressed(xyz_binary(2)) + b"\0" * 100 + b"\n"
+        )
+    )
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         assert len(read_pcd(path)) == 2
@@ -256,10 +295,15 @@ def test_trailing_garbage_warns_and_zero_padding_is_silent(tmp_path):
 
 def test_minimal_old_header_with_crlf(tmp_path):
     path = tmp_path / "old.pcd"
-    path.write_bytes(b"# .PCD v.5\r\nCOLUMNS x y z\r\nSIZE 4 4 4\r\nTYPE F F F\r\nWIDTH 2\r\nPOINTS 2\r\nDATA ascii\r\n1 2 3\r\n4 5 6\r\n")
+    path.write_bytes(
+        b"# .PCD v.5\r\nCOLUMNS x y z\r\nSIZE 4 4 4\r\nTYPE F F F\r\nWIDTH 2\r\nPOINTS 2\r\n"
+        b"DATA ascii\r\n1 2 3\r\n4 5 6\r\n"
+    )
     cloud = read_pcd(path)
     np.testing.assert_array_equal(cloud.xyz, [[1, 2, 3], [4, 5, 6]])
-    assert read_pcd_header(path) == PCDHeader("0.7", tuple("xyz"), (4, 4, 4), tuple("FFF"), (1, 1, 1), 2, 1, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0), 2, "ascii")
+    assert read_pcd_header(path) == PCDHeader(
+        "0.7", tuple("xyz"), (4, 4, 4), tuple("FFF"), (1, 1, 1), 2, 1, (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0), 2, "ascii"
+    )
 
 
 # ------------------------------------------------------------------------------------- errors
@@ -313,7 +357,11 @@ def test_missing_file_and_directory(tmp_path):
 
 def test_bad_writes_leave_nothing(tmp_path):
     cloud = PointCloud(np.zeros((2, 3)), fields={"bad": np.zeros((2, 2, 2))})
-    for kwargs, obj in [({}, cloud), ({"data": "zip"}, PointCloud(np.zeros((2, 3)))), ({}, PointCloud(np.zeros((0, 3))))]:
+    for kwargs, obj in [
+        ({}, cloud),
+        ({"data": "zip"}, PointCloud(np.zeros((2, 3)))),
+        ({}, PointCloud(np.zeros((0, 3)))),
+    ]:
         with pytest.raises(InvalidInputError):
             write_pcd(tmp_path / "out.pcd", obj, **kwargs)
     assert list(tmp_path.iterdir()) == []

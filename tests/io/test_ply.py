@@ -93,17 +93,28 @@ def test_an_alpha_of_zero_everywhere_is_written_opaque(tmp_path):
         np.testing.assert_array_equal(vertex["alpha"], alpha if written is None else np.full(4, written))
 
 
-
 def test_colour_aware_viewers_load_a_pcd_alpha_of_zero_as_opaque(tmp_path):
     pymeshlab = pytest.importorskip("pymeshlab", reason="pymeshlab (optional, test only) is not installed")
-    cloud = PointCloud(np.random.default_rng(0).normal(size=(20, 3)), rgb=np.full((20, 3), 90, np.uint8),
-                       fields={"alpha": np.zeros(20, np.uint8), "label": np.zeros(20, np.int32)})
+    cloud = PointCloud(
+        np.random.default_rng(0).normal(size=(20, 3)),
+        rgb=np.full((20, 3), 90, np.uint8),
+        fields={"alpha": np.zeros(20, np.uint8), "label": np.zeros(20, np.int32)},
+    )
     alphas = []
     for name, writer in (("ours.ply", write_ply), ("raw.ply", None)):
         if writer is None:  # what the writer did before: the PCD's alpha byte as it is
-            record = np.array([(*p, 90, 90, 90, 0) for p in cloud.xyz],
-                              dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"),
-                                     ("blue", "u1"), ("alpha", "u1")])
+            record = np.array(
+                [(*p, 90, 90, 90, 0) for p in cloud.xyz],
+                dtype=[
+                    ("x", "f4"),
+                    ("y", "f4"),
+                    ("z", "f4"),
+                    ("red", "u1"),
+                    ("green", "u1"),
+                    ("blue", "u1"),
+                    ("alpha", "u1"),
+                ],
+            )
             plyfile.PlyData([plyfile.PlyElement.describe(record, "vertex")]).write(str(tmp_path / name))
         else:
             writer(tmp_path / name, cloud, labels=LabelSet.from_names(["table"]))

@@ -31,8 +31,13 @@ from tests.conftest import DATA_ROOT
 _INTEGERS = [0, 1, -1, 255, 65535, 2**31 - 1, 2**31, 2**32 - 1, 2**63, 2**64]
 _TEXT = [str(v).encode() for v in _INTEGERS] + [b"1e400", b"nan", b"-0", b"9" * 30, b""]
 _NUMBER = re.compile(rb"-?\d+")
-_SETTINGS = settings(max_examples=60, deadline=None, derandomize=True, database=None,
-                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+_SETTINGS = settings(
+    max_examples=60,
+    deadline=None,
+    derandomize=True,
+    database=None,
+    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large],
+)
 
 
 def _file(write, suffix: str) -> bytes:
@@ -46,28 +51,55 @@ def _file(write, suffix: str) -> bytes:
 def _generated(target: str) -> tuple[tuple[str, bytes], ...]:
     """Small valid files of a target, made with scenelabel's writers and trimesh."""
     rng = np.random.default_rng(0)
-    cloud = PointCloud(xyz=rng.normal(size=(6, 3)).astype(np.float32), rgb=rng.integers(0, 256, (6, 3), dtype=np.uint8),
-                       fields={"label": np.arange(6, dtype=np.uint32), "big": np.arange(6, dtype=np.int64) << 20})
+    cloud = PointCloud(
+        xyz=rng.normal(size=(6, 3)).astype(np.float32),
+        rgb=rng.integers(0, 256, (6, 3), dtype=np.uint8),
+        fields={"label": np.arange(6, dtype=np.uint32), "big": np.arange(6, dtype=np.int64) << 20},
+    )
     box = trimesh.creation.box()
     depth = np.linspace(0.5, 4.0, 48).reshape(6, 8)
     seeds = {
-        "pcd": [(".pcd", _file(lambda p, d=d: write_pcd(p, cloud, data=d), ".pcd")) for d in ("ascii", "binary", "binary_compressed")],
+        "pcd": [
+            (".pcd", _file(lambda p, d=d: write_pcd(p, cloud, data=d), ".pcd"))
+            for d in ("ascii", "binary", "binary_compressed")
+        ],
         "ply": [(".ply", _file(lambda p, b=b: write_cloud(p, cloud, binary=b), ".ply")) for b in (True, False)]
         + [(".ply", box.export(file_type="ply", encoding=e)) for e in ("binary", "ascii")],
         "text": [(".xyz", _file(lambda p: write_cloud(p, cloud), ".xyz")), (".pts", b"2\n0 0 0 5\n1 0 0 6\n")],
-        "mesh": [(".obj", box.export(file_type="obj").encode()), (".off", box.export(file_type="off").encode()),
-                 (".stl", box.export(file_type="stl")), (".glb", box.export(file_type="glb"))],
-        "camera": [(".json", _file(lambda p: rgbd.write_intrinsics(p, CameraIntrinsics(64, 48, 50.0, 50.0, 31.5, 23.5)), ".json"))],
+        "mesh": [
+            (".obj", box.export(file_type="obj").encode()),
+            (".off", box.export(file_type="off").encode()),
+            (".stl", box.export(file_type="stl")),
+            (".glb", box.export(file_type="glb")),
+        ],
+        "camera": [
+            (
+                ".json",
+                _file(lambda p: rgbd.write_intrinsics(p, CameraIntrinsics(64, 48, 50.0, 50.0, 31.5, 23.5)), ".json"),
+            )
+        ],
         "trajectory": [(".log", _file(lambda p: rgbd.write_trajectory(p, [np.eye(4)] * 2), ".log"))],
-        "depth": [(".png", _file(lambda p: rgbd.write_depth(p, depth), ".png")),
-                  (".tiff", _file(lambda p: cv2.imwrite(str(p), depth.astype(np.float32)), ".tiff"))],
-        "color": [(s, _file(lambda p, s=s: rgbd.write_color(p, rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)), s)) for s in (".png", ".jpg", ".bmp")],
+        "depth": [
+            (".png", _file(lambda p: rgbd.write_depth(p, depth), ".png")),
+            (".tiff", _file(lambda p: cv2.imwrite(str(p), depth.astype(np.float32)), ".tiff")),
+        ],
+        "color": [
+            (s, _file(lambda p, s=s: rgbd.write_color(p, rng.integers(0, 256, (6, 8, 3), dtype=np.uint8)), s))
+            for s in (".png", ".jpg", ".bmp")
+        ],
     }
     return tuple(seeds[target])
 
 
-_REAL = {"pcd": "pcl-test/*.pcd", "ply": "pcl-test/*.ply", "mesh": "modelnet40-samples/**/*.off", "camera": "open3d-testdata/camera*.json",
-         "trajectory": "open3d-testdata/**/*.log", "depth": "open3d-testdata/RGBD/depth/*.png", "color": "open3d-testdata/RGBD/color/*.jpg"}
+_REAL = {
+    "pcd": "pcl-test/*.pcd",
+    "ply": "pcl-test/*.ply",
+    "mesh": "modelnet40-samples/**/*.off",
+    "camera": "open3d-testdata/camera*.json",
+    "trajectory": "open3d-testdata/**/*.log",
+    "depth": "open3d-testdata/RGBD/depth/*.png",
+    "color": "open3d-testdata/RGBD/color/*.jpg",
+}
 
 
 @lru_cache(maxsize=None)
@@ -78,12 +110,23 @@ def _real(target: str) -> tuple[tuple[str, bytes], ...]:
 
 
 _READERS = {
-    "pcd": file_info, "ply": file_info, "text": file_info, "mesh": file_info,  # what `scenelabel info` does
-    "camera": rgbd.read_intrinsics, "trajectory": rgbd.read_trajectory, "depth": rgbd.read_depth, "color": rgbd.read_color,
+    "pcd": file_info,
+    "ply": file_info,
+    "text": file_info,
+    "mesh": file_info,  # what `scenelabel info` does
+    "camera": rgbd.read_intrinsics,
+    "trajectory": rgbd.read_trajectory,
+    "depth": rgbd.read_depth,
+    "color": rgbd.read_color,
 }
 
-_edit = st.tuples(st.sampled_from(["integer", "number", "cut", "repeat"]), st.integers(0, 1 << 16), st.integers(0, len(_INTEGERS) - 1),
-                  st.sampled_from([1, 2, 4, 8]), st.booleans())
+_edit = st.tuples(
+    st.sampled_from(["integer", "number", "cut", "repeat"]),
+    st.integers(0, 1 << 16),
+    st.integers(0, len(_INTEGERS) - 1),
+    st.sampled_from([1, 2, 4, 8]),
+    st.booleans(),
+)
 
 
 def _mutate(data: bytes, edits) -> bytes:

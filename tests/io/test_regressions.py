@@ -63,7 +63,17 @@ def test_camera_reproducers_are_refused(path):
         ('{"width": 64e9, "height": 480, "intrinsic_matrix": [525, 0, 0, 0, 525, 0, 319.5, 239.5, 1]}', "width"),
         ('{"width": true, "height": 480, "intrinsic_matrix": [525, 0, 0, 0, 525, 0, 319.5, 239.5, 1]}', "width"),
         ('{"width": 640, "height": 480, "intrinsic_matrix": [1e300, 0, 0, 0, 525, 0, 319.5, 239.5, 1]}', "fx"),
-        (json.dumps({"width": 640, "height": 480, "intrinsic_matrix": [525, 0, 0, 0, 525, 0, 319.5, 239.5, 1], "pad": "x" * (1 << 20)}), "bytes"),
+        (
+            json.dumps(
+                {
+                    "width": 640,
+                    "height": 480,
+                    "intrinsic_matrix": [525, 0, 0, 0, 525, 0, 319.5, 239.5, 1],
+                    "pad": "x" * (1 << 20),
+                }
+            ),
+            "bytes",
+        ),
     ],
 )
 def test_camera_json_limits(tmp_path, text, match):
@@ -76,9 +86,17 @@ def test_camera_json_limits(tmp_path, text, match):
 @pytest.mark.parametrize(
     "header, match",
     [
-        (b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n"
-         b"element face 2147483647\nproperty list uchar int vertex_indices\nend_header\n" + bytes(36), "truncated"),
-        (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0\n", "truncated"),
+        (
+            b"ply\nformat binary_little_endian 1.0\nelement vertex 3\n"
+            b"property float x\nproperty float y\nproperty float z\n"
+            b"element face 2147483647\nproperty list uchar int vertex_indices\nend_header\n" + bytes(36),
+            "truncated",
+        ),
+        (
+            b"ply\nformat ascii 1.0\nelement vertex 1\n"
+            b"property float x\nproperty float y\nproperty float z\nend_header\n0 0\n",
+            "truncated",
+        ),
         (b"ply\nformat ascii 1.0\nelement vertex 1\nproperty floaty x\nend_header\n0\n", "header line"),
     ],
 )

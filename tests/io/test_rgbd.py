@@ -84,7 +84,12 @@ def test_pose_and_fusion():
     intrinsics = read_intrinsics(root / "camera_primesense.json")
     poses = read_trajectory(root / "RGBD" / "trajectory.log")
     frames = [
-        read_frame(root / "RGBD" / "color" / f"0000{i}.jpg", root / "RGBD" / "depth" / f"0000{i}.png", intrinsics, pose=poses[i])
+        read_frame(
+            root / "RGBD" / "color" / f"0000{i}.jpg",
+            root / "RGBD" / "depth" / f"0000{i}.png",
+            intrinsics,
+            pose=poses[i],
+        )
         for i in range(2)
     ]
     camera = frame_to_cloud(RGBDFrame(frames[0].depth, intrinsics, frames[0].color), organized=False)

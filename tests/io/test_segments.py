@@ -2,16 +2,16 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import data_path
+
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.io.clouds import write_cloud
 from scenelabel.io.segments import (
+    Segment,
+    SegmentDataset,
     load_generic,
     load_mosd,
     load_synthetic,
-    Segment,
-    SegmentDataset,
     mosd_category,
     scene_folds,
     segment_folds,
@@ -63,7 +63,9 @@ def test_synthetic_loader_instances_are_segments_and_names_from_sidecar(tmp_path
     write_cloud(tmp_path / "scene.ply", cloud)
     data = load_synthetic(tmp_path)
     assert data.class_names == ["label 0", "label 1", "label 2"] and len(data) == 6
-    (tmp_path / "labels.json").write_text(json.dumps({"names": ["background", "mug", "bowl"], "colors": [], "background": 0}))
+    (tmp_path / "labels.json").write_text(
+        json.dumps({"names": ["background", "mug", "bowl"], "colors": [], "background": 0})
+    )
     data = load_synthetic(tmp_path)
     assert data.class_names == ["background", "mug", "bowl"]
     assert [s.label for s in data.segments] == [0, 1, 2, 0, 1, 2]
@@ -71,8 +73,10 @@ def test_synthetic_loader_instances_are_segments_and_names_from_sidecar(tmp_path
 
 def test_segment_folds_are_disjoint_and_stratified():
     rng = np.random.default_rng(0)
-    segs = [Segment(np.zeros((3, 3)), np.zeros((3, 3), np.uint8), int(l), f"scene{i % 5}", i)
-            for i, l in enumerate(rng.integers(0, 3, 60))]
+    segs = [
+        Segment(np.zeros((3, 3)), np.zeros((3, 3), np.uint8), int(label), f"scene{i % 5}", i)
+        for i, label in enumerate(rng.integers(0, 3, 60))
+    ]
     data = SegmentDataset(segs, ["a", "b", "c"], {f"scene{i}": np.zeros((2, 3)) for i in range(5)})
     for split in (segment_folds, scene_folds):
         folds = split(data, 4, random_state=0)
@@ -97,7 +101,10 @@ def test_mosd_loads_table_and_object_segments():
     data = load_mosd(root / "test0.pcd")
     assert data.class_names == ["table", "object"]
     assert [(s.segment_id, data.class_names[s.label], len(s)) for s in data.segments] == [
-        (1, "table", 162732), (20, "object", 16630), (30, "object", 9836)]
+        (1, "table", 162732),
+        (20, "object", 16630),
+        (30, "object", 9836),
+    ]
     shapes = load_mosd(root / "test31.pcd", task="shape")
     assert [shapes.class_names[s.label] for s in shapes.segments] == ["table", "cylinder", "cylinder", "cylinder"]
     mixed = load_mosd(root / "test43.pcd", task="shape")  # mixed objects: only the table has a shape class
@@ -108,7 +115,9 @@ def test_synthetic_names_from_scene_json_of_synth_scenes(tmp_path):
     folder = tmp_path / "tabletop_000"
     folder.mkdir()
     write_cloud(folder / "cloud.ply", _scene(4, field="instance"))
-    (folder / "scene.json").write_text(json.dumps({"kind": "tabletop", "labels": {"names": ["background", "bowl", "cap"]}}))
+    (folder / "scene.json").write_text(
+        json.dumps({"kind": "tabletop", "labels": {"names": ["background", "bowl", "cap"]}})
+    )
     data = load_synthetic(tmp_path)
     assert data.class_names == ["background", "bowl", "cap"]
     assert set(data.scenes.tolist()) == {"tabletop_000/cloud"}

@@ -15,8 +15,8 @@ from hypothesis import strategies as st
 
 from scenelabel.cli import main
 from scenelabel.errors import InvalidInputError, ModelFileError
-from scenelabel.io import modelfile
 from scenelabel.features.hmp import HMP3D
+from scenelabel.io import modelfile
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
 from scenelabel.types import LabelSet, VoxelGrid
@@ -40,15 +40,34 @@ def _grid(rng, kind: str) -> VoxelGrid:
 def model():
     rng = np.random.default_rng(0)
     grids = [_grid(rng, "box") for _ in range(8)] + [_grid(rng, "slab") for _ in range(8)]
-    hmp = HMP3D(n_atoms=(6, 8), n_nonzero_coefs=(2, 2), patch_size=3, pool_size=3, layer2_patch=2,
-                n_patches=(1500, 300), ksvd_iter=(2, 2), random_state=0).fit(grids)
+    hmp = HMP3D(
+        n_atoms=(6, 8),
+        n_nonzero_coefs=(2, 2),
+        patch_size=3,
+        pool_size=3,
+        layer2_patch=2,
+        n_patches=(1500, 300),
+        ksvd_iter=(2, 2),
+        random_state=0,
+    ).fit(grids)
     X = hmp.transform(grids)
     y = np.r_[np.ones(8), np.zeros(8)].astype(int)
     labels = LabelSet.from_names(["box", "slab"])
-    classifiers = {"box": VoxelClassifier(random_state=0).fit(X, y), "slab": VoxelClassifier(random_state=0).fit(X, 1 - y)}
+    classifiers = {
+        "box": VoxelClassifier(random_state=0).fit(X, y),
+        "slab": VoxelClassifier(random_state=0).fit(X, 1 - y),
+    }
     sizes = {"box": [0.12, 0.12, 0.12], "slab": [0.5, 0.5, 0.1]}
-    model = SceneModel(hmp, classifiers, labels, sizes, {"box": "tabletop", "slab": "furniture"}, 12, ("normal",),
-                       params={"note": "test"})
+    model = SceneModel(
+        hmp,
+        classifiers,
+        labels,
+        sizes,
+        {"box": "tabletop", "slab": "furniture"},
+        12,
+        ("normal",),
+        params={"note": "test"},
+    )
     return model, grids
 
 
@@ -110,11 +129,25 @@ def test_save_replaces_atomically(model, tmp_path):
 def test_inconsistent_parts_are_refused(model):
     scene_model, _ = model
     with pytest.raises(InvalidInputError):
-        SceneModel(scene_model.hmp, {"box": scene_model.classifiers["box"]}, scene_model.label_set,
-                   scene_model.window_sizes, scene_model.groups, 12, ("normal",))
+        SceneModel(
+            scene_model.hmp,
+            {"box": scene_model.classifiers["box"]},
+            scene_model.label_set,
+            scene_model.window_sizes,
+            scene_model.groups,
+            12,
+            ("normal",),
+        )
     with pytest.raises(InvalidInputError):
-        SceneModel(scene_model.hmp, scene_model.classifiers, scene_model.label_set, scene_model.window_sizes,
-                   {"box": "tabletop", "slab": "ceiling"}, 12, ("normal",))
+        SceneModel(
+            scene_model.hmp,
+            scene_model.classifiers,
+            scene_model.label_set,
+            scene_model.window_sizes,
+            {"box": "tabletop", "slab": "ceiling"},
+            12,
+            ("normal",),
+        )
 
 
 # -- model folders checked field by field ------------------------------------------------------
@@ -213,9 +246,22 @@ def _tamper(folder: Path, case: str) -> None:
     _write_manifest(folder / "hmp3d", hmp)  # after the top: re-signing it updates the top's hash
 
 
-TAMPERINGS = ["format_version_str", "kind_version_str", "kind_version_missing", "arrays_entry_int", "manifest_list",
-              "hmp_manifest_null", "n_atoms_int", "n_atoms_other", "nan_dictionary", "coef_length",
-              "absolute_hmp3d_folder", "escaping_hmp3d_folder", "symlinked_hmp3d_folder", "lambda_str"]
+TAMPERINGS = [
+    "format_version_str",
+    "kind_version_str",
+    "kind_version_missing",
+    "arrays_entry_int",
+    "manifest_list",
+    "hmp_manifest_null",
+    "n_atoms_int",
+    "n_atoms_other",
+    "nan_dictionary",
+    "coef_length",
+    "absolute_hmp3d_folder",
+    "escaping_hmp3d_folder",
+    "symlinked_hmp3d_folder",
+    "lambda_str",
+]
 
 
 @pytest.mark.parametrize("case", TAMPERINGS)
@@ -254,9 +300,12 @@ def test_format_1_models_still_load(model, tmp_path):
 
 
 def _json_values():
-    scalars = st.none() | st.booleans() | st.integers(-2**70, 2**70) | st.floats() | st.text(max_size=5)
-    return st.recursive(scalars, lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=3), inner, max_size=3),
-                        max_leaves=5)
+    scalars = st.none() | st.booleans() | st.integers(-(2**70), 2**70) | st.floats() | st.text(max_size=5)
+    return st.recursive(
+        scalars,
+        lambda inner: st.lists(inner, max_size=3) | st.dictionaries(st.text(max_size=3), inner, max_size=3),
+        max_leaves=5,
+    )
 
 
 def _paths(value, prefix=()):
@@ -294,4 +343,3 @@ def test_mutated_models_load_or_are_refused(saved_model, tmp_path_factory, data)
     except ModelFileError as exc:
         assert len(str(exc).splitlines()) == 1
     shutil.rmtree(root)
-

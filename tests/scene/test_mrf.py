@@ -19,9 +19,7 @@ from scenelabel.scene.mrf import (
 def test_neighbour_pairs_of_a_block_match_brute_force():
     coords = np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3)
     pairs = neighbour_pairs(coords[::-1])
-    brute = sum(
-        1 for a, b in itertools.combinations(coords, 2) if np.abs(a - b).max() == 1
-    )
+    brute = sum(1 for a, b in itertools.combinations(coords, 2) if np.abs(a - b).max() == 1)
     assert len(pairs) == brute == 158
     assert len({tuple(sorted(p)) for p in pairs.tolist()}) == len(pairs)
     # The centre voxel of the block touches all 26 others.
@@ -78,8 +76,7 @@ def _chain_problem(seed, n=6, n_labels=3):
 def test_expansion_reaches_brute_force_optimum_on_tiny_problems(seed):
     unary, pairs, weights = _chain_problem(seed)
     best = min(
-        mrf_energy(unary, pairs, weights, np.array(labels))
-        for labels in itertools.product(range(3), repeat=len(unary))
+        mrf_energy(unary, pairs, weights, np.array(labels)) for labels in itertools.product(range(3), repeat=len(unary))
     )
     result = solve_mrf(unary, pairs, weights, max_cycles=10)
     assert result.energy_final <= result.energy_initial + 1e-12
@@ -110,16 +107,26 @@ def test_noisy_two_region_surface_is_cleaned():
     # A 30 x 20 floor (label 0) with a 10 x 10 x 10 box standing on it (label 1, its top and
     # sides); concave floor-box edges make the cheap cut.
     floor = [[x, y, 0] for x in range(30) for y in range(20)]
-    box = [[x, y, z] for x in range(10, 20) for y in range(5, 15) for z in range(1, 11)
-           if x in (10, 19) or y in (5, 14) or z == 10]
+    box = [
+        [x, y, z]
+        for x in range(10, 20)
+        for y in range(5, 15)
+        for z in range(1, 11)
+        if x in (10, 19) or y in (5, 14) or z == 10
+    ]
     coords = np.array(floor + box)
     normals = np.zeros((len(coords), 3))
     normals[: len(floor)] = [0, 0, 1]
     c = np.array(box)
-    normals[len(floor):] = np.where(
-        (c[:, 2] == 10)[:, None], [0, 0, 1],
-        np.where((c[:, 0] == 10)[:, None], [-1, 0, 0], np.where((c[:, 0] == 19)[:, None], [1, 0, 0],
-        np.where((c[:, 1] == 5)[:, None], [0, -1, 0], [0, 1, 0]))))
+    normals[len(floor) :] = np.where(
+        (c[:, 2] == 10)[:, None],
+        [0, 0, 1],
+        np.where(
+            (c[:, 0] == 10)[:, None],
+            [-1, 0, 0],
+            np.where((c[:, 0] == 19)[:, None], [1, 0, 0], np.where((c[:, 1] == 5)[:, None], [0, -1, 0], [0, 1, 0])),
+        ),
+    )
     truth = np.r_[np.zeros(len(floor), int), np.ones(len(box), int)]
     p_true = np.where(rng.random(len(coords)) < 0.7, 0.8, 0.3)  # 30 % of voxels are misled
     p = np.stack([np.where(truth == 0, p_true, 1 - p_true), np.where(truth == 1, p_true, 1 - p_true)], axis=1)
@@ -201,7 +208,6 @@ def test_expansion_with_the_push_reaches_brute_force_optimum(seed):
     unary, pairs, weights = _chain_problem(seed)
     weights = weights * 40  # stiff enough for the push to run
     best = min(
-        mrf_energy(unary, pairs, weights, np.array(labels))
-        for labels in itertools.product(range(3), repeat=len(unary))
+        mrf_energy(unary, pairs, weights, np.array(labels)) for labels in itertools.product(range(3), repeat=len(unary))
     )
     assert solve_mrf(unary, pairs, weights, max_cycles=10).energy_final == pytest.approx(best, abs=1e-9)

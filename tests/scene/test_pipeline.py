@@ -50,7 +50,9 @@ def _cylinder(center_xy, z0, radius, height, label, spacing=SPACING):
     a, h = np.meshgrid(np.linspace(0, 2 * np.pi, turns, endpoint=False), np.linspace(0, height, rows), indexing="ij")
     side = np.c_[radius * np.cos(a.ravel()), radius * np.sin(a.ravel()), z0 + h.ravel()]
     side_n = np.c_[np.cos(a.ravel()), np.sin(a.ravel()), np.zeros(a.size)]
-    r, t = np.meshgrid(np.linspace(0, radius, max(2, int(radius / spacing))), np.linspace(0, 2 * np.pi, turns), indexing="ij")
+    r, t = np.meshgrid(
+        np.linspace(0, radius, max(2, int(radius / spacing))), np.linspace(0, 2 * np.pi, turns), indexing="ij"
+    )
     top = np.c_[r.ravel() * np.cos(t.ravel()), r.ravel() * np.sin(t.ravel()), np.full(r.size, z0 + height)]
     xyz = np.concatenate([side, top]) + np.r_[center_xy, 0.0]
     normals = np.concatenate([side_n, np.tile([0.0, 0.0, 1.0], (len(top), 1))])
@@ -68,7 +70,9 @@ def make_room(rng, *, floor=True):
         parts.append((pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), np.zeros(len(pts), int)))
         for lx in (-0.45, 0.45):
             for ly in (-0.25, 0.25):
-                parts.append(_box_surface((lx + shift[0], ly + shift[1], TABLE_TOP / 2), (0.04, 0.04, TABLE_TOP), "table"))
+                parts.append(
+                    _box_surface((lx + shift[0], ly + shift[1], TABLE_TOP / 2), (0.04, 0.04, TABLE_TOP), "table")
+                )
         parts.append(_box_surface((1.0, -0.8, 0.225), (0.4, 0.4, 0.45), "chair"))
         parts.append(_box_surface((1.0, -0.6, 0.65), (0.4, 0.04, 0.4), "chair"))
         top = _box_surface((shift[0], shift[1], TABLE_TOP - 0.02), (1.0, 0.6, 0.04), "table")
@@ -99,11 +103,19 @@ def _windows(cloud, centre, size, n, rng, jitter):
 def model():
     """A model whose classifiers learned the objects of rooms like the test's (tiny HMP3D)."""
     rng = np.random.default_rng(0)
-    sizes = {"can": np.array([0.1, 0.1, 0.14]), "box": np.array([0.17, 0.17, 0.23]),
-             "chair": np.array([0.6, 0.6, 0.9]), "table": np.array([1.2, 1.2, 0.8])}
+    sizes = {
+        "can": np.array([0.1, 0.1, 0.14]),
+        "box": np.array([0.17, 0.17, 0.23]),
+        "chair": np.array([0.6, 0.6, 0.9]),
+        "table": np.array([1.2, 1.2, 0.8]),
+    }
     rooms = [make_room(rng) for _ in range(2)]
-    centres = {"can": (0.2, 0.05, TABLE_TOP + 0.06), "box": (-0.2, -0.05, TABLE_TOP + 0.1),
-               "chair": (1.0, -0.75, 0.4), "table": (0.0, 0.0, 0.4)}
+    centres = {
+        "can": (0.2, 0.05, TABLE_TOP + 0.06),
+        "box": (-0.2, -0.05, TABLE_TOP + 0.1),
+        "chair": (1.0, -0.75, 0.4),
+        "table": (0.0, 0.0, 0.4),
+    }
     grids, targets = {}, {}
     for name, size in sizes.items():
         pos = [g for room in rooms for g in _windows(room, centres[name], size, 6, rng, 0.05)]
@@ -112,8 +124,16 @@ def model():
         neg += [g for room in rooms for g in _windows(room, centres[name], size, 3, rng, 0.9)]
         grids[name] = pos + neg
         targets[name] = np.r_[np.ones(len(pos)), np.zeros(len(neg))].astype(int)
-    hmp = HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
-                n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0)
+    hmp = HMP3D(
+        n_atoms=(8, 16),
+        n_nonzero_coefs=(2, 3),
+        patch_size=3,
+        pool_size=3,
+        layer2_patch=2,
+        n_patches=(2000, 500),
+        ksvd_iter=(2, 2),
+        random_state=0,
+    )
     hmp.fit([g for name in grids for g in grids[name][::3]])
     classifiers = {n: VoxelClassifier(random_state=0).fit(hmp.transform(grids[n]), targets[n]) for n in sizes}
     return SceneModel(hmp, classifiers, LABELS, sizes, GROUPS, 16, ("normal",))
@@ -121,7 +141,9 @@ def model():
 
 def _tilt(cloud, degrees, axis=(1.0, 0.3, 0.0), shift=(0.3, -0.2, 1.5)):
     rot = Rotation.from_rotvec(np.radians(degrees) * np.asarray(axis) / np.linalg.norm(axis)).as_matrix()
-    return PointCloud(cloud.xyz @ rot.T + np.asarray(shift), normals=cloud.normals @ rot.T, fields=dict(cloud.fields)), rot
+    return PointCloud(
+        cloud.xyz @ rot.T + np.asarray(shift), normals=cloud.normals @ rot.T, fields=dict(cloud.fields)
+    ), rot
 
 
 def test_tilted_room_is_levelled_segmented_and_labelled(model):
@@ -159,8 +181,9 @@ def test_a_plain_array_is_labelled_as_its_point_cloud(model):
     room = make_room(np.random.default_rng(3))
     array = np.concatenate([room.xyz, np.full((len(room), 3), 200.0)], axis=1)  # x y z r g b
     from_array = label_scene(array, model, voxel_size=0.03, use_mrf=False, ground="min-z")
-    from_cloud = label_scene(PointCloud(room.xyz, rgb=array[:, 3:]), model, voxel_size=0.03, use_mrf=False,
-                             ground="min-z")
+    from_cloud = label_scene(
+        PointCloud(room.xyz, rgb=array[:, 3:]), model, voxel_size=0.03, use_mrf=False, ground="min-z"
+    )
     np.testing.assert_array_equal(from_array.labels, from_cloud.labels)
 
 
@@ -169,8 +192,11 @@ def test_tabletop_mode_labels_the_support_as_table(model):
     top, _ = _tilt(make_room(np.random.default_rng(5), floor=False), 120.0, axis=(1.0, 0.0, 0.0), shift=(0.0, 0.3, 1.0))
     cloud = PointCloud(top.xyz, fields=top.fields, viewpoint=np.array([0, 0, 0, 1, 0, 0, 0.0]))
     nan_rows = np.full((50, 3), np.nan, dtype=np.float32)
-    cloud = PointCloud(np.concatenate([cloud.xyz, nan_rows]), viewpoint=cloud.viewpoint,
-                       fields={"label": np.r_[cloud.fields["label"], np.zeros(50, np.int32)]})
+    cloud = PointCloud(
+        np.concatenate([cloud.xyz, nan_rows]),
+        viewpoint=cloud.viewpoint,
+        fields={"label": np.r_[cloud.fields["label"], np.zeros(50, np.int32)]},
+    )
     result = label_scene(cloud, model, mode="tabletop")
     truth = cloud.fields["label"]
     table = LABELS.id_of("table")
@@ -185,13 +211,15 @@ def test_tabletop_mode_labels_the_support_as_table(model):
     assert np.median(level[truth[:-50] != table, 2]) > 0.03
 
 
-
 def test_other_objects_are_labelled_object_instead_of_background(model):
     room = make_room(np.random.default_rng(4))
     # A thing no class knows: a wide flat slab on the floor, away from the rest.
     slab_xyz, slab_normals, _ = _box_surface((-1.0, 1.0, 0.05), (0.5, 0.5, 0.1), None)
-    room = PointCloud(np.r_[room.xyz, slab_xyz].astype(np.float32), normals=np.r_[room.normals, slab_normals],
-                      fields={"label": np.r_[room.fields["label"], np.zeros(len(slab_xyz), np.int32)]})
+    room = PointCloud(
+        np.r_[room.xyz, slab_xyz].astype(np.float32),
+        normals=np.r_[room.normals, slab_normals],
+        fields={"label": np.r_[room.fields["label"], np.zeros(len(slab_xyz), np.int32)]},
+    )
     plain = label_scene(room, model, ground="min-z", use_mrf=False, other_objects=False)
     other = label_scene(room, model, ground="min-z", use_mrf=False)
     assert other.label_set.names == plain.label_set.names + ("object",)

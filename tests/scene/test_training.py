@@ -11,8 +11,18 @@ from scenelabel.scene.training import train_scene_model
 from scenelabel.synth.models import ModelLibrary
 from scenelabel.synth.samples import generate_samples, load_samples, window_size
 
-TINY = dict(hmp=HMP3D(n_atoms=(8, 16), n_nonzero_coefs=(2, 3), patch_size=3, pool_size=3, layer2_patch=2,
-                      n_patches=(2000, 500), ksvd_iter=(2, 2), random_state=0))
+TINY = dict(
+    hmp=HMP3D(
+        n_atoms=(8, 16),
+        n_nonzero_coefs=(2, 3),
+        patch_size=3,
+        pool_size=3,
+        layer2_patch=2,
+        n_patches=(2000, 500),
+        ksvd_iter=(2, 2),
+        random_state=0,
+    )
+)
 
 
 @pytest.fixture(scope="module")

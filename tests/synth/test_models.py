@@ -38,7 +38,9 @@ def test_class_lists():
     assert FURNITURE_CLASSES == ("chair", "coffee_table", "sofa", "table")
     assert CLASSES == TABLETOP_CLASSES + FURNITURE_CLASSES
     assert not set(CLASSES) & set(DISTRACTOR_CLASSES)
-    assert {"books", "bottle", "box", "monitor", "keyboard", "lamp", "plant", "bin", "cabinet"} <= set(DISTRACTOR_CLASSES)
+    assert {"books", "bottle", "box", "monitor", "keyboard", "lamp", "plant", "bin", "cabinet"} <= set(
+        DISTRACTOR_CLASSES
+    )
 
 
 @pytest.mark.parametrize("name", CLASSES + DISTRACTOR_CLASSES)

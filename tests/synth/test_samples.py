@@ -134,9 +134,12 @@ def test_resume_skips_complete_shards_and_remakes_missing_ones(tmp_path):
 def test_dask_cluster_gives_the_same_windows(tmp_path):
     distributed = pytest.importorskip("dask.distributed")
     generate_samples(["cap"], 2, tmp_path / "local", library=LIB, resolution=10, shard_size=2)
-    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None) as cluster:
-        generate_samples(["cap"], 2, tmp_path / "dask", library=LIB, resolution=10, shard_size=2,
-                         scheduler=cluster.scheduler_address)
+    with distributed.LocalCluster(
+        n_workers=1, threads_per_worker=2, processes=False, dashboard_address=None
+    ) as cluster:
+        generate_samples(
+            ["cap"], 2, tmp_path / "dask", library=LIB, resolution=10, shard_size=2, scheduler=cluster.scheduler_address
+        )
     local, remote = load_samples(tmp_path / "local"), load_samples(tmp_path / "dask")
     assert len(local) == len(remote) == 4
     for (ca, ra), (cb, rb) in zip(_arrays(local), _arrays(remote)):

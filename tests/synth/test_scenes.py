@@ -38,8 +38,9 @@ def _same_scene(a, b):
 def test_same_seed_same_scene_bit_for_bit(kind):
     _same_scene(make_scene(kind, LIB, np.random.default_rng(11)), make_scene(kind, LIB, np.random.default_rng(11)))
     other = make_scene(kind, LIB, np.random.default_rng(12))
-    assert len(other.mesh().vertices) != len(make_scene(kind, LIB, np.random.default_rng(11)).mesh().vertices) or \
-        not np.array_equal(other.objects[0].pose, make_scene(kind, LIB, np.random.default_rng(11)).objects[0].pose)
+    assert len(other.mesh().vertices) != len(
+        make_scene(kind, LIB, np.random.default_rng(11)).mesh().vertices
+    ) or not np.array_equal(other.objects[0].pose, make_scene(kind, LIB, np.random.default_rng(11)).objects[0].pose)
 
 
 def test_tabletop_objects_rest_on_the_table_without_interpenetrating():

@@ -59,8 +59,13 @@ def _quiet_everywhere(parser: argparse.ArgumentParser) -> None:
     for action in parser._actions:
         if isinstance(action, argparse._SubParsersAction):
             for sub in action.choices.values():
-                sub.add_argument("-q", "--quiet", action="store_true", default=argparse.SUPPRESS,
-                                help="no progress bars or stage lines")
+                sub.add_argument(
+                    "-q",
+                    "--quiet",
+                    action="store_true",
+                    default=argparse.SUPPRESS,
+                    help="no progress bars or stage lines",
+                )
                 _quiet_everywhere(sub)
 
 

@@ -21,6 +21,9 @@ def add_jobs(parser: argparse.ArgumentParser, what: str = "worker processes") ->
 
 def add_scheduler(parser: argparse.ArgumentParser) -> None:
     """``--scheduler``: run the parallel work on a Dask cluster (the ``distributed`` extra)."""
-    parser.add_argument("--scheduler", metavar="ADDRESS",
-                        help="a dask.distributed scheduler (tcp://host:8786) to run the work on; needs "
-                             "pip install 'scenelabel[distributed]'")
+    parser.add_argument(
+        "--scheduler",
+        metavar="ADDRESS",
+        help="a dask.distributed scheduler (tcp://host:8786) to run the work on; needs "
+        "pip install 'scenelabel[distributed]'",
+    )

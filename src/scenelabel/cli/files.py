@@ -55,7 +55,9 @@ def register(commands, group) -> None:
     size = p.add_mutually_exclusive_group(required=True)
     size.add_argument("--voxel-size", type=float, metavar="S", help="voxel edge in metres")
     size.add_argument("--resolution", type=int, metavar="N", help="voxels along the longest side of the bounding box")
-    p.add_argument("-o", "--output", type=Path, required=True, metavar="OUT", help="output cloud (.pcd, .ply, .xyz ...)")
+    p.add_argument(
+        "-o", "--output", type=Path, required=True, metavar="OUT", help="output cloud (.pcd, .ply, .xyz ...)"
+    )
     p.set_defaults(handler=_voxelize)
 
 
@@ -84,14 +86,23 @@ def _file_fields(path: Path, cloud: PointCloud) -> tuple[str, list[dict]]:
     suffix = path.suffix.lower()
     if suffix == ".pcd":
         header = read_pcd_header(path)
-        fields = [{"name": n, "type": f"{t}{s}", "count": c} for n, t, s, c in zip(header.fields, header.types, header.sizes, header.counts)]
+        fields = [
+            {"name": n, "type": f"{t}{s}", "count": c}
+            for n, t, s, c in zip(header.fields, header.types, header.sizes, header.counts)
+        ]
         return f"PCD (DATA {header.data}, VERSION {header.version})", fields
     if suffix == ".ply":  # the header only: read_cloud has read and checked the data
         header = read_ply_header(path)
-        types = [(p.name, np.dtype(PLY_TYPES[p.type])) for p in header.element("vertex").properties if p.length_type is None]
+        types = [
+            (p.name, np.dtype(PLY_TYPES[p.type])) for p in header.element("vertex").properties if p.length_type is None
+        ]
         fields = [{"name": n, "type": f"{_TYPE_CODES[t.kind]}{t.itemsize}", "count": 1} for n, t in types]
         return f"PLY ({header.format})", fields
-    names = ["x", "y", "z"] + (["intensity"] if "intensity" in cloud.fields else []) + (["r", "g", "b"] if cloud.rgb is not None else [])
+    names = (
+        ["x", "y", "z"]
+        + (["intensity"] if "intensity" in cloud.fields else [])
+        + (["r", "g", "b"] if cloud.rgb is not None else [])
+    )
     return "text columns", [{"name": n, "type": "text", "count": 1} for n in names]
 
 
@@ -108,7 +119,11 @@ def cloud_info(path: Path) -> dict:
         "fields": fields,
         "nan_points": int((~cloud.finite_mask()).sum()),
         "bounds": _bounds(cloud.xyz),
-        "histograms": {n: _histogram(cloud.fields[n]) for n in _HISTOGRAM_FIELDS if n in cloud.fields and cloud.fields[n].dtype.kind in "iu"},
+        "histograms": {
+            n: _histogram(cloud.fields[n])
+            for n in _HISTOGRAM_FIELDS
+            if n in cloud.fields and cloud.fields[n].dtype.kind in "iu"
+        },
     }
     if path.suffix.lower() == ".ply" and getattr(read_ply_header(path).element("face"), "count", 0):
         info["mesh"] = _mesh_summary(path)
@@ -133,7 +148,9 @@ def file_info(path: Path) -> dict:
         return cloud_info(path)
     if suffix in MESH_SUFFIXES:
         return {"file": str(path), "kind": "mesh", "format": suffix[1:].upper(), **_mesh_summary(path)}
-    raise FormatError(path, f"unknown suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES + MESH_SUFFIXES[:-1])}")
+    raise FormatError(
+        path, f"unknown suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES + MESH_SUFFIXES[:-1])}"
+    )
 
 
 def _type_label(field: dict) -> str:
@@ -162,7 +179,12 @@ def _format_info(info: dict) -> str:
         f"  fields      {' '.join(f['name'] for f in info['fields'])}",
         f"  types       {' '.join(_type_label(f) for f in info['fields'])}",
         f"  NaN points  {info['nan_points']}",
-        f"  bounds      {triple(info['bounds'][0]) + ' .. ' + triple(info['bounds'][1]) if info['bounds'] else 'none (no finite point)'}",
+        "  bounds      "
+        + (
+            triple(info["bounds"][0]) + " .. " + triple(info["bounds"][1])
+            if info["bounds"]
+            else "none (no finite point)"
+        ),
     ]
     for name, hist in info["histograms"].items():
         top = ", ".join(f"{value}: {count}" for value, count in hist["top"])
@@ -211,7 +233,9 @@ def _cloud_parts(cloud: PointCloud) -> list[str]:
     return parts + list(cloud.fields)
 
 
-def voxel_cloud(cloud: PointCloud, *, voxel_size: float | None = None, resolution: int | None = None) -> tuple[PointCloud, dict]:
+def voxel_cloud(
+    cloud: PointCloud, *, voxel_size: float | None = None, resolution: int | None = None
+) -> tuple[PointCloud, dict]:
     """The occupied voxel centres of ``cloud`` as a cloud with the voxel attributes, and a summary."""
     grid = voxelize(cloud, voxel_size=voxel_size, resolution=resolution)
     attributes = dict(grid.attributes)

@@ -7,16 +7,18 @@ import sys
 from pathlib import Path
 
 from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
-from scenelabel.errors import InvalidInputError
 from scenelabel.io.atomic import check_outputs, output_unit
 from scenelabel.progress import quiet_requested, stage
 
 
 def register(commands, group) -> None:
     """Add the scene-labelling subcommands."""
-    p = commands.add_parser("train", help="learn HMP3D dictionaries and voxel classifiers from a samples folder",
-                            description="Learn HMP3D dictionaries (unsupervised, on the windows) and one calibrated "
-                                        "linear SVM per class from the windows `scenelabel synth samples` wrote.")
+    p = commands.add_parser(
+        "train",
+        help="learn HMP3D dictionaries and voxel classifiers from a samples folder",
+        description="Learn HMP3D dictionaries (unsupervised, on the windows) and one calibrated "
+        "linear SVM per class from the windows `scenelabel synth samples` wrote.",
+    )
     p.add_argument("--samples", required=True, type=Path, help="samples folder")
     p.add_argument("-o", "--output", required=True, type=Path, help="model folder to write")
     p.add_argument("--atoms", type=int_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000)")
@@ -32,75 +34,132 @@ def register(commands, group) -> None:
     add_jobs(p)
     p.set_defaults(handler=_train)
 
-    p = commands.add_parser("label", help="label every point of scenes (.pcd, .ply, ...) with a trained model",
-                            description="Label every point of one or more scenes (files, folders of them, or quoted "
-                                        "glob patterns) with one model, loaded once. Writes OUT/<name>.labelled.ply, "
-                                        "<name>.summary.json, <name>.png and <name>.html per scene, skips scenes whose "
-                                        "outputs are already there, and prints one table of all scenes.")
+    p = commands.add_parser(
+        "label",
+        help="label every point of scenes (.pcd, .ply, ...) with a trained model",
+        description="Label every point of one or more scenes (files, folders of them, or quoted "
+        "glob patterns) with one model, loaded once. Writes OUT/<name>.labelled.ply, "
+        "<name>.summary.json, <name>.png and <name>.html per scene, skips scenes whose "
+        "outputs are already there, and prints one table of all scenes.",
+    )
     p.add_argument("scenes", nargs="+", metavar="SCENE", help="scene files, folders or glob patterns")
-    p.add_argument("--model", type=Path, default=None,
-                   help="model folder from `scenelabel train` or the demo (default: the default model, built once "
-                        "on first use; see `scenelabel model`)")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="model folder from `scenelabel train` or the demo (default: the default model, built once "
+        "on first use; see `scenelabel model`)",
+    )
     p.add_argument("-o", "--output", required=True, type=Path, metavar="DIR", help="output folder")
-    p.add_argument("--mode", choices=("auto", "floor", "tabletop"), default="auto",
-                   help="floor: a room; tabletop: a table-top view without floor; auto: tabletop for organised "
-                        "(single-frame) clouds, floor otherwise")
-    p.add_argument("--ground", choices=("auto", "min-z"), default="auto",
-                   help="auto: RANSAC plane; min-z: the cloud is level and the ground is its lowest z")
-    p.add_argument("--up", type=_vector, default=None, help="rough up direction x,y,z of the input (default 0,0,1; "
-                                                             "for a Kinect camera frame 0,-1,0)")
-    p.add_argument("--voxel-size", type=float, default=None, help="scene grid in metres (default 0.02 floor, 0.01 tabletop)")
+    p.add_argument(
+        "--mode",
+        choices=("auto", "floor", "tabletop"),
+        default="auto",
+        help="floor: a room; tabletop: a table-top view without floor; auto: tabletop for organised "
+        "(single-frame) clouds, floor otherwise",
+    )
+    p.add_argument(
+        "--ground",
+        choices=("auto", "min-z"),
+        default="auto",
+        help="auto: RANSAC plane; min-z: the cloud is level and the ground is its lowest z",
+    )
+    p.add_argument(
+        "--up",
+        type=_vector,
+        default=None,
+        help="rough up direction x,y,z of the input (default 0,0,1; for a Kinect camera frame 0,-1,0)",
+    )
+    p.add_argument(
+        "--voxel-size", type=float, default=None, help="scene grid in metres (default 0.02 floor, 0.01 tabletop)"
+    )
     p.add_argument("--no-mrf", action="store_true", help="keep the classifiers' labels (no MRF)")
-    p.add_argument("--lambda", dest="lam", type=float, default=None,
-                   help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)")
+    p.add_argument(
+        "--lambda",
+        dest="lam",
+        type=float,
+        default=None,
+        help="MRF smoothness lambda (default: the model's, chosen on validation scenes; the paper's is 50)",
+    )
     p.add_argument("--force", action="store_true", help="label scenes again even when their outputs are there")
     add_jobs(p, "scenes labelled at once")
     add_scheduler(p)
-    p.add_argument("--normals", choices=("auto", "knn", "image"), default="auto",
-                   help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), "
-                        "knn or image")
-    p.add_argument("--no-other-objects", dest="other_objects", action="store_false",
-                   help="call what stands on the ground or a table but fits no class background, not 'object'")
-    p.add_argument("--probabilities", action="store_true",
-                   help="also write each point's class probabilities into the PLY (prob_<class>, float32)")
+    p.add_argument(
+        "--normals",
+        choices=("auto", "knn", "image"),
+        default="auto",
+        help="normal estimator: auto (image-space for organised clouds, else k nearest neighbours), knn or image",
+    )
+    p.add_argument(
+        "--no-other-objects",
+        dest="other_objects",
+        action="store_false",
+        help="call what stands on the ground or a table but fits no class background, not 'object'",
+    )
+    p.add_argument(
+        "--probabilities",
+        action="store_true",
+        help="also write each point's class probabilities into the PLY (prob_<class>, float32)",
+    )
     p.set_defaults(handler=_label)
 
-    p = commands.add_parser("evaluate", help="per-point precision/recall of a labelled cloud against ground truth",
-                            description="Compare the label fields of two clouds with the same points in the same order "
-                                        "(or the prediction holding the truth's finite points, in order): "
-                                        "per-class precision and recall, their macro average (equal class weight, as "
-                                        "Table I), the confusion matrix. Invalid points are left out. A truth with "
-                                        "other ids (segments, another class list) needs --map.")
+    p = commands.add_parser(
+        "evaluate",
+        help="per-point precision/recall of a labelled cloud against ground truth",
+        description="Compare the label fields of two clouds with the same points in the same order "
+        "(or the prediction holding the truth's finite points, in order): "
+        "per-class precision and recall, their macro average (equal class weight, as "
+        "Table I), the confusion matrix. Invalid points are left out. A truth with "
+        "other ids (segments, another class list) needs --map.",
+    )
     p.add_argument("prediction", type=Path)
     p.add_argument("truth", type=Path)
-    p.add_argument("--map", dest="mapping", metavar="MAPPING", default=None,
-                   help="truth ids and predicted classes to common names: a preset (mosd), a JSON file of "
-                        "\"KEY\": \"TARGET\" pairs, or pairs like 1-9=table,20-=object,background=table,*=object "
-                        "(id ranges for the truth, class names or * for the prediction)")
-    p.add_argument("--names", type=lambda s: s.split(","), default=None,
-                   help="comma-separated class names by id (default: those a labelled PLY names in its header, "
-                        "else the built-in label set when the ids fit)")
+    p.add_argument(
+        "--map",
+        dest="mapping",
+        metavar="MAPPING",
+        default=None,
+        help="truth ids and predicted classes to common names: a preset (mosd), a JSON file of "
+        '"KEY": "TARGET" pairs, or pairs like 1-9=table,20-=object,background=table,*=object '
+        "(id ranges for the truth, class names or * for the prediction)",
+    )
+    p.add_argument(
+        "--names",
+        type=lambda s: s.split(","),
+        default=None,
+        help="comma-separated class names by id (default: those a labelled PLY names in its header, "
+        "else the built-in label set when the ids fit)",
+    )
     p.add_argument("--field", default="label", help="label field of both clouds (default label)")
     p.add_argument("--confusion", type=Path, default=None, help="write a confusion-matrix PNG here")
     p.add_argument("--json", type=Path, default=None, help="write the figures as JSON here")
     p.set_defaults(handler=_evaluate)
 
-    p = commands.add_parser("model", help="where the default model lives; build it again",
-                            description="The default model (the demo's training, built once on first use by "
-                                        "`scenelabel label` without --model) lives in the user's cache folder "
-                                        "($XDG_CACHE_HOME/scenelabel/models, else ~/.cache/scenelabel/models).")
+    p = commands.add_parser(
+        "model",
+        help="where the default model lives; build it again",
+        description="The default model (the demo's training, built once on first use by "
+        "`scenelabel label` without --model) lives in the user's cache folder "
+        "($XDG_CACHE_HOME/scenelabel/models, else ~/.cache/scenelabel/models).",
+    )
     what = p.add_mutually_exclusive_group()
-    what.add_argument("--where", action="store_true", help="print its folder only (the default action also says "
-                                                           "whether it is built)")
+    what.add_argument(
+        "--where", action="store_true", help="print its folder only (the default action also says whether it is built)"
+    )
     what.add_argument("--rebuild", action="store_true", help="train it again (about 2-4 minutes on 2 cores)")
     add_jobs(p)
     p.set_defaults(handler=_model)
 
-    p = commands.add_parser("demo", help="train on procedural data, label held-out scenes, print Table I",
-                            description="The whole system on built-in procedural data: training windows, HMP3D and "
-                                        "classifiers, held-out test scenes, per-point evaluation with and without the "
-                                        "MRF, and a report folder.")
-    p.add_argument("-o", "--output", type=Path, default=Path("scenelabel-demo"), help="report folder (default scenelabel-demo)")
+    p = commands.add_parser(
+        "demo",
+        help="train on procedural data, label held-out scenes, print Table I",
+        description="The whole system on built-in procedural data: training windows, HMP3D and "
+        "classifiers, held-out test scenes, per-point evaluation with and without the "
+        "MRF, and a report folder.",
+    )
+    p.add_argument(
+        "-o", "--output", type=Path, default=Path("scenelabel-demo"), help="report folder (default scenelabel-demo)"
+    )
     size = p.add_mutually_exclusive_group()
     size.add_argument("--full", action="store_true", help="the paper's settings (80 voxels, M1=150, M2=1000; hours)")
     size.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
@@ -109,24 +168,46 @@ def register(commands, group) -> None:
     p.set_defaults(handler=_demo)
 
     bench = group("bench", "benchmarks that reproduce the papers' tables")
-    p = bench.add_parser("scenes", help="label real scenes with the synthetic-only model and score them",
-                         description="Label the real Kinect table-top scenes of mOSD with a model trained on synthetic "
-                                     "data only (tabletop mode) and score per point how well table and objects are told apart.")
-    p.add_argument("--dataset", choices=("mosd", "synth"), default="mosd",
-                   help="mosd: the real Kinect table-top frames; synth: fresh synthetic scenes with seeds and shapes "
-                        "apart from all training, captured with varied settings, positions and colours only")
+    p = bench.add_parser(
+        "scenes",
+        help="label real scenes with the synthetic-only model and score them",
+        description="Label the real Kinect table-top scenes of mOSD with a model trained on synthetic "
+        "data only (tabletop mode) and score per point how well table and objects are told apart.",
+    )
+    p.add_argument(
+        "--dataset",
+        choices=("mosd", "synth"),
+        default="mosd",
+        help="mosd: the real Kinect table-top frames; synth: fresh synthetic scenes with seeds and shapes "
+        "apart from all training, captured with varied settings, positions and colours only",
+    )
     p.add_argument("--root", type=Path, default=Path("../shared/data/pcl-mosd"), help="dataset folder")
-    p.add_argument("--model", type=Path, default=None,
-                   help="model folder (default: the default model, built once on first use; see `scenelabel model`)")
-    p.add_argument("-o", "--output", type=Path, default=None, metavar="JSON",
-                   help="JSON of the results (default benchmarks/results/scenes_<dataset>.json)")
+    p.add_argument(
+        "--model",
+        type=Path,
+        default=None,
+        help="model folder (default: the default model, built once on first use; see `scenelabel model`)",
+    )
+    p.add_argument(
+        "-o",
+        "--output",
+        type=Path,
+        default=None,
+        metavar="JSON",
+        help="JSON of the results (default benchmarks/results/scenes_<dataset>.json)",
+    )
     p.add_argument("--no-mrf", action="store_true", help="mosd only: score the classifiers without the MRF")
-    p.add_argument("--scenes", type=int_pair, default=(20, 20), help="synth only: tabletop,furniture scene counts "
-                                                                      "(default 20,20)")
+    p.add_argument(
+        "--scenes", type=int_pair, default=(20, 20), help="synth only: tabletop,furniture scene counts (default 20,20)"
+    )
     p.add_argument("--seed", type=int, default=None, help="synth only: scene seed (default: the benchmark's own)")
-    p.add_argument("--no-other-objects", dest="other_objects", action="store_false",
-                   help="call things on a support that fit no class background, not 'object' (which mosd counts "
-                        "as object and synth as background, the truth of distractors)")
+    p.add_argument(
+        "--no-other-objects",
+        dest="other_objects",
+        action="store_false",
+        help="call things on a support that fit no class background, not 'object' (which mosd counts "
+        "as object and synth as background, the truth of distractors)",
+    )
     p.set_defaults(handler=_bench_scenes)
 
 
@@ -145,10 +226,25 @@ def _train(args) -> int:
     from scenelabel.scene.training import train_scene_model
 
     check_outputs([args.output], directory=True)
-    hmp = HMP3D(n_atoms=args.atoms, n_nonzero_coefs=args.sparsity, n_patches=args.patches, ksvd_iter=args.ksvd_iter,
-                pool_size=args.pool_size, layer2_patch=args.layer2_patch, random_state=args.seed, n_jobs=args.jobs)
-    model = train_scene_model(args.samples, classes=args.classes, hmp=hmp, dictionary_windows=args.dictionary_windows,
-                              C=args.C, random_state=args.seed, log=stage)
+    hmp = HMP3D(
+        n_atoms=args.atoms,
+        n_nonzero_coefs=args.sparsity,
+        n_patches=args.patches,
+        ksvd_iter=args.ksvd_iter,
+        pool_size=args.pool_size,
+        layer2_patch=args.layer2_patch,
+        random_state=args.seed,
+        n_jobs=args.jobs,
+    )
+    model = train_scene_model(
+        args.samples,
+        classes=args.classes,
+        hmp=hmp,
+        dictionary_windows=args.dictionary_windows,
+        C=args.C,
+        random_state=args.seed,
+        log=stage,
+    )
     model.save(args.output)
     print(f"model with {len(model.classes)} classes ({', '.join(model.classes)}) written to {args.output}")
     return 0
@@ -165,13 +261,39 @@ def _label(args) -> int:
         stage(f"model: {folder} ({len(model.classes)} classes), loaded once for all scenes")
         return model
 
-    options = {"ground": args.ground, "voxel_size": args.voxel_size, "use_mrf": not args.no_mrf, "lam": args.lam,
-               "normals_method": args.normals, "other_objects": args.other_objects}
-    rows = label_files(paths, load, args.output, mode=args.mode, up=args.up, n_jobs=args.jobs,
-                       scheduler=args.scheduler, skip_done=not args.force, probabilities=args.probabilities,
-                       log=stage, **options)
-    table = [[r["scene"], r["status"], r.get("mode", "-"), r.get("points", "-"), r.get("invalid_points", "-"),
-              r.get("seconds", "-"), _top_classes(r)] for r in rows]
+    options = {
+        "ground": args.ground,
+        "voxel_size": args.voxel_size,
+        "use_mrf": not args.no_mrf,
+        "lam": args.lam,
+        "normals_method": args.normals,
+        "other_objects": args.other_objects,
+    }
+    rows = label_files(
+        paths,
+        load,
+        args.output,
+        mode=args.mode,
+        up=args.up,
+        n_jobs=args.jobs,
+        scheduler=args.scheduler,
+        skip_done=not args.force,
+        probabilities=args.probabilities,
+        log=stage,
+        **options,
+    )
+    table = [
+        [
+            r["scene"],
+            r["status"],
+            r.get("mode", "-"),
+            r.get("points", "-"),
+            r.get("invalid_points", "-"),
+            r.get("seconds", "-"),
+            _top_classes(r),
+        ]
+        for r in rows
+    ]
     print(format_table(table, ["scene", "status", "mode", "points", "invalid", "seconds", "points per class"]))
     failed = [r for r in rows if r["status"] == "failed"]
     for r in failed:
@@ -213,23 +335,46 @@ def _evaluate(args) -> int:
 
         mapping = LabelMapping.resolve(args.mapping, MAPPING_PRESETS)
     names = _names(args.names, args.prediction)
-    report = evaluate_clouds(read_cloud(args.prediction), read_cloud(args.truth), field=args.field, names=names,
-                             mapping=mapping, sources=(str(args.prediction), str(args.truth)))
-    rows = [[n, format_percent(report.precision[i]), format_percent(report.recall[i]), int(report.support[i])]
-            for i, n in enumerate(report.names) if report.support[i] or report.confusion[:, i].sum()]
-    rows.append(["macro average", format_percent(report.macro_precision), format_percent(report.macro_recall),
-                 int(report.support.sum())])
+    report = evaluate_clouds(
+        read_cloud(args.prediction),
+        read_cloud(args.truth),
+        field=args.field,
+        names=names,
+        mapping=mapping,
+        sources=(str(args.prediction), str(args.truth)),
+    )
+    rows = [
+        [n, format_percent(report.precision[i]), format_percent(report.recall[i]), int(report.support[i])]
+        for i, n in enumerate(report.names)
+        if report.support[i] or report.confusion[:, i].sum()
+    ]
+    rows.append(
+        [
+            "macro average",
+            format_percent(report.macro_precision),
+            format_percent(report.macro_recall),
+            int(report.support.sum()),
+        ]
+    )
     print(format_table(rows, ["class", "precision %", "recall %", "points"]))
     left_out = report.extra["left_out"]
-    print(f"accuracy {format_percent(report.accuracy)} % over {report.extra['points']} points; left out: "
-          f"{left_out['invalid']} invalid, {left_out['unmapped_truth']} with truth ids the mapping leaves out")
+    print(
+        f"accuracy {format_percent(report.accuracy)} % over {report.extra['points']} points; left out: "
+        f"{left_out['invalid']} invalid, {left_out['unmapped_truth']} with truth ids the mapping leaves out"
+    )
     if report.extra["unmatched_prediction_classes"]:
-        print(f"note: predicted classes no truth point has (counted as errors): "
-              f"{', '.join(report.extra['unmatched_prediction_classes'])}; map them with NAME=TARGET or *=TARGET")
+        print(
+            f"note: predicted classes no truth point has (counted as errors): "
+            f"{', '.join(report.extra['unmatched_prediction_classes'])}; map them with NAME=TARGET or *=TARGET"
+        )
     with output_unit(outputs) as staged:
         if args.confusion is not None:
-            plot_confusion_matrix(report.confusion, report.names, staged[args.confusion],
-                                  title=f"{args.prediction.name} vs {args.truth.name}")
+            plot_confusion_matrix(
+                report.confusion,
+                report.names,
+                staged[args.confusion],
+                title=f"{args.prediction.name} vs {args.truth.name}",
+            )
         if args.json is not None:
             write_json(staged[args.json], report.to_dict())
     if args.confusion is not None:
@@ -272,8 +417,9 @@ def _demo(args) -> int:
     from scenelabel.experiments.demo import run_demo
 
     config = "full" if args.full else "tiny" if args.tiny else "default"
-    result = run_demo(args.output, config=config, seed=args.seed, n_jobs=args.jobs,
-                      log=None if quiet_requested() else print)
+    result = run_demo(
+        args.output, config=config, seed=args.seed, n_jobs=args.jobs, log=None if quiet_requested() else print
+    )
     if quiet_requested():
         print(result.table)
     return 0
@@ -285,14 +431,20 @@ def _bench_scenes(args) -> int:
     if args.dataset == "synth":
         from scenelabel.experiments.synth_bench import BENCH_SEED, run_synth_benchmark
 
-        result = run_synth_benchmark(model=args.model, counts=args.scenes, out=out, log=stage,
-                                     seed=BENCH_SEED if args.seed is None else args.seed,
-                                     other_objects=args.other_objects)
+        result = run_synth_benchmark(
+            model=args.model,
+            counts=args.scenes,
+            out=out,
+            log=stage,
+            seed=BENCH_SEED if args.seed is None else args.seed,
+            other_objects=args.other_objects,
+        )
     else:
         from scenelabel.experiments.mosd import run_mosd_benchmark
 
-        result = run_mosd_benchmark(args.root, model=args.model, out=out, use_mrf=not args.no_mrf,
-                                    other_objects=args.other_objects, log=stage)
+        result = run_mosd_benchmark(
+            args.root, model=args.model, out=out, use_mrf=not args.no_mrf, other_objects=args.other_objects, log=stage
+        )
     print(result["table"])
     print(f"results: {out}")
     return 0

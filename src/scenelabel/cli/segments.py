@@ -33,27 +33,48 @@ def register(commands, group) -> None:
         "precision, recall and F in the form of the segment paper's Tables 2-6, beside the controls "
         "(random, all 0) and, for the Cornell data, the paper's own figures. Each --features gives one row.",
     )
-    p.add_argument("--data", action="append", required=True, metavar="DIR|FILE",
-                   help="a cloud file or folder of clouds (repeatable)")
+    p.add_argument(
+        "--data",
+        action="append",
+        required=True,
+        metavar="DIR|FILE",
+        help="a cloud file or folder of clouds (repeatable)",
+    )
     p.add_argument("--dataset", choices=sorted(DATASETS), required=True, help="how to read the data")
     p.add_argument("--setting", choices=SETTINGS, default="office", help="Cornell: office or home classes")
     p.add_argument("--labelmaps", metavar="DIR", help="Cornell: folder with labels.txt and the label maps")
-    p.add_argument("--mosd-task", choices=sorted(MOSD_TASKS), default="table-object",
-                   help="mOSD: table vs object, or table / box / cylinder from the scene's sub-category")
+    p.add_argument(
+        "--mosd-task",
+        choices=sorted(MOSD_TASKS),
+        default="table-object",
+        help="mOSD: table vs object, or table / box / cylinder from the scene's sub-category",
+    )
     p.add_argument("--segment-field", default="segment", help="generic: the per-point segment field")
     p.add_argument("--label-field", default="label", help="generic: the per-point label field")
     p.add_argument("--min-points", type=int, help="skip smaller segments (default 1 for Cornell, else 10)")
-    p.add_argument("--features", action="append", metavar="LIST",
-                   help=f"comma-separated families, one table row each time given (default {','.join(DEFAULT_FEATURES)}; "
-                   f"known: {', '.join(FEATURES)})")
-    p.add_argument("--classifier", default="svm-rbf", metavar="LIST",
-                   help=f"comma-separated: {', '.join(CLASSIFIERS)} (default svm-rbf)")
+    p.add_argument(
+        "--features",
+        action="append",
+        metavar="LIST",
+        help=f"comma-separated families, one table row each time given (default {','.join(DEFAULT_FEATURES)}; "
+        f"known: {', '.join(FEATURES)})",
+    )
+    p.add_argument(
+        "--classifier",
+        default="svm-rbf",
+        metavar="LIST",
+        help=f"comma-separated: {', '.join(CLASSIFIERS)} (default svm-rbf)",
+    )
     p.add_argument("--k", default="1", metavar="LIST", help="neighbours of knn-chi2, comma-separated (default 1)")
     p.add_argument("--folds", type=int, default=4, help="cross-validation folds (default 4, as the paper)")
     p.add_argument("--split", choices=sorted(SPLITS), default="segment", help="folds over segments or whole scenes")
     p.add_argument("--words", type=int, default=50, help="bag-of-words codebook size K (default 50)")
-    p.add_argument("--scaling", choices=SCALINGS, default="block",
-                   help="SVM inputs: scale every feature family as one block (default) or standardise every feature")
+    p.add_argument(
+        "--scaling",
+        choices=SCALINGS,
+        default="block",
+        help="SVM inputs: scale every feature family as one block (default) or standardise every feature",
+    )
     add_jobs(p, "feature-extraction worker processes")
     add_scheduler(p)
     p.add_argument("--seed", type=int, default=0, help="random seed (folds, keypoints, k-means, controls)")
@@ -86,18 +107,39 @@ def _runs(args) -> list[tuple[tuple[str, ...], str, int]]:
 def _evaluate(args) -> int:
     runs = _runs(args)
     dataset = load_segment_dataset(
-        args.dataset, args.data, setting=args.setting, labelmaps=args.labelmaps, mosd_task=args.mosd_task,
-        segment_field=args.segment_field, label_field=args.label_field, min_points=args.min_points,
+        args.dataset,
+        args.data,
+        setting=args.setting,
+        labelmaps=args.labelmaps,
+        mosd_task=args.mosd_task,
+        segment_field=args.segment_field,
+        label_field=args.label_field,
+        min_points=args.min_points,
     )
     print(dataset.summary())
     raw = RawFeatures()
     results = []
     for features, classifier, k in runs:
-        results.append(evaluate_segments(dataset, features=features, classifier=classifier, k=k, folds=args.folds,
-                                         split=args.split, n_words=args.words, scaling=args.scaling, n_jobs=args.jobs,
-                                         scheduler=args.scheduler, random_state=args.seed, raw=raw))
+        results.append(
+            evaluate_segments(
+                dataset,
+                features=features,
+                classifier=classifier,
+                k=k,
+                folds=args.folds,
+                split=args.split,
+                n_words=args.words,
+                scaling=args.scaling,
+                n_jobs=args.jobs,
+                scheduler=args.scheduler,
+                random_state=args.seed,
+                raw=raw,
+            )
+        )
     paper = results[0]["paper"] is not None
-    header = ["features", "classifier", "P", "R", "F"] + (["paper P", "paper R", "paper F", "paper row"] if paper else [])
+    header = ["features", "classifier", "P", "R", "F"] + (
+        ["paper P", "paper R", "paper F", "paper row"] if paper else []
+    )
     rows = []
     for control in CONTROLS:
         w = results[0]["controls"][control]["weighted"]
@@ -121,9 +163,16 @@ def _evaluate(args) -> int:
     if paper:
         print("paper: the segment paper's published figures (Cornell stitched clouds, 4-fold CV by segment, RBF SVM)")
     last = results[-1]["result"]
-    per_class = [[name, int(s), _percent(p), _percent(r), _percent(f)]
-                 for name, s, p, r, f in zip(last["names"], last["per_class"]["support"], last["per_class"]["precision"],
-                                             last["per_class"]["recall"], last["per_class"]["f1"])]
+    per_class = [
+        [name, int(s), _percent(p), _percent(r), _percent(f)]
+        for name, s, p, r, f in zip(
+            last["names"],
+            last["per_class"]["support"],
+            last["per_class"]["precision"],
+            last["per_class"]["recall"],
+            last["per_class"]["f1"],
+        )
+    ]
     print(f"\nper class, {','.join(results[-1]['features'])} with {results[-1]['classifier']}:")
     print(format_table(per_class, ["class", "segments", "P", "R", "F"]))
     times = results[-1]["timings"]
@@ -133,8 +182,12 @@ def _evaluate(args) -> int:
         write_json(args.output, {"dataset": dataset.summary(), "runs": results})
         print(f"wrote {args.output}")
     if args.confusion:
-        plot_confusion_matrix(last["confusion"], last["names"], args.confusion,
-                              title=f"{dataset.name}: {','.join(results[-1]['features'])} ({results[-1]['classifier']})")
+        plot_confusion_matrix(
+            last["confusion"],
+            last["names"],
+            args.confusion,
+            title=f"{dataset.name}: {','.join(results[-1]['features'])} ({results[-1]['classifier']})",
+        )
         print(f"wrote {args.confusion}")
     sys.stdout.flush()
     return 0

@@ -24,9 +24,16 @@ def register(commands, group) -> None:
     p.add_argument("--dataset", required=True, choices=sorted(_DATA_FOLDERS))
     p.add_argument("--root", type=Path, help="dataset folder (default: ../shared/data/<psb|modelnet10-subset>)")
     p.add_argument("--resolution", type=int, default=80, help="voxels along the longest side (default 80, the paper's)")
-    p.add_argument("--atoms", type=int_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)")
+    p.add_argument(
+        "--atoms",
+        type=int_pair,
+        default=(150, 1000),
+        help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)",
+    )
     p.add_argument("--sparsity", type=int_pair, default=(5, 10), help="OMP non-zeros per layer (default 5,10)")
-    p.add_argument("--patches", type=int_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)")
+    p.add_argument(
+        "--patches", type=int_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)"
+    )
     p.add_argument("--ksvd-iter", type=int_pair, default=(10, 5), help="K-SVD iterations per layer (default 10,5)")
     p.add_argument("--density", type=float, help="surface samples per unit area (default 4 * resolution^2)")
     p.add_argument("--svm-c", type=float, default=1.0, help="LinearSVC C (default 1)")
@@ -65,11 +72,15 @@ def accuracy_table(result: dict) -> str:
         f"M={s['n_atoms'][0]},{s['n_atoms'][1]}, {s['resolution']} voxels."
     )
     if result["anchors"]:
-        note += (f"\nThe paper's figures are over the complete test set ({full['models']} models, "
-                 f"{full['classes']} classes).")
+        note += (
+            f"\nThe paper's figures are over the complete test set ({full['models']} models, "
+            f"{full['classes']} classes)."
+        )
     if counts["test"]["models"] < full["models"]:
-        note += (f"\nOurs is on the subset present: {counts['test']['models']} of the {full['models']} test models, "
-                 f"{counts['test']['classes']} of {full['classes']} classes.")
+        note += (
+            f"\nOurs is on the subset present: {counts['test']['models']} of the {full['models']} test models, "
+            f"{counts['test']['classes']} of {full['classes']} classes."
+        )
     return format_table(rows, ["feature", "NN %", "SVM %"], decimals=1) + "\n" + note
 
 
@@ -79,9 +90,20 @@ def _run(args: argparse.Namespace) -> int:
     root = args.root if args.root is not None else default_root(args.dataset)
     options = {"sign_split": args.sign_split, "absolute": args.absolute}
     result = run_shape_benchmark(
-        args.dataset, root, resolution=args.resolution, n_atoms=args.atoms, n_nonzero_coefs=args.sparsity,
-        n_patches=args.patches, ksvd_iter=args.ksvd_iter, density=args.density, svm_c=args.svm_c,
-        cache_dir=args.cache, n_jobs=args.jobs, scheduler=args.scheduler, random_state=args.seed, hmp_options=options,
+        args.dataset,
+        root,
+        resolution=args.resolution,
+        n_atoms=args.atoms,
+        n_nonzero_coefs=args.sparsity,
+        n_patches=args.patches,
+        ksvd_iter=args.ksvd_iter,
+        density=args.density,
+        svm_c=args.svm_c,
+        cache_dir=args.cache,
+        n_jobs=args.jobs,
+        scheduler=args.scheduler,
+        random_state=args.seed,
+        hmp_options=options,
     )
     print(accuracy_table(result))
     output = args.output if args.output is not None else Path(f"shapes-{args.dataset}.json")

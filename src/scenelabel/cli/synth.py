@@ -14,10 +14,14 @@ from scenelabel.cli._options import add_jobs, add_scheduler
 
 
 def _add_library_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--models", metavar="DIR", help="a CAD folder (one sub-folder per class) added to the built-in models")
+    parser.add_argument(
+        "--models", metavar="DIR", help="a CAD folder (one sub-folder per class) added to the built-in models"
+    )
     parser.add_argument("--unit-scale", type=float, default=1.0, help="metres per CAD file unit (default 1)")
     parser.add_argument("--up-axis", default="z", choices=("z", "y"), help="CAD files' up axis (default z)")
-    parser.add_argument("--strict-models", action="store_true", help="stop at a CAD file that does not load (default: skip it)")
+    parser.add_argument(
+        "--strict-models", action="store_true", help="stop at a CAD file that does not load (default: skip it)"
+    )
     parser.add_argument("--seed", type=int, default=0, help="random seed (default 0)")
 
 
@@ -26,8 +30,12 @@ def _library(args: argparse.Namespace):
 
     library = ModelLibrary.builtin(seed=args.seed)
     if args.models:
-        user = ModelLibrary.from_directory(args.models, unit_scale=args.unit_scale, up_axis=args.up_axis,
-                                           on_error="raise" if args.strict_models else "skip")
+        user = ModelLibrary.from_directory(
+            args.models,
+            unit_scale=args.unit_scale,
+            up_axis=args.up_axis,
+            on_error="raise" if args.strict_models else "skip",
+        )
         library = library.merge(user)
     return library
 
@@ -38,8 +46,10 @@ def _gallery(args: argparse.Namespace) -> int:
     start = time.perf_counter()
     classes = args.classes.split(",") if args.classes else None
     paths = render_gallery(_library(args), args.output, per_class=args.per_class, seed=args.seed, classes=classes)
-    print(f"wrote {len(paths)} gallery sheets ({args.per_class} models each) to {args.output} "
-          f"in {time.perf_counter() - start:.1f} s")
+    print(
+        f"wrote {len(paths)} gallery sheets ({args.per_class} models each) to {args.output} "
+        f"in {time.perf_counter() - start:.1f} s"
+    )
     return 0
 
 
@@ -57,8 +67,14 @@ def _scenes(args: argparse.Namespace) -> int:
     for i in progress(range(args.n), total=args.n, desc=f"{args.kind} scenes"):
         rng = np.random.default_rng([args.seed, i])
         scene = make_scene(args.kind, library, rng)
-        result = capture(scene, n_views=args.views, trajectory=args.trajectory, stride=args.stride,
-                         random_state=rng, return_frames=args.frames)
+        result = capture(
+            scene,
+            n_views=args.views,
+            trajectory=args.trajectory,
+            stride=args.stride,
+            random_state=rng,
+            return_frames=args.frames,
+        )
         folder = write_capture(result, out / f"{args.kind}_{i:03d}", LABELS)
         write_text_atomic(folder / "scene.json", json.dumps(_scene_record(scene), indent=1))
         seen = np.unique(result.cloud.fields["label"])
@@ -73,9 +89,18 @@ def _scene_record(scene) -> dict:
     return {
         "kind": scene.kind,
         "labels": scene.label_set.to_dict(),
-        "objects": [{"class": o.class_name, "instance": o.instance_id, "label": scene.label_of(o), "support": o.support,
-                     "source": o.model.source, "size": o.size.round(4).tolist(), "pose": o.pose.round(6).tolist()}
-                    for o in scene.objects],
+        "objects": [
+            {
+                "class": o.class_name,
+                "instance": o.instance_id,
+                "label": scene.label_of(o),
+                "support": o.support,
+                "source": o.model.source,
+                "size": o.size.round(4).tolist(),
+                "pose": o.pose.round(6).tolist(),
+            }
+            for o in scene.objects
+        ],
     }
 
 
@@ -88,9 +113,18 @@ def _samples(args: argparse.Namespace) -> int:
         raise InvalidInputError("give either --classes a,b,... or --all")
     classes = list(CLASSES) if args.all else [c.strip() for c in args.classes.split(",") if c.strip()]
     start = time.perf_counter()
-    manifest = generate_samples(classes, args.per_class, args.output, library=_library(args), resolution=args.resolution,
-                                negatives_per_positive=args.negatives, seed=args.seed, n_jobs=args.jobs,
-                                scheduler=args.scheduler, shard_size=args.shard_size)
+    manifest = generate_samples(
+        classes,
+        args.per_class,
+        args.output,
+        library=_library(args),
+        resolution=args.resolution,
+        negatives_per_positive=args.negatives,
+        seed=args.seed,
+        n_jobs=args.jobs,
+        scheduler=args.scheduler,
+        shard_size=args.shard_size,
+    )
     seconds = time.perf_counter() - start
     total = 0
     print(f"{'class':<14} {'positives':>9} {'negatives':>9} {'scenes':>6}  window (cm)         grid")

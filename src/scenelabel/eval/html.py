@@ -103,9 +103,12 @@ def write_html_view(
     legend = class_legend(label_set, labels[finite])
     ids = [label_set.names.index(name) for name in legend if name != UNLABELLED]
     entries = [
-        {"name": name, "color": list(color),
-         "count": int(counts[i]) if i is not None else unknown,
-         "drawn": int(drawn_counts[i]) if i is not None else drawn_unknown}
+        {
+            "name": name,
+            "color": list(color),
+            "count": int(counts[i]) if i is not None else unknown,
+            "drawn": int(drawn_counts[i]) if i is not None else drawn_unknown,
+        }
         for (name, color), i in zip(legend.items(), ids + [None])
     ]
     # Entry index per class id; ids outside the label set go to the last ("unlabelled") entry.
@@ -142,16 +145,19 @@ def write_html_view(
         "focus": box,
     }
     title = title or f"Labelled scene, {data['total']} points"
-    page = _fill(_asset("page.html"), {
-        "TITLE": html.escape(title),
-        "NOTE": f"{n_drawn} of {data['total']} points are drawn"
-                + (" (a uniform random sample)" if n_drawn < data["total"] else ""),
-        "LEGEND": _legend_rows(entries, data["total"]),
-        "SUMMARY": _summary_section(summary),
-        "STYLE": _asset("viewer.css"),
-        "SCRIPT": _asset("viewer.js"),
-        "DATA": _script_json(data),
-    })
+    page = _fill(
+        _asset("page.html"),
+        {
+            "TITLE": html.escape(title),
+            "NOTE": f"{n_drawn} of {data['total']} points are drawn"
+            + (" (a uniform random sample)" if n_drawn < data["total"] else ""),
+            "LEGEND": _legend_rows(entries, data["total"]),
+            "SUMMARY": _summary_section(summary),
+            "STYLE": _asset("viewer.css"),
+            "SCRIPT": _asset("viewer.js"),
+            "DATA": _script_json(data),
+        },
+    )
     with atomic_path(path) as tmp:
         tmp.write_text(page, encoding="utf-8")
     return Path(path)
@@ -186,8 +192,10 @@ def _summary_section(summary: Mapping | None) -> str:
     if not summary:
         return ""
     raw = html.escape(json.dumps(summary, indent=2, default=_plain), quote=False)
-    return (f'<h2>Summary</h2>{_summary_html(summary)}'
-            f'<details><summary>JSON</summary><pre id="summary-json">{raw}</pre></details>')
+    return (
+        f"<h2>Summary</h2>{_summary_html(summary)}"
+        f'<details><summary>JSON</summary><pre id="summary-json">{raw}</pre></details>'
+    )
 
 
 def _plain(value):
@@ -226,8 +234,11 @@ def _listed(value):
 
 def _is_table(value) -> bool:
     """Whether ``value`` is a non-empty list whose items are all dicts or all lists (drawn as a table)."""
-    return (isinstance(value, (list, tuple)) and bool(value)
-            and (all(isinstance(v, Mapping) for v in value) or all(isinstance(v, (list, tuple)) for v in value)))
+    return (
+        isinstance(value, (list, tuple))
+        and bool(value)
+        and (all(isinstance(v, Mapping) for v in value) or all(isinstance(v, (list, tuple)) for v in value))
+    )
 
 
 def _summary_row(key, value) -> str:

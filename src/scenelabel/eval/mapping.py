@@ -111,8 +111,10 @@ class LabelMapping:
         if text.lower().endswith(".json"):
             return cls.load(text)
         if "=" not in text:
-            raise InvalidInputError(f"unknown mapping {text!r}: give a preset ({', '.join(presets)}), a .json file "
-                                    "or KEY=TARGET pairs like 1-9=table,20-=object")
+            raise InvalidInputError(
+                f"unknown mapping {text!r}: give a preset ({', '.join(presets)}), a .json file "
+                "or KEY=TARGET pairs like 1-9=table,20-=object"
+            )
         return cls.parse(text)
 
     def to_pairs(self) -> dict[str, str]:
@@ -193,8 +195,10 @@ def evaluate_clouds(
     if len(prediction) != len(truth) and len(prediction) == int(truth.finite_mask().sum()):
         truth = truth.select(truth.finite_mask())  # a labelled PLY holds an organised truth's finite points
     if len(prediction) != len(truth):
-        raise InvalidInputError(f"{sources[0]} has {len(prediction)} points but {sources[1]} has {len(truth)}; "
-                                "the clouds must hold the same points in the same order")
+        raise InvalidInputError(
+            f"{sources[0]} has {len(prediction)} points but {sources[1]} has {len(truth)}; "
+            "the clouds must hold the same points in the same order"
+        )
     valid = prediction.finite_mask() & truth.finite_mask()
     y_pred = np.asarray(prediction.fields[field]).astype(np.int64).ravel()[valid]
     y_true = np.asarray(truth.fields[field]).astype(np.int64).ravel()[valid]
@@ -211,7 +215,8 @@ def evaluate_clouds(
         if unknown.size:
             raise InvalidInputError(
                 f"{sources[1]}: {field} ids {_ids(unknown)} are not ids of the prediction's {len(names)} classes "
-                "(the truth uses another id scheme): give a mapping, such as the mosd preset for mOSD scenes")
+                "(the truth uses another id scheme): give a mapping, such as the mosd preset for mOSD scenes"
+            )
         targets, pred_index, true_index = names, y_pred, y_true
     else:
         pred_targets = [mapping.target_of(n) for n in names]
@@ -224,7 +229,8 @@ def evaluate_clouds(
     if true_index.size and not np.intersect1d(in_truth, in_pred).size:
         raise InvalidInputError(
             f"{sources[0]} and {sources[1]} have no class in common (truth: {', '.join(targets[i] for i in in_truth)}; "
-            f"prediction: {', '.join(targets[i] for i in in_pred)}): give a mapping between them")
+            f"prediction: {', '.join(targets[i] for i in in_pred)}): give a mapping between them"
+        )
     report = evaluate_labels(true_index, pred_index, targets)
     report.extra.update(
         points=int(mapped.sum()),

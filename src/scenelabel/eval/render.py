@@ -47,8 +47,7 @@ def class_legend(label_set: LabelSet, labels: np.ndarray) -> dict[str, tuple[int
     """
     counts, unknown = class_counts(label_set, labels)
     legend = {
-        label_set.names[i]: tuple(int(c) for c in np.asarray(label_set.colors)[i])
-        for i in np.flatnonzero(counts)
+        label_set.names[i]: tuple(int(c) for c in np.asarray(label_set.colors)[i]) for i in np.flatnonzero(counts)
     }
     if unknown:
         legend[UNLABELLED] = UNLABELLED_COLOR
@@ -140,8 +139,10 @@ def render_views(
     """
     width, height = (int(s) for s in size)
     if views < 1 or width < 16 or height < 16 or (point_size is not None and point_size < 1):
-        raise InvalidInputError(f"render_views needs views >= 1, a size of at least 16 x 16 px and point_size >= 1, "
-                                f"got views={views}, size={size}, point_size={point_size}")
+        raise InvalidInputError(
+            f"render_views needs views >= 1, a size of at least 16 x 16 px and point_size >= 1, "
+            f"got views={views}, size={size}, point_size={point_size}"
+        )
     colors = np.asarray(colors)
     if colors.shape != (len(cloud), 3):
         raise InvalidInputError(f"colors must have shape ({len(cloud)}, 3), got {colors.shape}")
@@ -162,7 +163,9 @@ def render_views(
     legend_rows = _legend_layout(legend or {}, width, small)
     bottom = height - (len(legend_rows) * int(small.size * 1.8) + 12 if legend_rows else 0)
     if bottom - top < 16:
-        raise InvalidInputError(f"an image of {width} x {height} px leaves no room for panels under the title and legend")
+        raise InvalidInputError(
+            f"an image of {width} x {height} px leaves no room for panels under the title and legend"
+        )
 
     rows, cols = _grid(views, width, bottom - top)
     pw, ph = width // cols, (bottom - top) // rows
@@ -202,6 +205,7 @@ def _viewpoints(views: int) -> list[tuple[float, float, str]]:
 
 def _grid(views: int, width: int, height: int) -> tuple[int, int]:
     """(rows, cols) whose panels are the largest squares-ish, preferring fewer empty cells."""
+
     def score(cols: int) -> tuple[float, int]:
         rows = math.ceil(views / cols)
         return min(width / cols, height / rows), -(rows * cols - views)
@@ -210,8 +214,16 @@ def _grid(views: int, width: int, height: int) -> tuple[int, int]:
     return math.ceil(views / cols), cols
 
 
-def _render_panel(xyz: np.ndarray, colors: np.ndarray, basis: np.ndarray, azimuth: float, elevation: float,
-                  width: int, height: int, point_size: int | None) -> np.ndarray:
+def _render_panel(
+    xyz: np.ndarray,
+    colors: np.ndarray,
+    basis: np.ndarray,
+    azimuth: float,
+    elevation: float,
+    width: int,
+    height: int,
+    point_size: int | None,
+) -> np.ndarray:
     """One orthographic view of centred points, shape (height, width, 3) uint8, fitted with a margin."""
     axes = _camera_axes(basis, azimuth, elevation)
     cam = xyz @ axes.T.astype(np.float32)
@@ -231,8 +243,16 @@ def _render_panel(xyz: np.ndarray, colors: np.ndarray, basis: np.ndarray, azimut
     return _shade_edges(*_fill_holes(image, zbuf))
 
 
-def _point_sizes(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, width: int, height: int,
-                 coverage: float = 0.97, cell: int = 8, largest: int = 6) -> np.ndarray:
+def _point_sizes(
+    sx: np.ndarray,
+    sy: np.ndarray,
+    depth: np.ndarray,
+    width: int,
+    height: int,
+    coverage: float = 0.97,
+    cell: int = 8,
+    largest: int = 6,
+) -> np.ndarray:
     """Per-point square side (px) that closes the surface each point lies on.
 
     The screen is cut into ``cell`` px cells and depth into slabs ``1.5 cell`` px thick; the
@@ -257,8 +277,9 @@ def _point_sizes(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, width: int, 
     return np.clip(side, 1, largest).astype(np.int64)
 
 
-def _splat(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, colors: np.ndarray, width: int, height: int,
-           sizes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _splat(
+    sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, colors: np.ndarray, width: int, height: int, sizes: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Z-buffer a square of ``sizes`` px (per point) about each (sx, sy): the nearest point wins each pixel.
 
     Each size class is z-buffered at one pixel per point, on depth ranks, then widened to its
@@ -275,13 +296,14 @@ def _splat(sx: np.ndarray, sy: np.ndarray, depth: np.ndarray, colors: np.ndarray
     best = np.full((height, width), empty, dtype=np.int64)
     for side in np.unique(sizes):
         reach = int(side) // 2  # how far a square reaches beyond the border, as the filter centres it
-        point = np.flatnonzero((sizes == side) & (px >= -reach) & (px < width + reach) & (py >= -reach)
-                               & (py < height + reach))
+        point = np.flatnonzero(
+            (sizes == side) & (px >= -reach) & (px < width + reach) & (py >= -reach) & (py < height + reach)
+        )
         layer = np.full((height + 2 * reach, width + 2 * reach), empty, dtype=np.int64)
         np.minimum.at(layer, (py[point] + reach, px[point] + reach), rank[point])
         if side > 1:
             layer = minimum_filter(layer, size=int(side), mode="constant", cval=empty)
-        np.minimum(best, layer[reach:reach + height, reach:reach + width], out=best)
+        np.minimum(best, layer[reach : reach + height, reach : reach + width], out=best)
     hit = best < empty
     nearest = order[best[hit]]
     image = np.empty((height, width, 3), dtype=np.uint8)
@@ -298,7 +320,7 @@ _OFFSETS = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if (dy, dx) != (0
 def _neighbour(padded: np.ndarray, dy: int, dx: int) -> np.ndarray:
     """The depth buffer shifted so each pixel sees its neighbour at (dy, dx); ``padded`` has a 1 px rim."""
     h, w = padded.shape[0] - 2, padded.shape[1] - 2
-    return padded[1 + dy:1 + dy + h, 1 + dx:1 + dx + w]
+    return padded[1 + dy : 1 + dy + h, 1 + dx : 1 + dx + w]
 
 
 def _fill_holes(image: np.ndarray, zbuf: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

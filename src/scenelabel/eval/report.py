@@ -138,8 +138,15 @@ def plot_confusion_matrix(
         for i in range(n):
             for j in range(n):
                 if counts[i, j]:
-                    ax.text(j, i, f"{int(counts[i, j])}", ha="center", va="center", fontsize=7,
-                            color="white" if shown[i, j] > limit else "black")
+                    ax.text(
+                        j,
+                        i,
+                        f"{int(counts[i, j])}",
+                        ha="center",
+                        va="center",
+                        fontsize=7,
+                        color="white" if shown[i, j] > limit else "black",
+                    )
     if title:
         ax.set_title(textwrap.fill(title, width=int(10 * size), break_long_words=False), fontsize=9)
     fig.tight_layout()

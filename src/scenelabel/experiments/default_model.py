@@ -38,8 +38,9 @@ def is_built(folder: str | os.PathLike) -> bool:
     return (Path(folder) / "manifest.json").is_file()
 
 
-def build_default_model(config: str | None = None, *, n_jobs: int = 1,
-                        log: Callable[[str], None] | None = None) -> Path:
+def build_default_model(
+    config: str | None = None, *, n_jobs: int = 1, log: Callable[[str], None] | None = None
+) -> Path:
     """Build (or rebuild) the default model in its cache folder and return the folder.
 
     The training windows go to a temporary folder, deleted after; the model folder is written
@@ -59,8 +60,9 @@ def build_default_model(config: str | None = None, *, n_jobs: int = 1,
     return target
 
 
-def load_default_model(config: str | None = None, *, n_jobs: int = 1,
-                       log: Callable[[str], None] | None = None) -> tuple[SceneModel, Path]:
+def load_default_model(
+    config: str | None = None, *, n_jobs: int = 1, log: Callable[[str], None] | None = None
+) -> tuple[SceneModel, Path]:
     """The default model, built first when its cache folder holds none; and its folder."""
     folder = default_model_dir(config)
     if not is_built(folder):

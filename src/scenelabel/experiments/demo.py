@@ -26,11 +26,18 @@ import numpy as np
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.metrics import evaluate_labels
 from scenelabel.eval.report import format_percent, format_table, plot_confusion_matrix, write_json
+from scenelabel.experiments.synth_bench import (
+    BenchScene,
+    format_objects,
+    known_classes,
+    label_bench_scenes,
+    make_bench_scenes,
+    scene_class_recall,
+    score_scenes,
+)
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
-from scenelabel.experiments.synth_bench import (BenchScene, format_objects, known_classes, label_bench_scenes,
-                                                 make_bench_scenes, scene_class_recall, score_scenes)
 from scenelabel.scene.training import train_scene_model
 
 # Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
@@ -48,7 +55,18 @@ PAPER_HMP3D = {
     "overall": (89.8, 94.9),
 }
 # Table I's column order.
-TABLE_ORDER = ("bowl", "cap", "cereal_box", "coffee_mug", "soda_can", "coffee_table", "chair", "sofa", "table", "background")
+TABLE_ORDER = (
+    "bowl",
+    "cap",
+    "cereal_box",
+    "coffee_mug",
+    "soda_can",
+    "coffee_table",
+    "chair",
+    "sofa",
+    "table",
+    "background",
+)
 
 
 @dataclass(frozen=True)
@@ -97,21 +115,49 @@ class DemoConfig:
 CONFIGS: dict[str, DemoConfig] = {
     # Sized to finish in under ten minutes on two cores.
     "default": DemoConfig(
-        resolution=32, n_atoms=(48, 192), n_nonzero_coefs=(4, 8), pool_size=4, layer2_patch=3,
-        n_patches=(20_000, 10_000), ksvd_iter=(5, 5), per_class=80, dictionary_windows=16,
-        test_scenes=(3, 3), validation_scenes=(2, 2), stride_factor=1,
+        resolution=32,
+        n_atoms=(48, 192),
+        n_nonzero_coefs=(4, 8),
+        pool_size=4,
+        layer2_patch=3,
+        n_patches=(20_000, 10_000),
+        ksvd_iter=(5, 5),
+        per_class=80,
+        dictionary_windows=16,
+        test_scenes=(3, 3),
+        validation_scenes=(2, 2),
+        stride_factor=1,
     ),
     # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
     "full": DemoConfig(
-        resolution=80, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), pool_size=5, layer2_patch=4,
-        n_patches=(100_000, 50_000), ksvd_iter=(10, 10), per_class=500, dictionary_windows=100,
-        test_scenes=(7, 7), validation_scenes=(4, 4), stride_factor=1,
+        resolution=80,
+        n_atoms=(150, 1000),
+        n_nonzero_coefs=(5, 10),
+        pool_size=5,
+        layer2_patch=4,
+        n_patches=(100_000, 50_000),
+        ksvd_iter=(10, 10),
+        per_class=500,
+        dictionary_windows=100,
+        test_scenes=(7, 7),
+        validation_scenes=(4, 4),
+        stride_factor=1,
     ),
     # A seconds-long smoke run for tests.
     "tiny": DemoConfig(
-        resolution=16, n_atoms=(12, 24), n_nonzero_coefs=(2, 3), pool_size=4, layer2_patch=2,
-        n_patches=(3_000, 1_500), ksvd_iter=(2, 2), per_class=4, dictionary_windows=4,
-        test_scenes=(1, 1), validation_scenes=(1, 0), stride_factor=8, voxel_size=0.03,
+        resolution=16,
+        n_atoms=(12, 24),
+        n_nonzero_coefs=(2, 3),
+        pool_size=4,
+        layer2_patch=2,
+        n_patches=(3_000, 1_500),
+        ksvd_iter=(2, 2),
+        per_class=4,
+        dictionary_windows=4,
+        test_scenes=(1, 1),
+        validation_scenes=(1, 0),
+        stride_factor=8,
+        voxel_size=0.03,
     ),
 }
 
@@ -166,7 +212,10 @@ def run_demo(
     model_path = model.save(out / "model")
     seconds["validation"] += time.perf_counter() - t
 
-    say(f"[4/6] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes (unseen seeds and shapes)")
+    say(
+        f"[4/6] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes "
+        "(unseen seeds and shapes)"
+    )
     t = time.perf_counter()
     scenes = make_test_scenes(cfg, seed=seed)
     seconds["test_scenes"] = time.perf_counter() - t
@@ -174,20 +223,29 @@ def run_demo(
     say(f"[5/6] labelling the test scenes (MRF lambda {lam:g})")
     t = time.perf_counter()
     predictions, labelings = label_bench_scenes(model, scenes, voxel_size=cfg.voxel_size, log=say)
-    predictions["hmp3d_mrf_paper_lambda"] = [known_classes(labeling.with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set)
-                                             for labeling in labelings]
+    predictions["hmp3d_mrf_paper_lambda"] = [
+        known_classes(labeling.with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set) for labeling in labelings
+    ]
     per_scene = [_scene_report(out / "scenes", scene, labeling) for scene, labeling in zip(scenes, labelings)]
     seconds["labelling"] = time.perf_counter() - t
 
     say("[6/6] evaluating")
     names = list(model.label_set.names)
     y_true = np.concatenate([scene.labels for scene in scenes])
-    without, with_mrf, with_paper_mrf = (evaluate_labels(y_true, np.concatenate(predictions[m]), names)
-                                         for m in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda"))
-    scores = score_scenes(scenes, {m: predictions[m] for m in ("hmp3d", "hmp3d_mrf")}, names, model.label_set.background)
+    without, with_mrf, with_paper_mrf = (
+        evaluate_labels(y_true, np.concatenate(predictions[m]), names)
+        for m in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda")
+    )
+    scores = score_scenes(
+        scenes, {m: predictions[m] for m in ("hmp3d", "hmp3d_mrf")}, names, model.label_set.background
+    )
     table = table_one(without, with_mrf, with_paper_mrf, lam) + "\n\n" + format_objects(scores, names, TABLE_ORDER)
-    plot_confusion_matrix(with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes")
-    plot_confusion_matrix(without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes")
+    plot_confusion_matrix(
+        with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes"
+    )
+    plot_confusion_matrix(
+        without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes"
+    )
     seconds["total"] = time.perf_counter() - started
     evaluation = {
         "hmp3d": without.to_dict(),
@@ -217,9 +275,16 @@ def run_demo(
     return DemoResult(out, Path(model_path), table, evaluation, seconds)
 
 
-def build_demo_model(samples_dir: str | os.PathLike, config: str | DemoConfig = "default", *, seed: int = 0,
-                     n_jobs: int = 1, log: Callable[[str], None] | None = None, steps: int = 3,
-                     seconds: dict[str, float] | None = None) -> SceneModel:
+def build_demo_model(
+    samples_dir: str | os.PathLike,
+    config: str | DemoConfig = "default",
+    *,
+    seed: int = 0,
+    n_jobs: int = 1,
+    log: Callable[[str], None] | None = None,
+    steps: int = 3,
+    seconds: dict[str, float] | None = None,
+) -> SceneModel:
     """The demo's model: its first three steps (training windows, HMP3D and classifiers, lambda).
 
     Parameters
@@ -243,7 +308,10 @@ def build_demo_model(samples_dir: str | os.PathLike, config: str | DemoConfig = 
     cfg = _config(config)
     say = log or (lambda message: None)
     seconds = {} if seconds is None else seconds
-    say(f"[1/{steps}] generating training windows: {cfg.per_class} positive windows per class at {cfg.resolution} voxels")
+    say(
+        f"[1/{steps}] generating training windows: {cfg.per_class} positive windows per class "
+        f"at {cfg.resolution} voxels"
+    )
     t = time.perf_counter()
     samples_dir = generate_training_windows(Path(samples_dir), cfg, seed=seed, n_jobs=n_jobs)
     seconds["samples"] = time.perf_counter() - t
@@ -253,15 +321,26 @@ def build_demo_model(samples_dir: str | os.PathLike, config: str | DemoConfig = 
     model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
     seconds["training"] = time.perf_counter() - t
 
-    say(f"[3/{steps}] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes of the training library")
+    say(
+        f"[3/{steps}] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes "
+        "of the training library"
+    )
     t = time.perf_counter()
-    validation = make_bench_scenes(cfg.validation_scenes, seed=seed + 7, library_seed=seed, prefix="validation-",
-                                   stride_factor=cfg.stride_factor)
+    validation = make_bench_scenes(
+        cfg.validation_scenes, seed=seed + 7, library_seed=seed, prefix="validation-", stride_factor=cfg.stride_factor
+    )
     lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
     for value, (p, r) in sweep.items():
-        say(f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %" + ("  <- chosen" if value == lam else ""))
-    model.params["mrf"] = {"lambda": lam, "epsilon": PAPER_EPSILON, "chosen_on": f"{len(validation)} validation scenes",
-                           "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()}}
+        say(
+            f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %"
+            + ("  <- chosen" if value == lam else "")
+        )
+    model.params["mrf"] = {
+        "lambda": lam,
+        "epsilon": PAPER_EPSILON,
+        "chosen_on": f"{len(validation)} validation scenes",
+        "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()},
+    }
     seconds["validation"] = time.perf_counter() - t
     return model
 
@@ -279,19 +358,36 @@ def generate_training_windows(samples_dir: Path, cfg: DemoConfig, *, seed: int, 
     from scenelabel.synth.models import CLASSES, ModelLibrary
     from scenelabel.synth.samples import generate_samples
 
-    generate_samples(CLASSES, cfg.per_class, samples_dir, library=ModelLibrary.builtin(seed=seed),
-                     resolution=cfg.resolution, negatives_per_positive=1.0, seed=seed, n_jobs=n_jobs)
+    generate_samples(
+        CLASSES,
+        cfg.per_class,
+        samples_dir,
+        library=ModelLibrary.builtin(seed=seed),
+        resolution=cfg.resolution,
+        negatives_per_positive=1.0,
+        seed=seed,
+        n_jobs=n_jobs,
+    )
     return Path(samples_dir)
 
 
-def train_demo_model(samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1,
-                     log: Callable[[str], None] | None = None) -> SceneModel:
+def train_demo_model(
+    samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1, log: Callable[[str], None] | None = None
+) -> SceneModel:
     """The demo's scene model from its training windows."""
-    hmp = HMP3D(n_atoms=cfg.n_atoms, n_nonzero_coefs=cfg.n_nonzero_coefs, pool_size=cfg.pool_size,
-                layer2_patch=cfg.layer2_patch, n_patches=cfg.n_patches, ksvd_iter=cfg.ksvd_iter,
-                random_state=seed, n_jobs=n_jobs)
-    return train_scene_model(samples_dir, hmp=hmp, dictionary_windows=cfg.dictionary_windows, random_state=seed,
-                             log=log)
+    hmp = HMP3D(
+        n_atoms=cfg.n_atoms,
+        n_nonzero_coefs=cfg.n_nonzero_coefs,
+        pool_size=cfg.pool_size,
+        layer2_patch=cfg.layer2_patch,
+        n_patches=cfg.n_patches,
+        ksvd_iter=cfg.ksvd_iter,
+        random_state=seed,
+        n_jobs=n_jobs,
+    )
+    return train_scene_model(
+        samples_dir, hmp=hmp, dictionary_windows=cfg.dictionary_windows, random_state=seed, log=log
+    )
 
 
 def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[BenchScene]:
@@ -307,8 +403,9 @@ LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
 LAMBDA_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
 
 
-def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float,
-                  grid: tuple[float, ...] = LAMBDA_GRID) -> tuple[float, dict[float, tuple[float, float]]]:
+def choose_lambda(
+    model: SceneModel, scenes: list[BenchScene], voxel_size: float, grid: tuple[float, ...] = LAMBDA_GRID
+) -> tuple[float, dict[float, tuple[float, float]]]:
     """The MRF lambda of ``grid`` that does best on labelled validation scenes.
 
     Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence.
@@ -336,8 +433,10 @@ def choose_lambda(model: SceneModel, scenes: list[BenchScene], voxel_size: float
     for lam in grid:
         report = evaluate_labels(y, np.concatenate(labels[lam]), names)
         sweep[lam] = (float(report.macro_precision), float(report.macro_recall))
-        worst = [min(scene_class_recall(s.labels, pred, names, background).values(), default=1.0)
-                 for s, pred in zip(scenes, labels[lam])]
+        worst = [
+            min(scene_class_recall(s.labels, pred, names, background).values(), default=1.0)
+            for s, pred in zip(scenes, labels[lam])
+        ]
         score[lam] = float(np.nan_to_num(sum(sweep[lam]))) + float(np.mean(worst))
     top = max(score.values())
     return min(lam for lam in grid if score[lam] >= top - LAMBDA_MARGIN), sweep
@@ -358,15 +457,27 @@ def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> d
     # The pictures show what stands on the floor and half a metre around it, not the whole floor.
     view = frame_points(cloud.xyz, cloud.xyz[:, 2] > 0.05, margin=0.5)
     shown = cloud.select(view)
-    render_views(shown, label_set.colors_of(labeling.labels[view]), folder / f"{name}.png", title=f"{name}: HMP3D + MRF")
+    render_views(
+        shown, label_set.colors_of(labeling.labels[view]), folder / f"{name}.png", title=f"{name}: HMP3D + MRF"
+    )
     render_views(shown, label_set.colors_of(truth[view]), folder / f"{name}.truth.png", title=f"{name}: ground truth")
     write_html_view(shown, labeling.labels[view], label_set, folder / f"{name}.html", summary=summary)
-    write_ply(folder / f"{name}.labelled.ply", cloud.with_fields(label=labeling.labels.astype(np.int32), truth=truth.astype(np.int32)),
-              labels=label_set)
-    return {"name": name, "n_points": int(len(cloud)), "capture": asdict(scene.settings), "accuracy": accuracy,
-            "accuracy_without_mrf": accuracy_plain,
-            "energy_initial": labeling.energy_initial, "energy_final": labeling.energy_final,
-            "seconds": summary["seconds"], "blobs": summary["blobs"]}
+    write_ply(
+        folder / f"{name}.labelled.ply",
+        cloud.with_fields(label=labeling.labels.astype(np.int32), truth=truth.astype(np.int32)),
+        labels=label_set,
+    )
+    return {
+        "name": name,
+        "n_points": int(len(cloud)),
+        "capture": asdict(scene.settings),
+        "accuracy": accuracy,
+        "accuracy_without_mrf": accuracy_plain,
+        "energy_initial": labeling.energy_initial,
+        "energy_final": labeling.energy_final,
+        "seconds": summary["seconds"],
+        "blobs": summary["blobs"],
+    }
 
 
 def _pr(report, name: str) -> str:
@@ -383,11 +494,22 @@ def table_one(without, with_mrf, with_paper_mrf, lam: float) -> str:
         if name not in without.names:
             continue
         rows.append([name, *(_pr(r, name) for r in reports), "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D[name])])
-    rows.append(["overall (macro)",
-                 *(f"{format_percent(r.macro_precision, 5)} / {format_percent(r.macro_recall, 5)}" for r in reports),
-                 "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"])])
-    header = ["class", "HMP3D alone", f"HMP3D + MRF (lambda {lam:g})",
-              f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})", "paper HMP3D, Table I"]
-    title = ("Per-point precision / recall (%) on held-out synthetic scenes (ours); "
-             "the last column is the paper's HMP3D row on real RGB-D Scenes v.2")
+    rows.append(
+        [
+            "overall (macro)",
+            *(f"{format_percent(r.macro_precision, 5)} / {format_percent(r.macro_recall, 5)}" for r in reports),
+            "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"]),
+        ]
+    )
+    header = [
+        "class",
+        "HMP3D alone",
+        f"HMP3D + MRF (lambda {lam:g})",
+        f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})",
+        "paper HMP3D, Table I",
+    ]
+    title = (
+        "Per-point precision / recall (%) on held-out synthetic scenes (ours); "
+        "the last column is the paper's HMP3D row on real RGB-D Scenes v.2"
+    )
     return title + "\n" + format_table(rows, header)

@@ -34,9 +34,14 @@ SPLITS = ("test", "learn")
 SIDES = ("table", "object")
 TABLE, OBJECT, IGNORED = 0, 1, -1
 # mOSD README: 0 invalid, 1-9 parts of the table, 10 k ... 10 k + 9 parts of object k >= 2.
-MOSD_MAPPING = LabelMapping.from_pairs({"1-9": SIDES[TABLE], "20-": SIDES[OBJECT],
-                                        **{c: SIDES[TABLE] for c in (*SUPPORT_CLASSES, "background")},
-                                        "*": SIDES[OBJECT]})
+MOSD_MAPPING = LabelMapping.from_pairs(
+    {
+        "1-9": SIDES[TABLE],
+        "20-": SIDES[OBJECT],
+        **{c: SIDES[TABLE] for c in (*SUPPORT_CLASSES, "background")},
+        "*": SIDES[OBJECT],
+    }
+)
 
 
 def mosd_scenes(root: str | os.PathLike, splits: Sequence[str] = SPLITS) -> list[Path]:
@@ -137,30 +142,40 @@ def evaluate_mosd(
             raise InvalidInputError(f"{path}: no 'label' field; not an mOSD scene")
         truth = truth_sides(cloud.fields["label"])
         started = time.perf_counter()
-        labeling = label_scene(cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf,
-                               other_objects=other_objects)
+        labeling = label_scene(
+            cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf, other_objects=other_objects
+        )
         seconds = time.perf_counter() - started
         pred = predicted_sides(labeling.labels, labeling.label_set)
         above = _above_support(cloud, labeling)
         name = f"{path.parent.name}/{path.stem}"
-        result = {"scene": name, "ours": side_scores(truth, pred), "geometry_only": side_scores(truth, above),
-                  "seconds": round(seconds, 2), "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v}}
+        result = {
+            "scene": name,
+            "ours": side_scores(truth, pred),
+            "geometry_only": side_scores(truth, above),
+            "seconds": round(seconds, 2),
+            "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v},
+        }
         scenes.append(result)
         if out_dir is not None:
             labeling.write(out_dir, path.stem, cloud)
         truths.append(truth)
         ours.append(pred)
         geometry.append(above)
-        say(f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
-            f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s")
+        say(
+            f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
+            f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s"
+        )
     truth = np.concatenate(truths)
     return {
         "mapping": MOSD_MAPPING.to_pairs(),
         "use_mrf": use_mrf,
         "other_objects": other_objects,
         "scenes": scenes,
-        "overall": {"ours": side_scores(truth, np.concatenate(ours)),
-                    "geometry_only": side_scores(truth, np.concatenate(geometry))},
+        "overall": {
+            "ours": side_scores(truth, np.concatenate(ours)),
+            "geometry_only": side_scores(truth, np.concatenate(geometry)),
+        },
     }
 
 
@@ -199,20 +214,34 @@ def run_mosd_benchmark(
         scene_model, model = load_default_model(log=say)
     else:
         scene_model = SceneModel.load(model)
-    say(f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'}"
-        f"{', other objects labelled object' if other_objects else ''})")
+    say(
+        f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'}"
+        f"{', other objects labelled object' if other_objects else ''})"
+    )
     result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, other_objects=other_objects, log=say)
     result["model"] = os.fspath(model)
     rows = []
     for method in ("ours", "geometry_only"):
         s = result["overall"][method]
-        rows.append([method.replace("_", " "),
-                     format_percent(s["table"]["precision"]), format_percent(s["table"]["recall"]),
-                     format_percent(s["object"]["precision"]), format_percent(s["object"]["recall"]),
-                     format_percent(s["macro"]["precision"]), format_percent(s["macro"]["recall"]),
-                     format_percent(s["accuracy"])])
-    result["table"] = (f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, "
-                       "per point:\n" + format_table(rows, ["labelling", "table P %", "table R %", "object P %",
-                                                            "object R %", "macro P %", "macro R %", "accuracy %"]))
+        rows.append(
+            [
+                method.replace("_", " "),
+                format_percent(s["table"]["precision"]),
+                format_percent(s["table"]["recall"]),
+                format_percent(s["object"]["precision"]),
+                format_percent(s["object"]["recall"]),
+                format_percent(s["macro"]["precision"]),
+                format_percent(s["macro"]["recall"]),
+                format_percent(s["accuracy"]),
+            ]
+        )
+    result["table"] = (
+        f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, "
+        "per point:\n"
+        + format_table(
+            rows,
+            ["labelling", "table P %", "table R %", "object P %", "object R %", "macro P %", "macro R %", "accuracy %"],
+        )
+    )
     write_json(out, result)
     return result

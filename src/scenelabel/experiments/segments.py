@@ -138,7 +138,9 @@ def extract_raw_features(
         return cache
     jobs = [(s, dataset.bounds[s.scene], missing, random_state * 1_000_003 + i) for i, s in enumerate(dataset.segments)]
     start = time.perf_counter()
-    results = parallel_map(_extract_one, jobs, n_jobs=n_jobs, scheduler=scheduler, desc=f"features ({', '.join(missing)})")
+    results = parallel_map(
+        _extract_one, jobs, n_jobs=n_jobs, scheduler=scheduler, desc=f"features ({', '.join(missing)})"
+    )
     cache.wall_seconds += time.perf_counter() - start
     for raw in missing:
         cache.values[raw] = [values[raw] for values, _ in results]
@@ -217,22 +219,40 @@ CONTROLS: dict[str, Callable[[int], Any]] = {
 # The paper's figures (percent P, R, F; 4-fold CV by segment, RBF SVM) by setting and feature set.
 PAPER_FIGURES: dict[str, dict[str, tuple[float, float, float]]] = {
     "office": {
-        "random": (15.64, 5.23, 7.84), "all 0": (15.20, 38.99, 21.87),
-        "rgb8": (42.94, 46.03, 44.43), "rgb16": (48.92, 50.36, 49.63), "shape": (36.02, 40.97, 38.34),
-        "context": (36.17, 46.48, 40.68), "rgb16,shape,context": (59.08, 57.94, 58.50),
-        "sift2d-color": (29.62, 37.73, 33.19), "sift2d-distance": (25.30, 37.09, 30.08),
-        "sift3d": (36.31, 41.70, 38.82), "rgb16,shape,context,sift3d": (59.59, 56.41, 57.95),
+        "random": (15.64, 5.23, 7.84),
+        "all 0": (15.20, 38.99, 21.87),
+        "rgb8": (42.94, 46.03, 44.43),
+        "rgb16": (48.92, 50.36, 49.63),
+        "shape": (36.02, 40.97, 38.34),
+        "context": (36.17, 46.48, 40.68),
+        "rgb16,shape,context": (59.08, 57.94, 58.50),
+        "sift2d-color": (29.62, 37.73, 33.19),
+        "sift2d-distance": (25.30, 37.09, 30.08),
+        "sift3d": (36.31, 41.70, 38.82),
+        "rgb16,shape,context,sift3d": (59.59, 56.41, 57.95),
     },
     "home": {
-        "random": (17.24, 4.87, 7.59), "all 0": (20.18, 44.92, 27.84),
-        "rgb8": (42.08, 48.81, 45.20), "rgb16": (40.73, 49.24, 44.59), "shape": (33.92, 50.07, 40.43),
-        "context": (40.29, 53.14, 45.83), "rgb16,shape,context": (52.19, 57.39, 54.67),
-        "sift2d-color": (31.47, 44.49, 36.86), "sift2d-distance": (30.00, 44.56, 35.86),
-        "sift3d": (37.35, 47.44, 41.79), "rgb16,shape,context,sift3d": (56.83, 58.47, 57.64),
+        "random": (17.24, 4.87, 7.59),
+        "all 0": (20.18, 44.92, 27.84),
+        "rgb8": (42.08, 48.81, 45.20),
+        "rgb16": (40.73, 49.24, 44.59),
+        "shape": (33.92, 50.07, 40.43),
+        "context": (40.29, 53.14, 45.83),
+        "rgb16,shape,context": (52.19, 57.39, 54.67),
+        "sift2d-color": (31.47, 44.49, 36.86),
+        "sift2d-distance": (30.00, 44.56, 35.86),
+        "sift3d": (37.35, 47.44, 41.79),
+        "rgb16,shape,context,sift3d": (56.83, 58.47, 57.64),
     },
 }
-PAPER_TABLES = {"random": "Table 1", "all 0": "Table 1", "sift2d-color": "Table 4", "sift2d-distance": "Table 4",
-                "sift3d": "Table 5", "rgb16,shape,context,sift3d": "Table 6"}
+PAPER_TABLES = {
+    "random": "Table 1",
+    "all 0": "Table 1",
+    "sift2d-color": "Table 4",
+    "sift2d-distance": "Table 4",
+    "sift3d": "Table 5",
+    "rgb16,shape,context,sift3d": "Table 6",
+}
 ALL_FEATURES_KEY = "rgb16,shape,context,sift3d"
 
 
@@ -388,13 +408,14 @@ def evaluate_segments(
     }
 
 
-
 def _load_cornell(paths, *, setting="office", labelmaps=None, min_points=1, **_):
     from scenelabel.io.cornell import load_cornell
 
     if labelmaps is None:
-        raise InvalidInputError("the Cornell data needs its label maps: give the folder with labels.txt and "
-                                "office_labelmap.txt / home_labelmap.txt (--labelmaps)")
+        raise InvalidInputError(
+            "the Cornell data needs its label maps: give the folder with labels.txt and "
+            "office_labelmap.txt / home_labelmap.txt (--labelmaps)"
+        )
     return load_cornell(paths, labelmaps, setting, min_points=min_points)
 
 

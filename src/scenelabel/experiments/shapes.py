@@ -85,7 +85,9 @@ def read_cla(path: str | os.PathLike) -> dict[int, str]:
                 labels[int(lines[i + 1 + j][0])] = name
             i += 1 + count
     except (IndexError, ValueError):
-        raise FormatError(path, f"malformed class entry near line {' '.join(lines[min(i, len(lines) - 1)])!r}") from None
+        raise FormatError(
+            path, f"malformed class entry near line {' '.join(lines[min(i, len(lines) - 1)])!r}"
+        ) from None
     return labels
 
 
@@ -120,7 +122,9 @@ DATASETS: dict[str, tuple[Callable[[Path], list[ShapeItem]], bool]] = {
 }
 
 
-def mesh_to_grid(path: str | os.PathLike, *, resolution: int = 80, density: float | None = None, random_state: int = 0) -> VoxelGrid:
+def mesh_to_grid(
+    path: str | os.PathLike, *, resolution: int = 80, density: float | None = None, random_state: int = 0
+) -> VoxelGrid:
     """A mesh as a cubic voxel grid of outward surface normals (HMP3D's PSB pipeline).
 
     Parameters
@@ -203,10 +207,18 @@ def _cached_grid(task: tuple[Path, str, dict, Path]) -> VoxelGrid:
     data = _load_npz(file)
     if data is None:
         grid = mesh_to_grid(path, **settings)
-        _save_npz(file, origin=grid.origin, voxel_size=np.float64(grid.voxel_size), shape=np.array(grid.shape),
-                  coords=grid.coords, normal=grid.attributes["normal"])
+        _save_npz(
+            file,
+            origin=grid.origin,
+            voxel_size=np.float64(grid.voxel_size),
+            shape=np.array(grid.shape),
+            coords=grid.coords,
+            normal=grid.attributes["normal"],
+        )
         return grid
-    return VoxelGrid(data["origin"], float(data["voxel_size"]), tuple(data["shape"]), data["coords"], {"normal": data["normal"]})
+    return VoxelGrid(
+        data["origin"], float(data["voxel_size"]), tuple(data["shape"]), data["coords"], {"normal": data["normal"]}
+    )
 
 
 def _linear_svc(c: float, random_state: int):
@@ -240,23 +252,41 @@ def _loo_fold(i: int, z: np.ndarray, y: np.ndarray, c: float, random_state: int)
 
 
 def _evaluate(
-    features: dict[str, np.ndarray], labels: dict[str, np.ndarray], loo: bool, c: float, random_state: int,
-    n_jobs: int | None, scheduler: str | None,
+    features: dict[str, np.ndarray],
+    labels: dict[str, np.ndarray],
+    loo: bool,
+    c: float,
+    random_state: int,
+    n_jobs: int | None,
+    scheduler: str | None,
 ) -> dict[str, Any]:
     if loo:
         x, y = features["test"], labels["test"]
         nn = y[_nearest(x, x, exclude_self=True)]
         z = _gram_embedding(x)
         svm = np.array(
-            parallel_map(partial(_loo_fold, z=z, y=y, c=c, random_state=random_state), range(len(y)),
-                         n_jobs=n_jobs, scheduler=scheduler, desc="leave-one-out SVM")
+            parallel_map(
+                partial(_loo_fold, z=z, y=y, c=c, random_state=random_state),
+                range(len(y)),
+                n_jobs=n_jobs,
+                scheduler=scheduler,
+                desc="leave-one-out SVM",
+            )
         )
-        return {"nn": 100.0 * float(np.mean(nn == y)), "svm": 100.0 * float(np.mean(svm == y)), "protocol": "leave-one-out over test"}
+        return {
+            "nn": 100.0 * float(np.mean(nn == y)),
+            "svm": 100.0 * float(np.mean(svm == y)),
+            "protocol": "leave-one-out over test",
+        }
     xtr, ytr, xte, yte = features["train"], labels["train"], features["test"], labels["test"]
     nn = ytr[_nearest(xtr, xte, exclude_self=False)]
     z = _gram_embedding(np.concatenate([xtr, xte]))
     svm = _linear_svc(c, random_state).fit(z[: len(ytr)], ytr).predict(z[len(ytr) :])
-    return {"nn": 100.0 * float(np.mean(nn == yte)), "svm": 100.0 * float(np.mean(svm == yte)), "protocol": "train -> test"}
+    return {
+        "nn": 100.0 * float(np.mean(nn == yte)),
+        "svm": 100.0 * float(np.mean(svm == yte)),
+        "protocol": "train -> test",
+    }
 
 
 def run_shape_benchmark(
@@ -327,7 +357,9 @@ def run_shape_benchmark(
     items = lister(root)
     splits = {s: [it for it in items if it.split == s] for s in ("train", "test")}
     if len(splits["train"]) < 1 or len(splits["test"]) < 2:
-        raise InvalidInputError(f"{root}: {len(splits['train'])} training and {len(splits['test'])} test meshes; need more")
+        raise InvalidInputError(
+            f"{root}: {len(splits['train'])} training and {len(splits['test'])} test meshes; need more"
+        )
     cache = Path(cache_dir) if cache_dir is not None else Path(".scenelabel-cache") / "shapes"
     grid_settings = {"resolution": int(resolution), "density": density, "random_state": int(random_state)}
     unknown = set(hmp_options or {}) - set(HMP3D().get_params()) | ({"n_jobs", "scheduler"} & set(hmp_options or {}))
@@ -335,13 +367,25 @@ def run_shape_benchmark(
         raise InvalidInputError(f"hmp_options {sorted(unknown)} are not HMP3D parameters this benchmark passes on")
     # The pooling options are always spelled out, so the API and the CLI share cache keys.
     hmp_params = {
-        "n_atoms": tuple(n_atoms), "n_nonzero_coefs": tuple(n_nonzero_coefs), "n_patches": tuple(n_patches),
-        "ksvd_iter": tuple(ksvd_iter), "random_state": int(random_state), "sign_split": False, "absolute": False,
+        "n_atoms": tuple(n_atoms),
+        "n_nonzero_coefs": tuple(n_nonzero_coefs),
+        "n_patches": tuple(n_patches),
+        "ksvd_iter": tuple(ksvd_iter),
+        "random_state": int(random_state),
+        "sign_split": False,
+        "absolute": False,
         **(hmp_options or {}),
     }
     settings = {
-        "dataset": dataset, "root": str(root), **grid_settings, **hmp_params, "svm_c": float(svm_c),
-        "n_jobs": n_jobs, "scheduler": scheduler, "cache_dir": str(cache), "pipeline_version": _PIPELINE_VERSION,
+        "dataset": dataset,
+        "root": str(root),
+        **grid_settings,
+        **hmp_params,
+        "svm_c": float(svm_c),
+        "n_jobs": n_jobs,
+        "scheduler": scheduler,
+        "cache_dir": str(cache),
+        "pipeline_version": _PIPELINE_VERSION,
     }
     seconds: dict[str, float] = {}
     started = time.perf_counter()
@@ -370,7 +414,9 @@ def run_shape_benchmark(
 
     # Features of every mesh the protocol classifies, a batch at a time so a run can resume.
     evaluated = splits["test"] if loo else splits["train"] + splits["test"]
-    feature_file = {it.path: cache / "features" / f"{_hash('features', model_key, grid_keys[it.path])}.npz" for it in evaluated}
+    feature_file = {
+        it.path: cache / "features" / f"{_hash('features', model_key, grid_keys[it.path])}.npz" for it in evaluated
+    }
     features: dict[Path, np.ndarray] = {}
     for it in evaluated:
         data = _load_npz(feature_file[it.path])
@@ -378,7 +424,9 @@ def run_shape_benchmark(
             features[it.path] = data["feature"]
     todo = [it for it in evaluated if it.path not in features]
     t = time.perf_counter()
-    for start in progress(range(0, len(todo), _FEATURE_BATCH), total=-(-len(todo) // _FEATURE_BATCH), desc="HMP3D features"):
+    for start in progress(
+        range(0, len(todo), _FEATURE_BATCH), total=-(-len(todo) // _FEATURE_BATCH), desc="HMP3D features"
+    ):
         batch = todo[start : start + _FEATURE_BATCH]
         for it, feature in zip(batch, model.transform(grids_of(batch, None))):
             _save_npz(feature_file[it.path], feature=feature)
@@ -386,21 +434,25 @@ def run_shape_benchmark(
     seconds["features"] = time.perf_counter() - t
 
     t = time.perf_counter()
-    split_features = {s: np.stack([features[it.path] for it in splits[s]]) for s in ("train", "test") if not (loo and s == "train")}
+    split_features = {
+        s: np.stack([features[it.path] for it in splits[s]]) for s in ("train", "test") if not (loo and s == "train")
+    }
     split_labels = {s: np.array([it.label for it in splits[s]]) for s in ("train", "test")}
     accuracy = _evaluate(split_features, split_labels, loo, svm_c, random_state, n_jobs, scheduler)
     seconds["classification"] = time.perf_counter() - t
     seconds["total"] = time.perf_counter() - started
     return {
         "settings": settings,
-        "counts": {
-            s: {"models": len(splits[s]), "classes": len(set(split_labels[s]))} for s in ("train", "test")
-        },
+        "counts": {s: {"models": len(splits[s]), "classes": len(set(split_labels[s]))} for s in ("train", "test")},
         "n_features": int(model.n_features_),
         "accuracy": accuracy,
         "anchors": {name: {"nn": nn, "svm": svm} for name, (nn, svm) in ANCHORS[dataset].items()},
         "full_test_set": dict(zip(("models", "classes"), FULL_TEST_SETS[dataset])),
-        "cache": {"model_cached": model_cached, "features_computed": len(todo), "features_cached": len(evaluated) - len(todo)},
+        "cache": {
+            "model_cached": model_cached,
+            "features_computed": len(todo),
+            "features_cached": len(evaluated) - len(todo),
+        },
         "seconds": seconds,
         "seconds_per_feature": seconds["features"] / len(todo) if todo else None,
     }

@@ -85,8 +85,14 @@ class BenchScene:
     settings: CaptureSettings
 
 
-def make_bench_scenes(counts: tuple[int, int], *, seed: int = BENCH_SEED, library_seed: int | None = None,
-                      prefix: str = "", stride_factor: int = 1) -> list[BenchScene]:
+def make_bench_scenes(
+    counts: tuple[int, int],
+    *,
+    seed: int = BENCH_SEED,
+    library_seed: int | None = None,
+    prefix: str = "",
+    stride_factor: int = 1,
+) -> list[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings.
 
     Parameters
@@ -117,12 +123,25 @@ def make_bench_scenes(counts: tuple[int, int], *, seed: int = BENCH_SEED, librar
             settings = draw_capture_settings(rng)
             scene = make_scene(kind, library, rng)
             settings = replace(settings, stride=settings.stride * stride_factor)
-            shot = capture(scene, n_views=settings.n_views, trajectory=settings.trajectory, stride=settings.stride,
-                           noise_sigma=settings.noise_sigma, depth_noise=settings.noise == "kinect",
-                           random_state=rng).cloud
-            scenes.append(BenchScene(f"{prefix}{kind}{i}", kind, PointCloud(shot.xyz, rgb=shot.rgb),
-                                     np.asarray(shot.fields["label"], np.int64),
-                                     np.asarray(shot.fields["instance"], np.int64), settings))
+            shot = capture(
+                scene,
+                n_views=settings.n_views,
+                trajectory=settings.trajectory,
+                stride=settings.stride,
+                noise_sigma=settings.noise_sigma,
+                depth_noise=settings.noise == "kinect",
+                random_state=rng,
+            ).cloud
+            scenes.append(
+                BenchScene(
+                    f"{prefix}{kind}{i}",
+                    kind,
+                    PointCloud(shot.xyz, rgb=shot.rgb),
+                    np.asarray(shot.fields["label"], np.int64),
+                    np.asarray(shot.fields["instance"], np.int64),
+                    settings,
+                )
+            )
     return scenes
 
 
@@ -146,8 +165,9 @@ def scene_class_recall(labels: np.ndarray, predicted: np.ndarray, names: Sequenc
     return out
 
 
-def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.ndarray]],
-                 names: Sequence[str], background: int) -> dict:
+def score_scenes(
+    scenes: Sequence[BenchScene], predictions: dict[str, list[np.ndarray]], names: Sequence[str], background: int
+) -> dict:
     """Table I, per-object and per-scene figures of several labellings of the same scenes.
 
     Parameters
@@ -170,10 +190,16 @@ def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.nd
             found = [o for o in object_recall(scene.labels, scene.instances, pred) if o["class"] != background]
             recall = scene_class_recall(scene.labels, pred, names, background)
             objects.extend(found)
-            per_scene.append({"scene": scene.name, "class_recall": recall,
-                              "worst_class": min(recall, key=recall.get) if recall else None,
-                              "worst_recall": min(recall.values()) if recall else float("nan"),
-                              "objects_found": sum(o["share"] > OBJECT_FOUND for o in found), "objects": len(found)})
+            per_scene.append(
+                {
+                    "scene": scene.name,
+                    "class_recall": recall,
+                    "worst_class": min(recall, key=recall.get) if recall else None,
+                    "worst_recall": min(recall.values()) if recall else float("nan"),
+                    "objects_found": sum(o["share"] > OBJECT_FOUND for o in found),
+                    "objects": len(found),
+                }
+            )
         by_class = {}
         for cls in sorted({o["class"] for o in objects}):
             mine = [o for o in objects if o["class"] == cls]
@@ -181,8 +207,11 @@ def score_scenes(scenes: Sequence[BenchScene], predictions: dict[str, list[np.nd
         worst = min(per_scene, key=lambda s: np.nan_to_num(s["worst_recall"], nan=2.0)) if per_scene else None
         result["methods"][method] = {
             "points": report.to_dict(),
-            "objects": {"total": len(objects), "found": sum(o["share"] > OBJECT_FOUND for o in objects),
-                        "by_class": by_class},
+            "objects": {
+                "total": len(objects),
+                "found": sum(o["share"] > OBJECT_FOUND for o in objects),
+                "by_class": by_class,
+            },
             "scenes": per_scene,
             "worst_scene": worst,
             "scenes_with_a_class_below_half": sum(s["worst_recall"] < 0.5 for s in per_scene),
@@ -199,9 +228,14 @@ def known_classes(labels: np.ndarray, label_set) -> np.ndarray:
     return np.where(labels == label_set.id_of(OBJECT_LABEL), label_set.background, labels)
 
 
-def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float | None = None,
-                       other_objects: bool = True,
-                       log: Callable[[str], None] | None = None) -> tuple[dict[str, list[np.ndarray]], list]:
+def label_bench_scenes(
+    model,
+    scenes: Sequence[BenchScene],
+    *,
+    voxel_size: float | None = None,
+    other_objects: bool = True,
+    log: Callable[[str], None] | None = None,
+) -> tuple[dict[str, list[np.ndarray]], list]:
     """Label each scene (floor mode) with and without the MRF; the labellings are returned too.
 
     With ``other_objects`` the ``object`` label counts as background in the predictions, as the
@@ -221,10 +255,13 @@ def label_bench_scenes(model, scenes: Sequence[BenchScene], *, voxel_size: float
             predictions[method].append(known_classes(labels, labeling.label_set))
         labelings.append(labeling)
         recall = scene_class_recall(scene.labels, predictions["hmp3d_mrf"][-1], model.label_set.names, background)
-        say(f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, stride {scene.settings.stride}, "
+        say(
+            f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, "
+            f"stride {scene.settings.stride}, "
             f"{scene.settings.noise} noise): {len(scene.cloud)} points, "
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
-            + f" recall ({time.perf_counter() - started:.1f} s)")
+            + f" recall ({time.perf_counter() - started:.1f} s)"
+        )
     return predictions, labelings
 
 
@@ -242,15 +279,22 @@ def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> 
         for method in methods:
             per_class = result["methods"][method]["points"]["per_class"]
             i = list(names).index(name)
-            cells.append(f"{format_percent(per_class['precision'][i], 5)} / "
-                         f"{format_percent(per_class['recall'][i], 5)}")
+            cells.append(
+                f"{format_percent(per_class['precision'][i], 5)} / {format_percent(per_class['recall'][i], 5)}"
+            )
         rows.append([name, *cells])
     macro = [result["methods"][m]["points"]["macro"] for m in methods]
-    rows.append(["overall (macro)",
-                 *(f"{format_percent(a['precision'], 5)} / {format_percent(a['recall'], 5)}" for a in macro)])
-    return "\n".join(["Per-point precision / recall (%)",
-                      format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]), "",
-                      format_objects(result, names, order)])
+    rows.append(
+        ["overall (macro)", *(f"{format_percent(a['precision'], 5)} / {format_percent(a['recall'], 5)}" for a in macro)]
+    )
+    return "\n".join(
+        [
+            "Per-point precision / recall (%)",
+            format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]),
+            "",
+            format_objects(result, names, order),
+        ]
+    )
 
 
 def format_objects(result: dict, names: Sequence[str], order: Sequence[str]) -> str:
@@ -267,15 +311,20 @@ def format_objects(result: dict, names: Sequence[str], order: Sequence[str]) -> 
             cells.append(f"{c['found']} / {c['objects']}")
         rows.append([name, *cells])
     rows.append(["all objects", *(_share(result["methods"][m]["objects"]) for m in methods)])
-    lines = [f"Objects given their own class on more than {100 * OBJECT_FOUND:.0f} % of their points",
-             format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]), ""]
+    lines = [
+        f"Objects given their own class on more than {100 * OBJECT_FOUND:.0f} % of their points",
+        format_table(rows, ["class", *(METHOD_TITLES.get(m, m) for m in methods)]),
+        "",
+    ]
     for method in methods:
         m = result["methods"][method]
         worst = m["worst_scene"]
         if worst is not None:
-            lines.append(f"{METHOD_TITLES.get(method, method)}: worst scene {worst['scene']} ({worst['worst_class']} "
-                         f"{format_percent(worst['worst_recall'])} % recall); {m['scenes_with_a_class_below_half']} of "
-                         f"{len(m['scenes'])} scenes have a class below 50 % recall")
+            lines.append(
+                f"{METHOD_TITLES.get(method, method)}: worst scene {worst['scene']} ({worst['worst_class']} "
+                f"{format_percent(worst['worst_recall'])} % recall); {m['scenes_with_a_class_below_half']} of "
+                f"{len(m['scenes'])} scenes have a class below 50 % recall"
+            )
     return "\n".join(lines)
 
 
@@ -312,18 +361,27 @@ def run_synth_benchmark(
         model_path = Path(model)
         scene_model = SceneModel.load(model_path)
     if tuple(scene_model.label_set.names) != tuple(LABELS.names):
-        raise InvalidInputError(f"{model_path}: the benchmark's truth uses the built-in classes "
-                                f"({', '.join(LABELS.names)}); this model has {', '.join(scene_model.label_set.names)}")
+        raise InvalidInputError(
+            f"{model_path}: the benchmark's truth uses the built-in classes "
+            f"({', '.join(LABELS.names)}); this model has {', '.join(scene_model.label_set.names)}"
+        )
     started = time.perf_counter()
     say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
     scenes = make_bench_scenes(counts, seed=seed)
     say(f"labelling them with {model_path} (positions and colours only)")
     predictions, _ = label_bench_scenes(scene_model, scenes, other_objects=other_objects, log=say)
     result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
-    result.update(model=os.fspath(model_path), seed=seed, counts=list(counts), other_objects=other_objects,
-                  settings={s.name: asdict(s.settings) for s in scenes},
-                  seconds=round(time.perf_counter() - started, 1))
+    result.update(
+        model=os.fspath(model_path),
+        seed=seed,
+        counts=list(counts),
+        other_objects=other_objects,
+        settings={s.name: asdict(s.settings) for s in scenes},
+        seconds=round(time.perf_counter() - started, 1),
+    )
     write_json(out, result)
-    result["table"] = (f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:\n"
-                       + format_results(result, scene_model.label_set.names, TABLE_ORDER))
+    result["table"] = (
+        f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:\n"
+        + format_results(result, scene_model.label_set.names, TABLE_ORDER)
+    )
     return result

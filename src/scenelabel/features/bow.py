@@ -40,20 +40,20 @@ def _minibatch(n_clusters: int, max_iter: int, seed: int) -> MiniBatchKMeans:
 CLUSTERERS: dict[str, Callable[[int, int, int], BaseEstimator]] = {"kmeans": _kmeans, "minibatch": _minibatch}
 
 # The saved parameters of a codebook, checked before it is rebuilt from them.
-PARAMS_SCHEMA = Obj({
-    "n_clusters": Int(1, 1 << 24),
-    "sample_fraction": Num(0.0, 1.0),
-    "algorithm": Str(choices=tuple(CLUSTERERS)),
-    "max_iter": Int(1, 1 << 30),
-    "random_state": Optional(Int()),
-})
+PARAMS_SCHEMA = Obj(
+    {
+        "n_clusters": Int(1, 1 << 24),
+        "sample_fraction": Num(0.0, 1.0),
+        "algorithm": Str(choices=tuple(CLUSTERERS)),
+        "max_iter": Int(1, 1 << 30),
+        "random_state": Optional(Int()),
+    }
+)
 
 
 def _is_bags(X) -> bool:
     """Whether X is a sequence of per-segment descriptor arrays rather than one 2D array."""
-    return isinstance(X, (list, tuple)) and len(X) > 0 and all(
-        isinstance(b, np.ndarray) and b.ndim == 2 for b in X
-    )
+    return isinstance(X, (list, tuple)) and len(X) > 0 and all(isinstance(b, np.ndarray) and b.ndim == 2 for b in X)
 
 
 class BagOfWords(TransformerMixin, BaseEstimator):
@@ -116,7 +116,10 @@ class BagOfWords(TransformerMixin, BaseEstimator):
             if reset:
                 self.n_features_in_ = stacked.shape[1]
             elif stacked.shape[1] != self.n_features_in_:
-                raise ValueError(f"X has {stacked.shape[1]} features, but BagOfWords is expecting {self.n_features_in_} features as input")
+                raise ValueError(
+                    f"X has {stacked.shape[1]} features, but BagOfWords is expecting "
+                    f"{self.n_features_in_} features as input"
+                )
             owner = np.repeat(np.arange(len(X)), [len(b) for b in X])
             return stacked, owner
         stacked = validate_data(self, X, dtype=np.float64, reset=reset)
@@ -131,7 +134,10 @@ class BagOfWords(TransformerMixin, BaseEstimator):
             raise ValueError(f"sample_fraction must lie in (0, 1], got {self.sample_fraction}")
         n = len(descriptors)
         if n < self.n_clusters:
-            raise ValueError(f"n_samples={n} descriptors cannot make {self.n_clusters} words (n_clusters); give more segments or fewer words")
+            raise ValueError(
+                f"n_samples={n} descriptors cannot make {self.n_clusters} words (n_clusters); "
+                "give more segments or fewer words"
+            )
         rng = check_random_state(self.random_state)
         keep = min(n, max(self.n_clusters, math.ceil(self.sample_fraction * n)))
         sample = descriptors if keep == n else descriptors[rng.choice(n, size=keep, replace=False)]
@@ -158,8 +164,13 @@ class BagOfWords(TransformerMixin, BaseEstimator):
         params = self.get_params()
         if not isinstance(params["random_state"], (int, type(None))):
             params["random_state"] = None  # a RandomState object is not data
-        return save_model(path, kind=MODEL_KIND, kind_version=MODEL_VERSION, params=params,
-                          arrays={"cluster_centers": self.cluster_centers_})
+        return save_model(
+            path,
+            kind=MODEL_KIND,
+            kind_version=MODEL_VERSION,
+            params=params,
+            arrays={"cluster_centers": self.cluster_centers_},
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "BagOfWords":
@@ -174,8 +185,6 @@ class BagOfWords(TransformerMixin, BaseEstimator):
         return bow
 
 
-def fit_transform_bags(
-    bow: BagOfWords, train: Sequence[np.ndarray], every: Sequence[np.ndarray]
-) -> np.ndarray:
+def fit_transform_bags(bow: BagOfWords, train: Sequence[np.ndarray], every: Sequence[np.ndarray]) -> np.ndarray:
     """Fit ``bow`` on the training bags only, then histogram every bag (no test leakage)."""
     return bow.fit(list(train)).transform(list(every))

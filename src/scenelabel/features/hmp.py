@@ -49,28 +49,31 @@ _CHUNK_BYTES = 1 << 24
 # Patches whose norm is below this are left out of dictionary learning (nothing to learn).
 _MIN_TRAINING_NORM = 1e-6
 
+
 def _layer_pair(hi: int) -> List:
     return List(Int(1, hi), 2, 2)
 
 
 # The saved parameters, checked before a model is built from them. The bounds are far beyond any
 # useful setting and keep derived sizes (patch_size^3 * channels, M1 * M2 ...) of sane magnitude.
-PARAMS_SCHEMA = Obj({
-    "attributes": List(List(Str(choices=tuple(ATTRIBUTE_CHANNELS)), 1, len(ATTRIBUTE_CHANNELS)), 1, 16),
-    "n_atoms": _layer_pair(1 << 20),
-    "n_nonzero_coefs": _layer_pair(1 << 12),
-    "patch_size": Int(1, 64),
-    "pool_size": Int(1, 64),
-    "layer2_patch": Int(1, 64),
-    "pyramid": List(Int(1, 16), 1, 8),
-    "sign_split": Bool(),
-    "absolute": Bool(),
-    "n_patches": _layer_pair(1 << 40),
-    "ksvd_iter": _layer_pair(1 << 20),
-    "random_state": Optional(Int()),
-    "n_jobs": Optional(Int()),
-    "scheduler": Optional(Str()),
-})
+PARAMS_SCHEMA = Obj(
+    {
+        "attributes": List(List(Str(choices=tuple(ATTRIBUTE_CHANNELS)), 1, len(ATTRIBUTE_CHANNELS)), 1, 16),
+        "n_atoms": _layer_pair(1 << 20),
+        "n_nonzero_coefs": _layer_pair(1 << 12),
+        "patch_size": Int(1, 64),
+        "pool_size": Int(1, 64),
+        "layer2_patch": Int(1, 64),
+        "pyramid": List(Int(1, 16), 1, 8),
+        "sign_split": Bool(),
+        "absolute": Bool(),
+        "n_patches": _layer_pair(1 << 40),
+        "ksvd_iter": _layer_pair(1 << 20),
+        "random_state": Optional(Int()),
+        "n_jobs": Optional(Int()),
+        "scheduler": Optional(Str()),
+    }
+)
 
 
 @njit(parallel=True, cache=True)
@@ -239,7 +242,9 @@ def _attribute(grid: VoxelGrid, name: str) -> np.ndarray:
             f"voxelise with attributes including {name!r}"
         ) from None
     if values.shape[1] != ATTRIBUTE_CHANNELS[name]:
-        raise InvalidInputError(f"attribute {name!r} has {values.shape[1]} channels, expected {ATTRIBUTE_CHANNELS[name]}")
+        raise InvalidInputError(
+            f"attribute {name!r} has {values.shape[1]} channels, expected {ATTRIBUTE_CHANNELS[name]}"
+        )
     return values
 
 
@@ -329,11 +334,22 @@ class HMP3D(BaseEstimator):
     # The sizes are checked before any work, with the rules of the saved parameters, so that
     # fit refuses what load would; ``attributes`` by _attribute_sets, which names the unknown
     # attributes; random_state, n_jobs and scheduler by numpy and parallel_map.
-    _constraints = Obj({
-        name: PARAMS_SCHEMA.required[name]
-        for name in ("n_atoms", "n_nonzero_coefs", "patch_size", "pool_size", "layer2_patch", "pyramid",
-                     "n_patches", "ksvd_iter")
-    }, extra=True)
+    _constraints = Obj(
+        {
+            name: PARAMS_SCHEMA.required[name]
+            for name in (
+                "n_atoms",
+                "n_nonzero_coefs",
+                "patch_size",
+                "pool_size",
+                "layer2_patch",
+                "pyramid",
+                "n_patches",
+                "ksvd_iter",
+            )
+        },
+        extra=True,
+    )
 
     def __init__(
         self,
@@ -372,18 +388,24 @@ class HMP3D(BaseEstimator):
     def _attribute_sets(self) -> tuple[tuple[str, ...], ...]:
         sets = self.attributes
         if isinstance(sets, str) or not sets or any(isinstance(s, str) or not s for s in sets):
-            raise InvalidInputError(f"attributes must be a tuple of attribute-name tuples, e.g. (('normal',),), got {sets!r}")
+            raise InvalidInputError(
+                f"attributes must be a tuple of attribute-name tuples, e.g. (('normal',),), got {sets!r}"
+            )
         sets = tuple(tuple(s) for s in sets)
         for names in sets:
             unknown = [n for n in names if n not in ATTRIBUTE_CHANNELS]
             if unknown:
-                raise InvalidInputError(f"unknown voxel attributes {unknown}; HMP3D encodes {', '.join(ATTRIBUTE_CHANNELS)}")
+                raise InvalidInputError(
+                    f"unknown voxel attributes {unknown}; HMP3D encodes {', '.join(ATTRIBUTE_CHANNELS)}"
+                )
         return sets
 
     def _new_encoders(self) -> list[_SetEncoder]:
         self._constraints.check(self.get_params(deep=False), "HMP3D")
         return [
-            _SetEncoder(names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid, self.sign_split, self.absolute)
+            _SetEncoder(
+                names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid, self.sign_split, self.absolute
+            )
             for names in self._attribute_sets()
         ]
 
@@ -482,7 +504,11 @@ class HMP3D(BaseEstimator):
             raise data.error(f"invalid HMP3D parameters ({exc})") from None
         for i, encoder in enumerate(encoders):
             for layer in range(2):
-                width = encoder.patch_size**3 * encoder.n_channels if layer == 0 else encoder.layer2_patch**3 * encoder.code_widths[0]
+                width = (
+                    encoder.patch_size**3 * encoder.n_channels
+                    if layer == 0
+                    else encoder.layer2_patch**3 * encoder.code_widths[0]
+                )
                 dictionary = data.array(f"set{i}_layer{layer + 1}", (params["n_atoms"][layer], width), np.float32)
                 _set_layer(encoder, layer, dictionary, params["n_nonzero_coefs"][layer])
         if len(data.arrays) != 2 * len(encoders):

@@ -355,14 +355,17 @@ class KSVD(TransformerMixin, BaseEstimator):
     """
 
     # Checked at fit; n_jobs goes to joblib and random_state to scikit-learn, which check them.
-    _constraints = Obj({
-        "n_components": Int(1),
-        "n_nonzero_coefs": Int(1),
-        "max_iter": Int(1),
-        "tol": Num(0.0),
-        "init": Str(choices=tuple(INITS)),
-        "coherence_threshold": Num(0.0, 1.0, lo_open=True),
-    }, extra=True)
+    _constraints = Obj(
+        {
+            "n_components": Int(1),
+            "n_nonzero_coefs": Int(1),
+            "max_iter": Int(1),
+            "tol": Num(0.0),
+            "init": Str(choices=tuple(INITS)),
+            "coherence_threshold": Num(0.0, 1.0, lo_open=True),
+        },
+        extra=True,
+    )
 
     def __init__(
         self,
@@ -420,7 +423,10 @@ class KSVD(TransformerMixin, BaseEstimator):
                     }
                 )
                 if self.verbose:
-                    print(f"KSVD iteration {iteration}: rmse {rmse:.6g}, replaced {unused} unused and {coherent} coherent atoms")
+                    print(
+                        f"KSVD iteration {iteration}: rmse {rmse:.6g}, "
+                        f"replaced {unused} unused and {coherent} coherent atoms"
+                    )
                 converged = iteration > 1 and previous - rmse <= self.tol * previous and unused + coherent == 0
                 previous = rmse
                 if converged:

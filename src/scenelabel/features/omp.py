@@ -233,7 +233,9 @@ def _residual_correlations(alpha, a0row, gram32, sel, gamma, g, m):
 
 # Inlined into the block loop (numba IR inlining): as a call it cost about 10 % more.
 @numba.njit(cache=True, fastmath=False, inline="always")
-def _omp_one(bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2):
+def _omp_one(
+    bits0, a0row, x2, gram64, gram32, max_atoms, tol, use_tol, chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2
+):
     """OMP steps of one signal into ``sel[:m], gamma[:m]``; returns (m, squared residual).
 
     ``bits0`` is ``a0row`` viewed as int32 (``bits`` likewise for ``alpha``); m = -1 flags a
@@ -316,8 +318,24 @@ def _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indic
     sel2, gamma2 = sel.reshape((max_atoms, 1)), gamma.reshape((max_atoms, 1))
     for i in range(n):
         m, res = _omp_one(
-            bits0[i], alpha0[i], _sqnorm(Xb[i]), gram64, gram32, max_atoms, tol, use_tol,
-            chol, inv, alpha, bits, sel, a0, y, gamma, sel2, gamma2,
+            bits0[i],
+            alpha0[i],
+            _sqnorm(Xb[i]),
+            gram64,
+            gram32,
+            max_atoms,
+            tol,
+            use_tol,
+            chol,
+            inv,
+            alpha,
+            bits,
+            sel,
+            a0,
+            y,
+            gamma,
+            sel2,
+            gamma2,
         )
         counts[i] = m
         residuals[i] = res
@@ -419,7 +437,19 @@ def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indi
                     if stop:
                         live[g] = False
                         n_live -= 1
-                        _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+                        _emit(
+                            i0 + g,
+                            g,
+                            m,
+                            max(res[g], 0.0) if m else x2[g],
+                            sel,
+                            gamma,
+                            indices,
+                            values,
+                            counts,
+                            residuals,
+                            dense,
+                        )
             if n_live == 0:
                 break
             # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
@@ -443,7 +473,19 @@ def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indi
                 if live[g] and not lkk > _EPS * d:
                     live[g] = False
                     n_live -= 1
-                    _emit(i0 + g, g, m, max(res[g], 0.0) if m else x2[g], sel, gamma, indices, values, counts, residuals, dense)
+                    _emit(
+                        i0 + g,
+                        g,
+                        m,
+                        max(res[g], 0.0) if m else x2[g],
+                        sel,
+                        gamma,
+                        indices,
+                        values,
+                        counts,
+                        residuals,
+                        dense,
+                    )
                 root = np.sqrt(lkk) if live[g] else 1.0
                 chol[base + m, g] = root
                 inv[m, g] = 1.0 / root
@@ -496,9 +538,13 @@ def _omp_steps_numba(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indice
     Serial and free of the GIL: blocks run side by side in Python threads.
     """
     if max_atoms <= _GROUP_MAX_ATOMS:
-        _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
+        _omp_steps_grouped(
+            Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense
+        )
     else:
-        _omp_steps_single(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense)
+        _omp_steps_single(
+            Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indices, values, counts, residuals, dense
+        )
 
 
 class _Backend(NamedTuple):
@@ -545,12 +591,14 @@ def _blas_controller() -> ThreadpoolController:
 
 
 # The rules for the scalar arguments of batch_omp, batch_omp_sparse and OMPCoder.
-_CONSTRAINTS = Obj({
-    "n_nonzero_coefs": Optional(Int(1)),
-    "tol": Optional(Num(0.0)),
-    "chunk_size": Int(1),
-    "backend": Str(choices=("auto", *BACKENDS)),
-})
+_CONSTRAINTS = Obj(
+    {
+        "n_nonzero_coefs": Optional(Int(1)),
+        "tol": Optional(Num(0.0)),
+        "chunk_size": Int(1),
+        "backend": Str(choices=("auto", *BACKENDS)),
+    }
+)
 
 
 def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
@@ -564,9 +612,7 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
     if n_atoms == 0 or n_features == 0:
         raise InvalidInputError(f"dictionary must have at least one atom and one feature, got shape {D.shape}")
     if X.shape[1] != n_features:
-        raise InvalidInputError(
-            f"X has {X.shape[1]} features per signal but the dictionary's atoms have {n_features}"
-        )
+        raise InvalidInputError(f"X has {X.shape[1]} features per signal but the dictionary's atoms have {n_features}")
     # Always a fresh C-order copy: one numba specialisation (a read-only or F-order
     # dictionary would compile another) and no aliasing of the caller's array.
     D32 = np.array(D, dtype=np.float32, order="C")
@@ -587,9 +633,7 @@ def _resolve(X, dictionary, n_nonzero_coefs, tol, gram, chunk_size, backend):
         max_atoms = min(n_atoms, n_features) if tol is not None else max(int(0.1 * n_atoms), 1)
     else:
         if n_nonzero_coefs > n_atoms:
-            raise InvalidInputError(
-                f"n_nonzero_coefs={n_nonzero_coefs} exceeds the number of atoms ({n_atoms})"
-            )
+            raise InvalidInputError(f"n_nonzero_coefs={n_nonzero_coefs} exceeds the number of atoms ({n_atoms})")
         max_atoms = int(n_nonzero_coefs)
     use_tol = tol is not None
     tol = float(tol) if use_tol else 0.0
@@ -824,7 +868,9 @@ class OMPCoder(TransformerMixin, BaseEstimator):
     array([[0., 3., 0., 0.]], dtype=float32)
     """
 
-    def __init__(self, *, dictionary=None, n_nonzero_coefs: int | None = None, tol: float | None = None, backend: str = "auto"):
+    def __init__(
+        self, *, dictionary=None, n_nonzero_coefs: int | None = None, tol: float | None = None, backend: str = "auto"
+    ):
         self.dictionary = dictionary
         self.n_nonzero_coefs = n_nonzero_coefs
         self.tol = tol

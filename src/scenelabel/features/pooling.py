@@ -79,7 +79,9 @@ class GridMaxPool:
         coords = np.ascontiguousarray(coords, dtype=np.int64).reshape(-1, 3)
         values = np.ascontiguousarray(values, dtype=np.float32)
         if values.shape != (len(coords), self._max.shape[-1]):
-            raise InvalidInputError(f"codes of shape {values.shape} for {len(coords)} positions and M={self._max.shape[-1]}")
+            raise InvalidInputError(
+                f"codes of shape {values.shape} for {len(coords)} positions and M={self._max.shape[-1]}"
+            )
         if len(coords) == 0:
             return
         shape = np.array([len(m) for m in self.maps])
@@ -164,7 +166,9 @@ class PyramidMaxPool:
             for axis, keys in enumerate(self._fine_to_level):
                 # Every level has level^3 cells, even along an axis shorter than the level.
                 groups = [np.flatnonzero(keys[:, li] == c) for c in range(self.levels[li])]
-                level_max = np.stack([level_max.take(g, axis=axis).max(axis=axis, initial=-np.inf) for g in groups], axis=axis)
+                level_max = np.stack(
+                    [level_max.take(g, axis=axis).max(axis=axis, initial=-np.inf) for g in groups], axis=axis
+                )
                 level_counts = np.stack([level_counts.take(g, axis=axis).sum(axis=axis) for g in groups], axis=axis)
                 level_volume = np.stack([level_volume.take(g, axis=axis).sum(axis=axis) for g in groups], axis=axis)
             parts.append(_floor_uncovered(level_max, level_counts, level_volume).reshape(-1))

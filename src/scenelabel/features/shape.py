@@ -126,7 +126,9 @@ def _axis_rotation(axis: int, angle: float) -> np.ndarray:
     return rot
 
 
-def minimum_bounding_box(points: np.ndarray, *, step_deg: float = 1.0, sweeps: int = 3) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def minimum_bounding_box(
+    points: np.ndarray, *, step_deg: float = 1.0, sweeps: int = 3
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Rotate a segment so that its axis-aligned box is as small as possible.
 
     Parameters

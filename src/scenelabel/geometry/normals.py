@@ -204,8 +204,11 @@ def estimate_normals_organized(
         raise InvalidInputError(f"points must have shape (N, 3) and pixels (N,), got {xyz.shape} and {pixels.shape}")
     if not np.isfinite(xyz).all():
         raise InvalidInputError("organised normals take the finite points only, each with its pixel")
-    if len(pixels) and (pixels.min() < 0 or pixels.max() >= height * width
-                        or np.count_nonzero(np.bincount(pixels, minlength=height * width) > 1)):
+    if len(pixels) and (
+        pixels.min() < 0
+        or pixels.max() >= height * width
+        or np.count_nonzero(np.bincount(pixels, minlength=height * width) > 1)
+    ):
         raise InvalidInputError(f"pixels must be distinct indices into a {height} x {width} image")
     if int(k) != k or k < 3:
         raise InvalidInputError(f"k must be an integer >= 3 neighbours, got {k}")
@@ -286,8 +289,14 @@ def _smallest_eigenvectors(cov: np.ndarray) -> np.ndarray:
         r = np.clip(np.linalg.det(b) / 2, -1.0, 1.0)
         smallest = q + 2 * p * np.cos(np.arccos(r) / 3 + 2 * np.pi / 3)
         shifted = a - smallest[:, None, None] * np.eye(3)
-        crosses = np.stack([np.cross(shifted[:, 0], shifted[:, 1]), np.cross(shifted[:, 0], shifted[:, 2]),
-                            np.cross(shifted[:, 1], shifted[:, 2])], axis=1)
+        crosses = np.stack(
+            [
+                np.cross(shifted[:, 0], shifted[:, 1]),
+                np.cross(shifted[:, 0], shifted[:, 2]),
+                np.cross(shifted[:, 1], shifted[:, 2]),
+            ],
+            axis=1,
+        )
         lengths = np.linalg.norm(crosses, axis=2)
         best = np.argmax(lengths, axis=1)
         rows = np.arange(len(a))
@@ -334,11 +343,14 @@ def surface_normals(
     if method == "auto":
         method = "image" if organised else "knn"
     if method not in NORMAL_ESTIMATORS:
-        raise InvalidInputError(f"unknown normal estimator {method!r}; estimators are auto, {', '.join(NORMAL_ESTIMATORS)}")
+        raise InvalidInputError(
+            f"unknown normal estimator {method!r}; estimators are auto, {', '.join(NORMAL_ESTIMATORS)}"
+        )
     if method == "image" and not organised:
         raise InvalidInputError("image-space normals need each point's pixel and the image shape (an organised cloud)")
-    return NORMAL_ESTIMATORS[method](xyz, k=k, viewpoint=viewpoint, pixels=pixels, image_shape=image_shape,
-                                     spacing=spacing)
+    return NORMAL_ESTIMATORS[method](
+        xyz, k=k, viewpoint=viewpoint, pixels=pixels, image_shape=image_shape, spacing=spacing
+    )
 
 
 def orient_outward(xyz: np.ndarray, normals: np.ndarray, reference: np.ndarray) -> np.ndarray:
@@ -402,7 +414,9 @@ def with_normals(cloud: PointCloud, **kwargs) -> PointCloud:
 # Estimator name -> function(xyz, *, k, viewpoint, pixels, image_shape, spacing), for surface_normals.
 NORMAL_ESTIMATORS: dict[str, Callable[..., np.ndarray]] = {
     "knn": lambda xyz, *, k, viewpoint, pixels, image_shape, spacing: estimate_normals(
-        xyz, k=k, viewpoint=viewpoint, spacing=spacing),
+        xyz, k=k, viewpoint=viewpoint, spacing=spacing
+    ),
     "image": lambda xyz, *, k, viewpoint, pixels, image_shape, spacing: estimate_normals_organized(
-        xyz, pixels, image_shape, k=k, viewpoint=viewpoint),
+        xyz, pixels, image_shape, k=k, viewpoint=viewpoint
+    ),
 }

@@ -223,7 +223,7 @@ def region_grow(
     normals = grid.attributes["normal"].astype(np.float64)
     pairs = neighbour_pairs(grid.coords, connectivity=connectivity)
     cos = np.abs(np.einsum("ij,ij->i", normals[pairs[:, 0]], normals[pairs[:, 1]]))
-    nonzero = (np.abs(normals).sum(axis=1) > 0)
+    nonzero = np.abs(normals).sum(axis=1) > 0
     smooth = (cos >= np.cos(np.radians(max_normal_angle_deg)) - 1e-9) & nonzero[pairs[:, 0]] & nonzero[pairs[:, 1]]
     return _components_of_pairs(len(grid), pairs[smooth], keep)
 

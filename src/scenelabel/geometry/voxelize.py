@@ -73,8 +73,10 @@ def voxelize(
     if shape is None:
         cells = float((xyz[finite].max(axis=0) - lo).max()) / voxel_size
         if not cells < MAX_VOXELS_PER_AXIS:
-            raise InvalidInputError(f"a voxel size of {voxel_size:.3g} m makes {cells:.3g} voxels along the cloud's longest "
-                                    f"side, more than {MAX_VOXELS_PER_AXIS}; is the cloud in metres?")
+            raise InvalidInputError(
+                f"a voxel size of {voxel_size:.3g} m makes {cells:.3g} voxels along the cloud's longest "
+                f"side, more than {MAX_VOXELS_PER_AXIS}; is the cloud in metres?"
+            )
     with np.errstate(invalid="ignore"):
         ijk = np.floor((xyz - lo) / voxel_size)
     if shape is None:

@@ -45,9 +45,13 @@ class Box:
         self.center = np.asarray(self.center, dtype=np.float64).reshape(-1)
         self.size = np.asarray(self.size, dtype=np.float64).reshape(-1)
         if self.center.shape != (3,) or self.size.shape != (3,):
-            raise InvalidInputError(f"a box needs a 3-vector centre and size, got {self.center.shape} and {self.size.shape}")
+            raise InvalidInputError(
+                f"a box needs a 3-vector centre and size, got {self.center.shape} and {self.size.shape}"
+            )
         if not (np.isfinite(self.center).all() and np.isfinite(self.size).all() and (self.size > 0).all()):
-            raise InvalidInputError(f"a box needs a finite centre and positive finite size, got size {self.size.tolist()}")
+            raise InvalidInputError(
+                f"a box needs a finite centre and positive finite size, got size {self.size.tolist()}"
+            )
         self.yaw = float(self.yaw)
         if not np.isfinite(self.yaw):
             raise InvalidInputError(f"box yaw must be finite, got {self.yaw}")
@@ -162,7 +166,9 @@ def voxelize_window(
     ijk = np.clip(np.floor((local - origin) / voxel_size), 0, np.asarray(shape) - 1)
     point_voxel = np.full(len(cloud), -1, dtype=np.int64)
     if len(inside) == 0:
-        return VoxelGrid(origin, voxel_size, shape, np.zeros((0, 3), np.int32), _empty_attributes(cloud, attributes), point_voxel)
+        return VoxelGrid(
+            origin, voxel_size, shape, np.zeros((0, 3), np.int32), _empty_attributes(cloud, attributes), point_voxel
+        )
     normals = None
     if cloud.normals is not None:
         # Signs from the window's own geometry (see orient_outward), not from whatever sensor

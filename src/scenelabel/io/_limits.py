@@ -83,15 +83,20 @@ def check_count(path: Path, what: str, count: int, *, available: int, bytes_each
 
 
 def check_image_size(path: Path, width: int, height: int, bits_per_pixel: int, file_size: int) -> None:
-    """Refuse image dimensions that are not positive, over :data:`MAX_IMAGE_PIXELS`, or more than the file can encode."""
+    """Refuse image dimensions that are not positive, over :data:`MAX_IMAGE_PIXELS`, or more than the file
+    can encode."""
     if width <= 0 or height <= 0:
         raise FormatError(path, f"the image header declares {width} x {height} pixels")
     if width * height > MAX_IMAGE_PIXELS:
-        raise FormatError(path, f"the image header declares {width} x {height} pixels, over the limit of {MAX_IMAGE_PIXELS}")
+        raise FormatError(
+            path, f"the image header declares {width} x {height} pixels, over the limit of {MAX_IMAGE_PIXELS}"
+        )
     raw = width * height * max(bits_per_pixel, 1) // 8
     if raw > IMAGE_EXPANSION * file_size + (1 << 16):
         raise FormatError(
-            path, f"truncated or corrupt: {width} x {height} pixels ({raw} bytes) cannot be encoded in a file of {file_size} bytes"
+            path,
+            f"truncated or corrupt: {width} x {height} pixels ({raw} bytes) "
+            f"cannot be encoded in a file of {file_size} bytes",
         )
 
 

@@ -82,7 +82,9 @@ SUFFIXES = tuple(_READERS)
 def _suffix(path: Path) -> str:
     suffix = path.suffix.lower()
     if suffix not in _READERS:
-        raise FormatError(path, f"unknown point-cloud suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES)}")
+        raise FormatError(
+            path, f"unknown point-cloud suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES)}"
+        )
     return suffix
 
 

@@ -75,7 +75,9 @@ def read_label_map(labelmap_dir: str | os.PathLike, setting: str = "office") -> 
     n_classes = max(mapping.values())
     if sorted(set(mapping.values())) != list(range(1, n_classes + 1)):
         raise FormatError(path, "class indices must run 1..K without gaps")
-    names = [EVERYTHING_ELSE] + [raw_names[min(r for r, c in mapping.items() if c == k)] for k in range(1, n_classes + 1)]
+    names = [EVERYTHING_ELSE] + [
+        raw_names[min(r for r, c in mapping.items() if c == k)] for k in range(1, n_classes + 1)
+    ]
     return mapping, names
 
 

@@ -4,8 +4,8 @@ OFF has its own fast reader that also accepts the malformed ModelNet40 header, w
 follow ``OFF`` on the same line (``OFF3514 3546 0``); the other formats go through trimesh, and a
 multi-part scene (OBJ groups, GLB nodes) is merged into one mesh with its node transforms applied.
 A PLY header (:func:`scenelabel.io.ply.read_ply_header`) and the chunk lengths of a GLB are
-checked before trimesh sees the file, and every mesh is checked after loading: three finite coordinates per vertex, three indices per
-face, each naming an existing vertex.
+checked before trimesh sees the file, and every mesh is checked after loading: three finite
+coordinates per vertex, three indices per face, each naming an existing vertex.
 """
 
 from __future__ import annotations
@@ -57,7 +57,9 @@ def _read_off(path: Path) -> trimesh.Trimesh:
     check_count(path, "vertices", nv, available=len(text), bytes_each=2)
     check_count(path, "faces", nf, available=len(text), bytes_each=2)
     if len(lines) < 1 + nv + nf:
-        raise FormatError(path, f"truncated: OFF header promises {nv} vertices and {nf} faces, the file has {len(lines) - 1} lines")
+        raise FormatError(
+            path, f"truncated: OFF header promises {nv} vertices and {nf} faces, the file has {len(lines) - 1} lines"
+        )
     vertex_lines, face_lines = lines[1 : 1 + nv], lines[1 + nv : 1 + nv + nf]
     width = len(vertex_lines[0].split()) if nv else 3
     values = _numbers(path, vertex_lines, "vertices")
@@ -102,7 +104,9 @@ def _off_faces(path: Path, lines: list[str], nv: int) -> tuple[np.ndarray, np.nd
             except (ValueError, OverflowError):
                 raise FormatError(path, f"bad OFF face line {line[:60]!r}") from None
             if k < 3 or len(polygon) != k:
-                raise FormatError(path, f"bad OFF face line {line[:60]!r}: expected a count >= 3 then that many indices")
+                raise FormatError(
+                    path, f"bad OFF face line {line[:60]!r}: expected a count >= 3 then that many indices"
+                )
             blocks.append((polygon[None, :], np.array([i])))
         if all(len(c) == 3 for c in colour_rows):
             colors = np.array(colour_rows)
@@ -132,7 +136,9 @@ def _check_glb_chunks(path: Path) -> None:
         while len(head := f.read(8)) == 8:
             (length,) = struct.unpack("<I", head[:4])
             if offset + 8 + length > size:
-                raise FormatError(path, f"truncated GLB: a chunk of {length} bytes at offset {offset}, the file holds {size}")
+                raise FormatError(
+                    path, f"truncated GLB: a chunk of {length} bytes at offset {offset}, the file holds {size}"
+                )
             offset += 8 + length
             f.seek(offset)
 
@@ -186,7 +192,9 @@ def load_mesh(path: str | os.PathLike, *, unit_scale: float = 1.0, up_axis: str 
         raise FormatError(path, "is a directory, expected a mesh file")
     suffix = path.suffix.lower()
     if suffix not in MESH_SUFFIXES:
-        raise FormatError(path, f"unknown mesh suffix {path.suffix or '(none)'!r}; expected one of {', '.join(MESH_SUFFIXES)}")
+        raise FormatError(
+            path, f"unknown mesh suffix {path.suffix or '(none)'!r}; expected one of {', '.join(MESH_SUFFIXES)}"
+        )
     if not path.is_file():
         raise FormatError(path, "no such file")
     mesh = _read_off(path) if suffix == ".off" else _read_with_trimesh(path)

@@ -99,8 +99,14 @@ class ModelData:
             raise self.error(f"array {name!r} is missing")
         value = self.arrays[name]
         want = np.dtype(dtype)
-        if value.dtype != want or value.ndim != len(shape) or any(s is not None and s != n for s, n in zip(shape, value.shape)):
-            expected = "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+        if (
+            value.dtype != want
+            or value.ndim != len(shape)
+            or any(s is not None and s != n for s, n in zip(shape, value.shape))
+        ):
+            expected = (
+                "(" + ", ".join("*" if s is None else str(s) for s in shape) + ("," if len(shape) == 1 else "") + ")"
+            )
             raise self.error(f"array {name!r} is {value.dtype} {value.shape}, expected {want} {expected}")
         return value
 
@@ -151,14 +157,19 @@ def save_model(
     np.savez(buffer, **clean)
     blob = buffer.getvalue()
     # Normalised through JSON, so the hash is taken of what a loader will parse.
-    manifest = json.loads(json.dumps({
-        "format": FORMAT,
-        "format_version": FORMAT_VERSION,
-        "kind": kind,
-        "kind_version": int(kind_version),
-        "params": params,
-        "arrays": {name: {"shape": list(v.shape), "dtype": v.dtype.str} for name, v in clean.items()},
-    }, default=_json_default))
+    manifest = json.loads(
+        json.dumps(
+            {
+                "format": FORMAT,
+                "format_version": FORMAT_VERSION,
+                "kind": kind,
+                "kind_version": int(kind_version),
+                "params": params,
+                "arrays": {name: {"shape": list(v.shape), "dtype": v.dtype.str} for name, v in clean.items()},
+            },
+            default=_json_default,
+        )
+    )
     with atomic_path(path, directory=True) as tmp:
         files = {ARRAYS: _sha256(blob)}
         for name, part in (parts or {}).items():
@@ -195,22 +206,30 @@ def load_model(path: str | os.PathLike, *, kind: str, max_kind_version: int, par
     path = Path(path)
     manifest = _read_manifest(path)
     if not isinstance(manifest, dict):
-        found = {type(None): "null", list: "an array", str: "a string", bool: "a boolean"}.get(type(manifest), "a number")
+        found = {type(None): "null", list: "an array", str: "a string", bool: "a boolean"}.get(
+            type(manifest), "a number"
+        )
         raise ModelFileError(f"{path}: not a scenelabel model ({MANIFEST} holds {found}, not an object)")
     if manifest.get("format") != FORMAT:
-        raise ModelFileError(f"{path}: not a scenelabel model (format is {manifest.get('format')!r}, expected {FORMAT!r})")
+        raise ModelFileError(
+            f"{path}: not a scenelabel model (format is {manifest.get('format')!r}, expected {FORMAT!r})"
+        )
     try:
         Int(1).check(manifest.get("format_version"), "format_version")
         if manifest["format_version"] > FORMAT_VERSION:
-            raise ModelFileError(f"{path}: model format {manifest['format_version']} is newer than this scenelabel reads "
-                                 f"(format {FORMAT_VERSION}); upgrade scenelabel")
+            raise ModelFileError(
+                f"{path}: model format {manifest['format_version']} is newer than this scenelabel reads "
+                f"(format {FORMAT_VERSION}); upgrade scenelabel"
+            )
         Str(min_len=1, max_len=100).check(manifest.get("kind"), "kind")
         if manifest["kind"] != kind:
             raise ModelFileError(f"{path}: holds a {manifest['kind']!r} model, expected {kind!r}")
         Int(1).check(manifest.get("kind_version"), "kind_version")
         if manifest["kind_version"] > max_kind_version:
-            raise ModelFileError(f"{path}: {kind} model version {manifest['kind_version']} is newer than this scenelabel "
-                                 f"reads ({max_kind_version}); upgrade scenelabel")
+            raise ModelFileError(
+                f"{path}: {kind} model version {manifest['kind_version']} is newer than this scenelabel "
+                f"reads ({max_kind_version}); upgrade scenelabel"
+            )
         _manifest_schema(params_schema).check(manifest, "manifest")
     except SchemaError as exc:
         raise ModelFileError(f"{path}: {MANIFEST} is malformed ({exc})") from None
@@ -269,17 +288,23 @@ def _read_arrays(path: Path, blob: bytes, specs: dict[str, dict]) -> dict[str, n
             raise ValueError("compressed members; scenelabel stores arrays uncompressed")
         with np.load(_bytesio.BytesIO(blob), allow_pickle=False) as npz:
             if sorted(npz.files) != sorted(specs):
-                raise ModelFileError(f"{path}: arrays {sorted(npz.files)[:5]} do not match the manifest {sorted(specs)[:5]}")
+                raise ModelFileError(
+                    f"{path}: arrays {sorted(npz.files)[:5]} do not match the manifest {sorted(specs)[:5]}"
+                )
             arrays = {name: npz[name] for name in npz.files}
     except ModelFileError:
         raise
     except Exception as exc:  # noqa: BLE001 - any failure to parse means a corrupt file
-        raise ModelFileError(f"{path}: {ARRAYS} is unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})") from None
+        raise ModelFileError(
+            f"{path}: {ARRAYS} is unreadable ({str(exc).splitlines()[0] if str(exc) else type(exc).__name__})"
+        ) from None
     for name, spec in specs.items():
         value = arrays[name]
         if list(value.shape) != spec["shape"] or value.dtype.str != spec["dtype"]:
-            raise ModelFileError(f"{path}: array {name!r} is {value.dtype.str} {value.shape}, the manifest says "
-                                 f"{spec['dtype']} {tuple(spec['shape'])}")
+            raise ModelFileError(
+                f"{path}: array {name!r} is {value.dtype.str} {value.shape}, the manifest says "
+                f"{spec['dtype']} {tuple(spec['shape'])}"
+            )
         if value.dtype.kind == "f" and not np.isfinite(value).all():
             raise ModelFileError(f"{path}: array {name!r} holds NaN or infinite values")
     return arrays
@@ -315,4 +340,3 @@ def _json_default(value: Any) -> Any:
     if isinstance(value, Path):
         return str(value)
     raise TypeError(f"{type(value).__name__} is not JSON serialisable")
-

@@ -33,9 +33,16 @@ from scenelabel.types import PointCloud
 DATA_KINDS = ("ascii", "binary", "binary_compressed")
 
 _DTYPES = {
-    ("I", 1): "i1", ("I", 2): "<i2", ("I", 4): "<i4", ("I", 8): "<i8",
-    ("U", 1): "u1", ("U", 2): "<u2", ("U", 4): "<u4", ("U", 8): "<u8",
-    ("F", 4): "<f4", ("F", 8): "<f8",
+    ("I", 1): "i1",
+    ("I", 2): "<i2",
+    ("I", 4): "<i4",
+    ("I", 8): "<i8",
+    ("U", 1): "u1",
+    ("U", 2): "<u2",
+    ("U", 4): "<u4",
+    ("U", 8): "<u8",
+    ("F", 4): "<f4",
+    ("F", 8): "<f8",
 }
 _KINDS = {"i": "I", "u": "U", "f": "F", "b": "U"}
 _DEFAULT_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
@@ -167,7 +174,9 @@ def _header_from_entries(path: Path, entries: dict[str, list[str]]) -> PCDHeader
             raise FormatError(path, f"{key} has {len(values)} entries for {n_fields} FIELDS")
     for name, t, s, c in zip(fields, types, sizes, counts):
         if (t, s) not in _DTYPES:
-            raise FormatError(path, f"field {name!r} has unsupported TYPE {t} with SIZE {s} (expected I/U 1,2,4,8 or F 4,8)")
+            raise FormatError(
+                path, f"field {name!r} has unsupported TYPE {t} with SIZE {s} (expected I/U 1,2,4,8 or F 4,8)"
+            )
         if c < 1:
             raise FormatError(path, f"field {name!r} has COUNT {c}; expected at least 1")
     if sum(s * c for s, c in zip(sizes, counts)) > MAX_ROW_BYTES:
@@ -187,7 +196,9 @@ def _header_from_entries(path: Path, entries: dict[str, list[str]]) -> PCDHeader
     if width is None:
         width, height = points, 1
     if max(points, width * height) > MAX_ELEMENTS:
-        raise FormatError(path, f"POINTS {points} / WIDTH x HEIGHT {width} x {height} exceed the limit of {MAX_ELEMENTS} points")
+        raise FormatError(
+            path, f"POINTS {points} / WIDTH x HEIGHT {width} x {height} exceed the limit of {MAX_ELEMENTS} points"
+        )
     viewpoint = entries.get("VIEWPOINT", [str(v) for v in _DEFAULT_VIEWPOINT])
     try:
         viewpoint = tuple(float(v) for v in viewpoint)
@@ -251,7 +262,8 @@ def _choose_count(path: Path, header: PCDHeader, available: int, exact: bool) ->
 
 
 def _check_trailing(path: Path, rest: memoryview) -> None:
-    """Warn about bytes after the data, unless they are the zero padding (and newline) PCL adds up to a page boundary."""
+    """Warn about bytes after the data, unless they are the zero padding (and newline) PCL adds up to a page
+    boundary."""
     if bytes(rest).strip(b"\x00\r\n\t "):
         warnings.warn(f"{path}: ignoring {len(rest)} bytes after the point data", stacklevel=4)
 
@@ -345,7 +357,9 @@ def _read_ascii(path: Path, header: PCDHeader, body: memoryview) -> list[np.ndar
     return columns
 
 
-def _exact_integers(path: Path, name: str, dtype: np.dtype, tokens: list[str], width: int, start: int, count: int, n: int) -> np.ndarray:
+def _exact_integers(
+    path: Path, name: str, dtype: np.dtype, tokens: list[str], width: int, start: int, count: int, n: int
+) -> np.ndarray:
     """The (n, count) block of a 64-bit integer field, parsed from its text tokens."""
     info = np.iinfo(dtype)
     block = np.empty((n, count), dtype=dtype)
@@ -582,7 +596,9 @@ def write_pcd(path: str | os.PathLike, cloud: PointCloud, *, data: str = "binary
         counts.append(values.shape[1])
     width, height = (cloud.width, cloud.height) if cloud.width is not None else (n, 1)
     viewpoint = tuple(cloud.viewpoint) if cloud.viewpoint is not None else _DEFAULT_VIEWPOINT
-    header = PCDHeader("0.7", tuple(fields), tuple(sizes), tuple(types), tuple(counts), width, height, viewpoint, n, data)
+    header = PCDHeader(
+        "0.7", tuple(fields), tuple(sizes), tuple(types), tuple(counts), width, height, viewpoint, n, data
+    )
     write_bytes_atomic(path, header.to_text().encode("ascii") + _BODY_WRITERS[data](fields, arrays))
 
 

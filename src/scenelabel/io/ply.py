@@ -36,9 +36,22 @@ _NORMAL_NAMES = (("nx", "ny", "nz"), ("normal_x", "normal_y", "normal_z"))
 _NARROW = {np.dtype(np.int64): np.dtype(np.int32), np.dtype(np.uint64): np.dtype(np.uint32)}
 # PLY type names (both spellings) -> numpy type codes.
 PLY_TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1", "short": "i2", "int16": "i2",
-    "ushort": "u2", "uint16": "u2", "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
 }
 PLY_FORMATS = ("ascii", "binary_little_endian", "binary_big_endian")
 _MAX_HEADER = 1 << 20
@@ -62,7 +75,8 @@ class PlyElementHeader:
     properties: tuple[PlyProperty, ...]
 
     def min_row_bytes(self, fmt: str) -> int:
-        """The fewest bytes one row can take: fixed sizes and list lengths in binary, a value and a space per property in ascii."""
+        """The fewest bytes one row can take: fixed sizes and list lengths in binary, a value and a space per
+        property in ascii."""
         if fmt == "ascii":
             return 2 * len(self.properties)
         return sum(np.dtype(PLY_TYPES[p.length_type or p.type]).itemsize for p in self.properties)
@@ -112,7 +126,9 @@ def read_ply_header(path: str | os.PathLike) -> PlyHeader:
         if row > MAX_ROW_BYTES:
             raise FormatError(path, f"element {element.name!r} has rows of over {MAX_ROW_BYTES} bytes")
         # ascii: the last value of the file needs no separator after it
-        check_count(path, f"{element.name!r} rows", element.count, available=available + (fmt == "ascii"), bytes_each=row)
+        check_count(
+            path, f"{element.name!r} rows", element.count, available=available + (fmt == "ascii"), bytes_each=row
+        )
         if element.count and not element.properties:  # rows of 0 bytes: plyfile would divide by zero
             raise FormatError(path, f"element {element.name!r} declares {element.count} rows but no properties")
         available -= element.count * row
@@ -132,7 +148,14 @@ def _parse_header_lines(path: Path, lines: list[list[str]]) -> tuple[str, list[P
             elements.append((args[0], int(args[1]), properties))
         elif key == "property" and elements and len(args) == 2 and args[0] in PLY_TYPES:
             properties.append(PlyProperty(args[1], args[0]))
-        elif key == "property" and elements and len(args) == 4 and args[0] == "list" and args[1] in PLY_TYPES and args[2] in PLY_TYPES:
+        elif (
+            key == "property"
+            and elements
+            and len(args) == 4
+            and args[0] == "list"
+            and args[1] in PLY_TYPES
+            and args[2] in PLY_TYPES
+        ):
             properties.append(PlyProperty(args[3], args[2], args[1]))
         else:
             raise FormatError(path, f"malformed PLY header line {' '.join(words)[:60]!r}")
@@ -201,7 +224,9 @@ def read_ply(path: str | os.PathLike) -> PointCloud:
             used.update(triple)
             break
     fields = {n: np.array(vertices[n]).astype(vertices.dtype[n].newbyteorder("=")) for n in names if n not in used}
-    return PointCloud(xyz=np.ascontiguousarray(xyz.astype(xyz.dtype.newbyteorder("="))), rgb=rgb, normals=normals, fields=fields)
+    return PointCloud(
+        xyz=np.ascontiguousarray(xyz.astype(xyz.dtype.newbyteorder("="))), rgb=rgb, normals=normals, fields=fields
+    )
 
 
 def _vertex_columns(cloud: PointCloud, labels: LabelSet | None) -> list[tuple[str, np.ndarray]]:
@@ -264,7 +289,9 @@ def _require_finite(cloud: PointCloud, kind: str) -> None:
         )
 
 
-def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | None = None, binary: bool = True) -> None:
+def write_ply(
+    path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | None = None, binary: bool = True
+) -> None:
     """Write a cloud as PLY vertices, atomically.
 
     Parameters
@@ -292,7 +319,13 @@ def write_ply(path: str | os.PathLike, cloud: PointCloud, *, labels: LabelSet | 
         raise InvalidInputError("cannot write an empty cloud")
     _require_finite(cloud, "PLY")
     columns = _vertex_columns(cloud, labels)
-    record = np.empty(n, dtype=[(name, values.dtype.newbyteorder("<") if values.dtype.itemsize > 1 else values.dtype) for name, values in columns])
+    record = np.empty(
+        n,
+        dtype=[
+            (name, values.dtype.newbyteorder("<") if values.dtype.itemsize > 1 else values.dtype)
+            for name, values in columns
+        ],
+    )
     for name, values in columns:
         record[name] = values
     element = plyfile.PlyElement.describe(record, "vertex")
@@ -340,7 +373,7 @@ def read_ply_label_set(path: str | os.PathLike) -> LabelSet | None:
     if not blob.startswith(b"ply") or end < 0:
         raise FormatError(path, "not a PLY file: expected 'ply' and a header ending in end_header")
     lines = blob[:end].decode("ascii", errors="replace").splitlines()
-    comments = [line.strip()[len("comment "):] for line in lines if line.strip().startswith("comment ")]
+    comments = [line.strip()[len("comment ") :] for line in lines if line.strip().startswith("comment ")]
     head = [c.split() for c in comments if c.startswith("classes ")]
     if not head:
         return None
@@ -357,8 +390,11 @@ def read_ply_label_set(path: str | os.PathLike) -> LabelSet | None:
         colors = np.array([classes[i][1] for i in range(int(count))], dtype=np.uint8).reshape(-1, 3)
         background = int(background)
     except (ValueError, KeyError, OverflowError):
-        raise FormatError(path, "malformed class comments in the PLY header "
-                                "(expected 'classes N background ID' and 'class ID R G B NAME' lines)") from None
+        raise FormatError(
+            path,
+            "malformed class comments in the PLY header "
+            "(expected 'classes N background ID' and 'class ID R G B NAME' lines)",
+        ) from None
     try:
         return LabelSet(tuple(names), colors, background)
     except InvalidInputError as exc:

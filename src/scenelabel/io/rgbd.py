@@ -30,7 +30,6 @@ from scenelabel.io._limits import (
 from scenelabel.io.atomic import write_bytes_atomic, write_text_atomic
 from scenelabel.types import CameraIntrinsics, PointCloud, RGBDFrame
 
-
 # ------------------------------------------------------------------------------- intrinsics
 
 
@@ -61,13 +60,18 @@ def read_intrinsics(path: str | os.PathLike) -> CameraIntrinsics:
         matrix = np.asarray(data["intrinsic_matrix"], dtype=np.float64).reshape(3, 3).T
         width, height = data["width"], data["height"]
     except (ValueError, KeyError, TypeError, OverflowError) as exc:  # OverflowError: an integer beyond float64
-        raise FormatError(path, f"not an Open3D camera JSON (width, height, 9-number intrinsic_matrix): {exc}") from None
+        raise FormatError(
+            path, f"not an Open3D camera JSON (width, height, 9-number intrinsic_matrix): {exc}"
+        ) from None
     width, height = _pixels(path, "width", width), _pixels(path, "height", height)
     if width * height > MAX_IMAGE_PIXELS:
         raise FormatError(path, f"{width} x {height} pixels, over the limit of {MAX_IMAGE_PIXELS}")
     fx, fy, cx, cy = matrix[0, 0], matrix[1, 1], matrix[0, 2], matrix[1, 2]
     if not (np.isfinite(matrix).all() and np.abs(matrix).max() <= MAX_CAMERA_VALUE and fx > 0 and fy > 0):
-        raise FormatError(path, f"invalid intrinsics: fx={fx}, fy={fy}; expected finite positive focal lengths under {MAX_CAMERA_VALUE:g}")
+        raise FormatError(
+            path,
+            f"invalid intrinsics: fx={fx}, fy={fy}; expected finite positive focal lengths under {MAX_CAMERA_VALUE:g}",
+        )
     return CameraIntrinsics(width, height, float(fx), float(fy), float(cx), float(cy))
 
 
@@ -115,7 +119,9 @@ def read_trajectory(path: str | os.PathLike) -> list[np.ndarray]:
     if not lines:
         raise FormatError(path, "empty trajectory: no poses")
     if len(lines) % 5:
-        raise FormatError(path, f"{len(lines)} lines; a .log trajectory has 5 per frame (3 integers, then 4 matrix rows)")
+        raise FormatError(
+            path, f"{len(lines)} lines; a .log trajectory has 5 per frame (3 integers, then 4 matrix rows)"
+        )
     poses = []
     for i in range(0, len(lines), 5):
         meta, rows = lines[i], lines[i + 1 : i + 5]
@@ -227,7 +233,9 @@ def write_depth(path: str | os.PathLike, depth: np.ndarray, *, depth_scale: floa
         raise InvalidInputError(f"depth must be 2D, got shape {depth.shape}")
     units = np.where(np.isfinite(depth) & (depth > 0), np.rint(depth * depth_scale), 0)
     if units.max(initial=0) > np.iinfo(np.uint16).max:
-        raise InvalidInputError(f"depth {depth[np.isfinite(depth)].max():.3f} m exceeds 16 bits at depth_scale {depth_scale}")
+        raise InvalidInputError(
+            f"depth {depth[np.isfinite(depth)].max():.3f} m exceeds 16 bits at depth_scale {depth_scale}"
+        )
     _imwrite(path, units.astype(np.uint16))
 
 
@@ -260,12 +268,17 @@ def read_frame(
     depth = read_depth(depth_path, depth_scale=depth_scale)
     expected = (intrinsics.height, intrinsics.width)
     if depth.shape != expected:
-        raise FormatError(depth_path, f"depth is {depth.shape[1]} x {depth.shape[0]}, the intrinsics say {expected[1]} x {expected[0]}")
+        raise FormatError(
+            depth_path,
+            f"depth is {depth.shape[1]} x {depth.shape[0]}, the intrinsics say {expected[1]} x {expected[0]}",
+        )
     color = None
     if color_path is not None:
         color = read_color(color_path)
         if color.shape[:2] != expected:
-            raise FormatError(color_path, f"colour is {color.shape[1]} x {color.shape[0]}, the depth is {expected[1]} x {expected[0]}")
+            raise FormatError(
+                color_path, f"colour is {color.shape[1]} x {color.shape[0]}, the depth is {expected[1]} x {expected[0]}"
+            )
     return RGBDFrame(depth=depth, intrinsics=intrinsics, color=color, pose=np.eye(4) if pose is None else pose)
 
 
@@ -296,8 +309,12 @@ def frame_to_cloud(frame: RGBDFrame, *, max_depth: float | None = None, organize
         valid &= depth <= max_depth
     valid = valid.reshape(-1)
     # The ray through each pixel, scaled by its depth (float32: sensor depth has ~1 mm precision).
-    ray_x = np.broadcast_to((np.arange(width, dtype=np.float32) - np.float32(intr.cx)) / np.float32(intr.fx), (height, width))
-    ray_y = np.broadcast_to(((np.arange(height, dtype=np.float32) - np.float32(intr.cy)) / np.float32(intr.fy))[:, None], (height, width))
+    ray_x = np.broadcast_to(
+        (np.arange(width, dtype=np.float32) - np.float32(intr.cx)) / np.float32(intr.fx), (height, width)
+    )
+    ray_y = np.broadcast_to(
+        ((np.arange(height, dtype=np.float32) - np.float32(intr.cy)) / np.float32(intr.fy))[:, None], (height, width)
+    )
     rays = np.stack([ray_x.reshape(-1), ray_y.reshape(-1), np.ones(height * width, dtype=np.float32)], axis=1)
     z = depth.reshape(-1).astype(np.float32)
     rgb = None if frame.color is None else frame.color.reshape(-1, 3)
@@ -347,7 +364,9 @@ def _voxel_average(cloud: PointCloud, voxel_size: float) -> PointCloud:
     _, inverse, counts = np.unique(keys, return_inverse=True, return_counts=True)
 
     def mean(values: np.ndarray) -> np.ndarray:
-        sums = np.stack([np.bincount(inverse, weights=values[:, k], minlength=len(counts)) for k in range(values.shape[1])], axis=1)
+        sums = np.stack(
+            [np.bincount(inverse, weights=values[:, k], minlength=len(counts)) for k in range(values.shape[1])], axis=1
+        )
         return sums / counts[:, None]
 
     rgb = None if cloud.rgb is None else mean(cloud.rgb.astype(np.float64))

@@ -99,8 +99,15 @@ class SegmentDataset:
 
     def subset(self, index: Sequence[int]) -> "SegmentDataset":
         """The segments at ``index`` (classes and scene bounds kept)."""
-        return SegmentDataset([self.segments[i] for i in index], list(self.class_names), dict(self.bounds),
-                              self.name, self.background, self.paper, dict(self.info))
+        return SegmentDataset(
+            [self.segments[i] for i in index],
+            list(self.class_names),
+            dict(self.bounds),
+            self.name,
+            self.background,
+            self.paper,
+            dict(self.info),
+        )
 
     def summary(self) -> str:
         """One line: segments, scenes and the segments per class."""
@@ -266,8 +273,9 @@ def collect_segments(
         cloud = _read(path)
         scene = _scene_name(path, root)
         segment_ids, class_ids = labeller(cloud, path)
-        segments.extend(segments_from_cloud(cloud, scene=scene, segment_ids=segment_ids, class_ids=class_ids,
-                                            min_points=min_points))
+        segments.extend(
+            segments_from_cloud(cloud, scene=scene, segment_ids=segment_ids, class_ids=class_ids, min_points=min_points)
+        )
         bounds[scene] = scene_bounds(cloud.xyz)
     return segments, bounds
 
@@ -337,8 +345,16 @@ def load_generic(
         Class ids are the raw label values present, renumbered 0..C-1 in increasing order.
     """
     files = cloud_files(paths)
-    return _load_labelled(files, segment_field=segment_field, label_field=label_field, names=names,
-                          ignore_label=ignore_label, min_points=min_points, name="generic", root=common_root(paths))
+    return _load_labelled(
+        files,
+        segment_field=segment_field,
+        label_field=label_field,
+        names=names,
+        ignore_label=ignore_label,
+        min_points=min_points,
+        name="generic",
+        root=common_root(paths),
+    )
 
 
 def _sidecar_names(files: Sequence[Path]) -> dict[int, str] | None:
@@ -382,8 +398,16 @@ def load_synthetic(
     """
     files = cloud_files(paths)
     names = names if names is not None else _sidecar_names(files)
-    return _load_labelled(files, segment_field="instance", label_field="label", names=names, ignore_label=None,
-                          min_points=min_points, name="synthetic", root=common_root(paths))
+    return _load_labelled(
+        files,
+        segment_field="instance",
+        label_field="label",
+        names=names,
+        ignore_label=None,
+        min_points=min_points,
+        name="synthetic",
+        root=common_root(paths),
+    )
 
 
 # mOSD sub-categories by scene number (its README): learn 0-16 boxes, 17-24 stacked boxes,
@@ -391,8 +415,14 @@ def load_synthetic(
 # 24-30 occluded, 31-42 cylindric, 43-54 mixed, 55-65 complex.
 MOSD_CATEGORIES: dict[str, list[tuple[int, int, str]]] = {
     "learn": [(0, 16, "boxes"), (17, 24, "stacked boxes"), (25, 32, "occluded objects"), (33, 44, "cylindric objects")],
-    "test": [(0, 15, "boxes"), (16, 23, "stacked boxes"), (24, 30, "occluded objects"), (31, 42, "cylindric objects"),
-             (43, 54, "mixed objects"), (55, 65, "complex scene")],
+    "test": [
+        (0, 15, "boxes"),
+        (16, 23, "stacked boxes"),
+        (24, 30, "occluded objects"),
+        (31, 42, "cylindric objects"),
+        (43, 54, "mixed objects"),
+        (55, 65, "complex scene"),
+    ],
 }
 
 # What the objects of each sub-category are, for the shape task.
@@ -451,8 +481,13 @@ def load_mosd(root: str | os.PathLike, *, task: str = "table-object", min_points
     segments, bounds = collect_segments(files, labeller, root=base, min_points=min_points)
     if not segments:
         raise InvalidInputError(f"{root}: no mOSD segment of at least {min_points} points")
-    return SegmentDataset(segments, list(class_names), bounds, name=f"mosd ({task})",
-                          info={"categories": {_scene_name(p, base): mosd_category(p) for p in files}})
+    return SegmentDataset(
+        segments,
+        list(class_names),
+        bounds,
+        name=f"mosd ({task})",
+        info={"categories": {_scene_name(p, base): mosd_category(p) for p in files}},
+    )
 
 
 def segment_folds(dataset: SegmentDataset, n_folds: int = 4, random_state=0) -> list[tuple[np.ndarray, np.ndarray]]:
@@ -472,7 +507,9 @@ def segment_folds(dataset: SegmentDataset, n_folds: int = 4, random_state=0) -> 
         raise InvalidInputError(f"{n_folds} folds need 2 <= folds <= {len(dataset)} segments")
     counts = np.bincount(labels)
     if counts.max() < n_folds:
-        raise InvalidInputError(f"{n_folds} folds need a class with at least {n_folds} segments (largest has {counts.max()})")
+        raise InvalidInputError(
+            f"{n_folds} folds need a class with at least {n_folds} segments (largest has {counts.max()})"
+        )
     splitter = StratifiedKFold(n_splits=n_folds, shuffle=True, random_state=random_state)
     with warnings.catch_warnings():  # rare classes (fewer segments than folds) are expected
         warnings.filterwarnings("ignore", message="The least populated class", category=UserWarning)

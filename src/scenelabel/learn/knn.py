@@ -78,7 +78,9 @@ class ChiSquaredKNN(ClassifierMixin, BaseEstimator):
 
     def _check_non_negative(self, X: np.ndarray) -> None:
         if X.size and X.min() < 0:
-            raise ValueError("Negative values in data passed to ChiSquaredKNN: the chi-squared distance needs non-negative features")
+            raise ValueError(
+                "Negative values in data passed to ChiSquaredKNN: the chi-squared distance needs non-negative features"
+            )
 
     def fit(self, X, y):
         """Store the training examples. ``X`` (n, d) non-negative, ``y`` (n,)."""

@@ -20,7 +20,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.voxelize import ATTRIBUTES
 from scenelabel.io.modelfile import load_model, save_model
 from scenelabel.learn.voxel_classifier import VoxelClassifier
-from scenelabel.schema import Int, List, MapOf, Num, Null, Obj, OneOf, Optional, Str
+from scenelabel.schema import Int, List, MapOf, Null, Num, Obj, OneOf, Optional, Str
 from scenelabel.types import LABEL_SET_SCHEMA, LabelSet, VoxelGrid
 
 KIND = "SceneModel"
@@ -33,24 +33,33 @@ SUPPORT_CLASSES = ("table", "coffee_table")
 
 # The manifest's parameters, checked before a model is built from them. Cross-field rules (the
 # same classes everywhere, one feature length) are checked by SceneModel itself and by load.
-PARAMS_SCHEMA = Obj({
-    "label_set": LABEL_SET_SCHEMA,
-    "window_sizes": MapOf(List(Num(1e-3, 100.0), 3, 3)),
-    "groups": MapOf(Str(choices=GROUPS)),
-    "resolution": Int(1, 4096),
-    "voxel_attributes": List(Str(choices=tuple(ATTRIBUTES)), 1, len(ATTRIBUTES)),
-    # Training provenance is free-form; the one entry the pipeline reads back is typed.
-    "params": Obj({}, optional={"mrf": Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)},
-                  extra=True),
-    "classifier_params": MapOf(Obj({
-        "C": Num(0.0),
-        "class_weight": OneOf((Str(choices=("balanced",)), MapOf(Num(0.0)), Null())),
-        "calibration_cv": Int(0, 1 << 20),
-        "max_iter": Int(1, 1 << 40),
-        "random_state": Optional(Int()),
-    })),
-    "hmp3d_folder": Str(min_len=1, max_len=255),
-})
+PARAMS_SCHEMA = Obj(
+    {
+        "label_set": LABEL_SET_SCHEMA,
+        "window_sizes": MapOf(List(Num(1e-3, 100.0), 3, 3)),
+        "groups": MapOf(Str(choices=GROUPS)),
+        "resolution": Int(1, 4096),
+        "voxel_attributes": List(Str(choices=tuple(ATTRIBUTES)), 1, len(ATTRIBUTES)),
+        # Training provenance is free-form; the one entry the pipeline reads back is typed.
+        "params": Obj(
+            {},
+            optional={"mrf": Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)},
+            extra=True,
+        ),
+        "classifier_params": MapOf(
+            Obj(
+                {
+                    "C": Num(0.0),
+                    "class_weight": OneOf((Str(choices=("balanced",)), MapOf(Num(0.0)), Null())),
+                    "calibration_cv": Int(0, 1 << 20),
+                    "max_iter": Int(1, 1 << 40),
+                    "random_state": Optional(Int()),
+                }
+            )
+        ),
+        "hmp3d_folder": Str(min_len=1, max_len=255),
+    }
+)
 
 
 @dataclass
@@ -89,7 +98,11 @@ class SceneModel:
 
     def __post_init__(self) -> None:
         classes = tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
-        if set(classes) != set(self.classifiers) or set(classes) != set(self.window_sizes) or set(classes) != set(self.groups):
+        if (
+            set(classes) != set(self.classifiers)
+            or set(classes) != set(self.window_sizes)
+            or set(classes) != set(self.groups)
+        ):
             raise InvalidInputError(
                 f"classifiers {sorted(self.classifiers)}, window sizes {sorted(self.window_sizes)} and groups "
                 f"{sorted(self.groups)} must all cover the label set's classes {sorted(classes)}"
@@ -113,7 +126,9 @@ class SceneModel:
         """HMP3D features, shape (n, d) float32, of window grids."""
         return np.asarray(self.hmp.transform(list(grids)), dtype=np.float32)
 
-    def class_probability(self, name: str, grids: Sequence[VoxelGrid] | None = None, *, features: np.ndarray | None = None) -> np.ndarray:
+    def class_probability(
+        self, name: str, grids: Sequence[VoxelGrid] | None = None, *, features: np.ndarray | None = None
+    ) -> np.ndarray:
         """``p_vox(name | window)``, shape (n,), for windows of class ``name``'s size.
 
         Give either the window grids or their precomputed features.
@@ -147,8 +162,9 @@ class SceneModel:
             "classifier_params": {c: clf.get_params() for c, clf in self.classifiers.items()},
             "hmp3d_folder": HMP_FOLDER,
         }
-        return save_model(path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays,
-                          parts={HMP_FOLDER: self.hmp})
+        return save_model(
+            path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays, parts={HMP_FOLDER: self.hmp}
+        )
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SceneModel":
@@ -189,7 +205,15 @@ class SceneModel:
             }
             classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
         try:
-            return cls(hmp, classifiers, label_set, p["window_sizes"], p["groups"], p["resolution"],
-                       tuple(p["voxel_attributes"]), p["params"])
+            return cls(
+                hmp,
+                classifiers,
+                label_set,
+                p["window_sizes"],
+                p["groups"],
+                p["resolution"],
+                tuple(p["voxel_attributes"]),
+                p["params"],
+            )
         except InvalidInputError as exc:
             raise data.error(f"inconsistent scene model ({exc})") from None

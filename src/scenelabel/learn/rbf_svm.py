@@ -107,11 +107,16 @@ class RBFSVMGridSearch(ClassifierMixin, BaseEstimator):
         classes, counts = np.unique(y, return_counts=True)
         if len(classes) < 2:
             raise ValueError(f"RBFSVMGridSearch needs at least 2 classes, got 1 class ({classes[0]!r})")
-        grid = {"svc__C": [float(c) for c in np.ravel(self.C_grid)], "svc__gamma": [float(g) for g in np.ravel(self.gamma_grid)]}
+        grid = {
+            "svc__C": [float(c) for c in np.ravel(self.C_grid)],
+            "svc__gamma": [float(g) for g in np.ravel(self.gamma_grid)],
+        }
         n_splits = int(min(self.cv, counts.max()))
         if n_splits >= 2:
             folds = StratifiedKFold(n_splits=n_splits, shuffle=True, random_state=self.random_state)
-            search = GridSearchCV(self._pipeline(self.search_tol), grid, scoring=self.scoring, cv=folds, n_jobs=self.n_jobs)
+            search = GridSearchCV(
+                self._pipeline(self.search_tol), grid, scoring=self.scoring, cv=folds, n_jobs=self.n_jobs
+            )
             with warnings.catch_warnings():
                 warnings.filterwarnings("ignore", message="The least populated class", category=UserWarning)
                 search.fit(X, y)
@@ -119,7 +124,10 @@ class RBFSVMGridSearch(ClassifierMixin, BaseEstimator):
             self.best_score_ = float(search.best_score_)
             self.cv_results_ = search.cv_results_
         else:  # one example per class: nothing to cross-validate, take the grid's middle
-            best = {"C": grid["svc__C"][len(grid["svc__C"]) // 2], "gamma": grid["svc__gamma"][len(grid["svc__gamma"]) // 2]}
+            best = {
+                "C": grid["svc__C"][len(grid["svc__C"]) // 2],
+                "gamma": grid["svc__gamma"][len(grid["svc__gamma"]) // 2],
+            }
             self.best_score_ = float("nan")
             self.cv_results_ = {}
         self.best_params_ = best

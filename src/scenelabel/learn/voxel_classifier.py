@@ -104,7 +104,11 @@ class VoxelClassifier:
         from sklearn.svm import LinearSVC
 
         return LinearSVC(
-            C=self.C, class_weight=self.class_weight, max_iter=self.max_iter, dual="auto", random_state=self.random_state
+            C=self.C,
+            class_weight=self.class_weight,
+            max_iter=self.max_iter,
+            dual="auto",
+            random_state=self.random_state,
         )
 
     def decision_function(self, X: np.ndarray) -> np.ndarray:
@@ -157,10 +161,14 @@ class VoxelClassifier:
             platt = np.asarray(arrays["platt"], dtype=np.float64).ravel()
         except KeyError as exc:
             raise ModelFileError(f"voxel classifier arrays lack {exc.args[0]!r}") from None
-        if intercept.shape != (1,) or platt.shape != (2,) or not (
-            np.isfinite(coef).all() and np.isfinite(intercept).all() and np.isfinite(platt).all()
+        if (
+            intercept.shape != (1,)
+            or platt.shape != (2,)
+            or not (np.isfinite(coef).all() and np.isfinite(intercept).all() and np.isfinite(platt).all())
         ):
-            raise ModelFileError("voxel classifier arrays are malformed (need finite coef (d,), intercept (1,), platt (2,))")
+            raise ModelFileError(
+                "voxel classifier arrays are malformed (need finite coef (d,), intercept (1,), platt (2,))"
+            )
         model = cls(**(params or {}))
         model.coef_ = coef
         model.intercept_ = float(intercept[0])
@@ -233,7 +241,11 @@ def fit_platt(scores: np.ndarray, y: np.ndarray, *, max_iter: int = 100) -> tupl
         else:
             break
     if not a < -_MIN_SLOPE:
-        warnings.warn("held-out SVM scores do not rank the class above the others; probabilities fall back to the prior", RuntimeWarning, stacklevel=2)
+        warnings.warn(
+            "held-out SVM scores do not rank the class above the others; probabilities fall back to the prior",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         a, b = -_MIN_SLOPE, float(np.log((n_neg + 1.0) / (n_pos + 1.0)))
     return float(a), float(b)
 

@@ -55,8 +55,10 @@ def find_scenes(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     for path in found:
         other = names.setdefault(scene_name(path), path)
         if other != path:
-            raise InvalidInputError(f"{other} and {path} would write the same outputs ({scene_name(path)}.*); "
-                                    "label them into different folders")
+            raise InvalidInputError(
+                f"{other} and {path} would write the same outputs ({scene_name(path)}.*); "
+                "label them into different folders"
+            )
     return found
 
 
@@ -127,14 +129,23 @@ def label_files(
     if todo and not isinstance(model, SceneModel):
         model = model()
     inline = scheduler is None and (n_jobs == 1 or len(todo) <= 1)
-    work = partial(_label_one, model=model, out_dir=out_dir, mode=mode, up=up, log=log if inline else None,
-                   probabilities=probabilities, options=options)
+    work = partial(
+        _label_one,
+        model=model,
+        out_dir=out_dir,
+        mode=mode,
+        up=up,
+        log=log if inline else None,
+        probabilities=probabilities,
+        options=options,
+    )
     done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes"))
     return [row if row is not None else next(done) for row in rows]
 
 
-def _label_one(path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, probabilities: bool,
-               options) -> dict:
+def _label_one(
+    path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, probabilities: bool, options
+) -> dict:
     name = scene_name(path)
     row = {"scene": name, "path": os.fspath(path)}
     say = log or (lambda message: None)
@@ -149,9 +160,15 @@ def _label_one(path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, l
         error = str(exc).splitlines()[0]
         return {**row, "status": "failed", "error": error if error.startswith(os.fspath(path)) else f"{path}: {error}"}
     summary = labeling.summary()
-    return {**row, "status": "labelled", "mode": scene_mode, "points": summary["n_points"],
-            "invalid_points": summary["n_invalid_points"], "seconds": round(time.perf_counter() - started, 2),
-            "points_per_class": summary["points_per_class"]}
+    return {
+        **row,
+        "status": "labelled",
+        "mode": scene_mode,
+        "points": summary["n_points"],
+        "invalid_points": summary["n_invalid_points"],
+        "seconds": round(time.perf_counter() - started, 2),
+        "points_per_class": summary["points_per_class"],
+    }
 
 
 def _finished_row(path: Path, out_dir: Path) -> dict | None:
@@ -162,8 +179,15 @@ def _finished_row(path: Path, out_dir: Path) -> dict | None:
         return None
     try:
         summary = json.loads(outputs["summary"].read_text(encoding="utf-8"))
-        return {"scene": name, "path": os.fspath(path), "status": "skipped", "mode": summary["mode"],
-                "points": summary["n_points"], "invalid_points": summary.get("n_invalid_points", 0),
-                "seconds": summary["seconds"]["total"], "points_per_class": summary["points_per_class"]}
+        return {
+            "scene": name,
+            "path": os.fspath(path),
+            "status": "skipped",
+            "mode": summary["mode"],
+            "points": summary["n_points"],
+            "invalid_points": summary.get("n_invalid_points", 0),
+            "seconds": summary["seconds"]["total"],
+            "points_per_class": summary["points_per_class"],
+        }
     except (OSError, ValueError, KeyError, TypeError):
         return None  # unreadable: label it again

@@ -462,16 +462,16 @@ def solve_mrf(
     labels = np.argmin(unary, axis=1) if init is None else np.asarray(init, dtype=np.int64).copy()
     if labels.shape != (n,) or (n and (labels.min() < 0 or labels.max() >= n_labels)):
         raise InvalidInputError(f"init must hold {n} labels in 0..{n_labels - 1}")
-    order = list(range(n_labels)) if labels_to_try is None else [int(l) for l in labels_to_try]
-    if any(not 0 <= l < n_labels for l in order):
+    order = list(range(n_labels)) if labels_to_try is None else [int(label) for label in labels_to_try]
+    if any(not 0 <= label < n_labels for label in order):
         raise InvalidInputError(f"labels_to_try must be in 0..{n_labels - 1}, got {list(labels_to_try)}")
     if retry_rings is not None and retry_rings < 0:
         raise InvalidInputError(f"retry_rings must be non-negative, got {retry_rings}")
 
     i, j = np.ascontiguousarray(pairs[:, 0]), np.ascontiguousarray(pairs[:, 1])
     everything = np.ones(n, dtype=bool)
-    # changed[l]: voxels relabelled since label l was last expanded (all of them before its first).
-    changed = {l: everything.copy() for l in order}
+    # changed[label]: voxels relabelled since that label was last expanded (all of them before its first).
+    changed = {label: everything.copy() for label in order}
     energy = energy_initial = mrf_energy(unary, pairs, weights, labels)
     forest = None
     if len(pairs) and _stiffness(unary, weights) >= _PUSH_MIN_STIFFNESS:

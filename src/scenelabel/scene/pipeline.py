@@ -37,7 +37,7 @@ import numpy as np
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, orient_outward, surface_normals
-from scenelabel.geometry.planes import Plane, find_ground_plane, fit_plane_ransac, level_transform, NoPlaneFoundError
+from scenelabel.geometry.planes import NoPlaneFoundError, Plane, find_ground_plane, fit_plane_ransac, level_transform
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
@@ -188,10 +188,22 @@ class SceneLabeling:
 
     def with_mrf(self, *, lam: float, epsilon: float = PAPER_EPSILON) -> "SceneLabeling":
         """The same classifier evidence through the MRF with other parameters (a new labelling)."""
-        final, e0, e1 = _solve(self.voxel_coords, self.voxel_normals, self.voxel_unary, self.mrf_nodes,
-                               self.voxel_labels_initial, lam, epsilon)
-        return replace(self, labels=_to_points(final, self.point_voxel, self.label_set.background), voxel_labels=final,
-                       energy_initial=e0, energy_final=e1)
+        final, e0, e1 = _solve(
+            self.voxel_coords,
+            self.voxel_normals,
+            self.voxel_unary,
+            self.mrf_nodes,
+            self.voxel_labels_initial,
+            lam,
+            epsilon,
+        )
+        return replace(
+            self,
+            labels=_to_points(final, self.point_voxel, self.label_set.background),
+            voxel_labels=final,
+            energy_initial=e0,
+            energy_final=e1,
+        )
 
     def points_per_class(self, labels: np.ndarray | None = None) -> dict[str, int]:
         """Number of valid points of each label name (final labels unless others are given).
@@ -237,8 +249,15 @@ class SceneLabeling:
     def output_paths(out_dir: str | os.PathLike, name: str) -> dict[str, Path]:
         """Where :meth:`write` puts the files of scene ``name``: ``ply``, ``summary``, ``png``, ``html``."""
         out = Path(out_dir)
-        return {kind: out / f"{name}{suffix}" for kind, suffix in
-                (("ply", ".labelled.ply"), ("summary", ".summary.json"), ("png", ".png"), ("html", ".html"))}
+        return {
+            kind: out / f"{name}{suffix}"
+            for kind, suffix in (
+                ("ply", ".labelled.ply"),
+                ("summary", ".summary.json"),
+                ("png", ".png"),
+                ("html", ".html"),
+            )
+        }
 
     def framed(self, levelled_xyz: np.ndarray) -> np.ndarray:
         """Indices of the points a picture of the labelling frames, shape (M,), ascending.
@@ -262,8 +281,9 @@ class SceneLabeling:
             keep = self.labels != self.label_set.background
         return frame_points(levelled_xyz, keep, margin=_FRAME_MARGIN[self.mode])
 
-    def write(self, out_dir: str | os.PathLike, name: str, cloud: PointCloud, *,
-              probabilities: bool = False) -> dict[str, Path]:
+    def write(
+        self, out_dir: str | os.PathLike, name: str, cloud: PointCloud, *, probabilities: bool = False
+    ) -> dict[str, Path]:
         """Write the labelling of ``cloud`` as four files in ``out_dir``, which land together
         (:func:`~scenelabel.io.atomic.output_unit`): all four or, after an error, none.
 
@@ -297,17 +317,28 @@ class SceneLabeling:
         fields = {"label": self.labels.astype(np.int32), "blob": self.point_blobs}
         if probabilities:
             # Property names are single words: "coffee mug" becomes prob_coffee_mug.
-            fields.update({"prob_" + re.sub(r"\W", "_", label): column
-                           for label, column in zip(self.label_set.names, self.probabilities.T)})
+            fields.update(
+                {
+                    "prob_" + re.sub(r"\W", "_", label): column
+                    for label, column in zip(self.label_set.names, self.probabilities.T)
+                }
+            )
         level = transform_cloud(PointCloud(cloud.xyz, rgb=cloud.rgb), self.transform)
         counts = {k: v for k, v in summary["points_per_class"].items() if v}
-        title = f"{name}: " + ", ".join(f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background])
+        title = f"{name}: " + ", ".join(
+            f"{k} {v}" for k, v in counts.items() if k != self.label_set.names[self.label_set.background]
+        )
         view = self.framed(level.xyz)
         with output_unit(paths.values()) as staged:
             write_ply(staged[paths["ply"]], cloud.with_fields(**fields).select(finite), labels=self.label_set)
             write_json(staged[paths["summary"]], summary)
-            render_views(level.select(view), self.label_set.colors_of(self.labels[view]), staged[paths["png"]],
-                         title=title[:160], legend=class_legend(self.label_set, self.labels[view]))
+            render_views(
+                level.select(view),
+                self.label_set.colors_of(self.labels[view]),
+                staged[paths["png"]],
+                title=title[:160],
+                legend=class_legend(self.label_set, self.labels[view]),
+            )
             write_html_view(level, self.labels, self.label_set, staged[paths["html"]], summary=summary, focus=view)
         return paths
 
@@ -460,9 +491,12 @@ def label_scene(
     missing = np.ones(len(xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
     if missing.any():
         view = None if sensor is None else rotation @ sensor + shift
-        organised = dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
-        estimated = surface_normals(xyz, method=normals_method, k=normals_k, viewpoint=view,
-                                    spacing=SCENE_NORMALS_SPACING, **organised)
+        organised = (
+            dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
+        )
+        estimated = surface_normals(
+            xyz, method=normals_method, k=normals_k, viewpoint=view, spacing=SCENE_NORMALS_SPACING, **organised
+        )
         normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
     normals = np.nan_to_num(normals).astype(np.float32)
     lap("normals")
@@ -543,7 +577,9 @@ def label_scene(
     else:
         log_p_im = np.asarray(image_log_probabilities, dtype=np.float64)
         if log_p_im.shape != (len(cloud), n_labels):
-            raise InvalidInputError(f"image_log_probabilities must have shape ({len(cloud)}, {n_labels}), got {log_p_im.shape}")
+            raise InvalidInputError(
+                f"image_log_probabilities must have shape ({len(cloud)}, {n_labels}), got {log_p_im.shape}"
+            )
         unary = data_term(point_voxel, n_vox, np.log(probs)[point_voxel], log_p_im[valid], alpha=alpha)
     unary = np.asarray(unary, dtype=np.float64)
     initial = np.argmin(unary, axis=1).astype(np.int32)
@@ -604,8 +640,9 @@ def _check_extent(xyz: np.ndarray, voxel_size: float) -> None:
     with np.errstate(over="ignore", invalid="ignore"):
         span = float(np.ptp(xyz, axis=0).max())
     if not span < MAX_VOXELS_PER_AXIS * voxel_size:
-        raise InvalidInputError(f"the cloud spans {span:.3g} m, more than {MAX_VOXELS_PER_AXIS} voxels of {voxel_size} m; "
-                                "is it in metres?")
+        raise InvalidInputError(
+            f"the cloud spans {span:.3g} m, more than {MAX_VOXELS_PER_AXIS} voxels of {voxel_size} m; is it in metres?"
+        )
     if span < voxel_size:
         raise InvalidInputError(f"all {len(xyz)} finite points lie within one {voxel_size} m voxel; nothing to label")
 
@@ -690,7 +727,11 @@ class _Windows:
         self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
 
     def probabilities(
-        self, points: np.ndarray, support_height: float, *, classes: Sequence[str] | None = None,
+        self,
+        points: np.ndarray,
+        support_height: float,
+        *,
+        classes: Sequence[str] | None = None,
         drop: np.ndarray | None = None,
     ) -> dict[str, float]:
         """Best-yaw ``p_vox`` of each class for the blob of ``points`` (levelled, (M, 3)).
@@ -718,14 +759,22 @@ class _Windows:
                 # As the training windows: centred at the object's mid-height, so the support's
                 # surface is inside the bottom margin of the window.
                 box = Box((centre[0], centre[1], support_height + min(height, size[2]) / 2), size, yaw)
-                grids.append(voxelize_window(nearby, box, resolution=self.model.resolution,
-                                             attributes=self.model.voxel_attributes))
+                grids.append(
+                    voxelize_window(
+                        nearby, box, resolution=self.model.resolution, attributes=self.model.voxel_attributes
+                    )
+                )
                 jobs.append(name)
         if grids:
             features = self.model.features(grids)
             jobs = np.asarray(jobs)
-            out.update({name: float(self.model.class_probability(name, features=features[jobs == name]).max())
-                        for name in classes if name not in out})
+            out.update(
+                {
+                    name: float(self.model.class_probability(name, features=features[jobs == name]).max())
+                    for name in classes
+                    if name not in out
+                }
+            )
         return {name: out[name] for name in classes}
 
     def slide(self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float) -> dict[str, np.ndarray]:
@@ -765,8 +814,11 @@ class _Windows:
             positions[name] = world
             reach = self.reach[name]
             # The scene's points that any of these windows can reach, gathered once.
-            region = np.flatnonzero(((self.xyz[:, :2] >= world.min(axis=0) - reach)
-                                     & (self.xyz[:, :2] <= world.max(axis=0) + reach)).all(axis=1))
+            region = np.flatnonzero(
+                ((self.xyz[:, :2] >= world.min(axis=0) - reach) & (self.xyz[:, :2] <= world.max(axis=0) + reach)).all(
+                    axis=1
+                )
+            )
             region_xy = self.xyz[region, :2]
             for xy in world:
                 offsets = region_xy - xy
@@ -775,8 +827,11 @@ class _Windows:
                 height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
                 for yaw in yaws:
                     box = Box((xy[0], xy[1], support_height + min(height, size[2]) / 2), size, yaw)
-                    grids.append(voxelize_window(nearby, box, resolution=self.model.resolution,
-                                                 attributes=self.model.voxel_attributes))
+                    grids.append(
+                        voxelize_window(
+                            nearby, box, resolution=self.model.resolution, attributes=self.model.voxel_attributes
+                        )
+                    )
                     jobs.append(name)
         if not grids:
             return {}
@@ -784,7 +839,11 @@ class _Windows:
         jobs = np.asarray(jobs)
         out = {}
         for name, world in positions.items():
-            p = self.model.class_probability(name, features=features[jobs == name]).reshape(len(world), len(yaws)).max(axis=1)
+            p = (
+                self.model.class_probability(name, features=features[jobs == name])
+                .reshape(len(world), len(yaws))
+                .max(axis=1)
+            )
             d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
             claim = d2 <= (float(self.model.window_sizes[name][0]) / 2.3) ** 2
             best = np.where(claim, p[None, :], -1.0).max(axis=1)
@@ -803,8 +862,16 @@ def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
     return np.sort(np.unique(grid.point_voxel, return_index=True)[1])
 
 
-def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: str, height: float, labels: LabelSet,
-            slid: dict[str, np.ndarray] | None = None, rest: int | None = None) -> BlobResult:
+def _assign(
+    probs: np.ndarray,
+    voxels: np.ndarray,
+    p: dict[str, float],
+    group: str,
+    height: float,
+    labels: LabelSet,
+    slid: dict[str, np.ndarray] | None = None,
+    rest: int | None = None,
+) -> BlobResult:
     """Write a blob's label distribution into its voxels and describe the blob.
 
     ``slid`` gives per-voxel responses of the classes whose windows slid over the blob; the
@@ -819,11 +886,14 @@ def _assign(probs: np.ndarray, voxels: np.ndarray, p: dict[str, float], group: s
     dists = combine_probabilities_per_voxel(per_voxel, labels, len(voxels), rest)
     probs[voxels] = dists
     label = int(np.bincount(np.argmax(dists, axis=1), minlength=len(labels)).argmax())
-    return BlobResult(voxels, group, {name: float(np.max(v)) for name, v in per_voxel.items()}, labels.names[label], height)
+    return BlobResult(
+        voxels, group, {name: float(np.max(v)) for name, v in per_voxel.items()}, labels.names[label], height
+    )
 
 
-def combine_probabilities_per_voxel(p: dict[str, np.ndarray], labels: LabelSet, n: int,
-                                    rest: int | None = None) -> np.ndarray:
+def combine_probabilities_per_voxel(
+    p: dict[str, np.ndarray], labels: LabelSet, n: int, rest: int | None = None
+) -> np.ndarray:
     """:func:`combine_probabilities` for ``n`` regions at once: ``p`` maps classes to (n,) arrays."""
     weights = np.zeros((n, len(labels)))
     weights[:, labels.background if rest is None else rest] = 1.0
@@ -880,8 +950,9 @@ def with_object_label(labels: LabelSet) -> LabelSet:
     """``labels`` with :data:`OBJECT_LABEL` appended (unchanged when it has one)."""
     if OBJECT_LABEL in labels.names:
         return labels
-    return LabelSet(labels.names + (OBJECT_LABEL,), np.vstack([labels.colors, _OBJECT_COLOR]).astype(np.uint8),
-                    labels.background)
+    return LabelSet(
+        labels.names + (OBJECT_LABEL,), np.vstack([labels.colors, _OBJECT_COLOR]).astype(np.uint8), labels.background
+    )
 
 
 def _turned_outward(xyz: np.ndarray, normals: np.ndarray, support_height: float) -> np.ndarray:

@@ -80,8 +80,10 @@ def train_scene_model(
         sets[name] = everything.select(everything.classes == name)
         targets = np.asarray(sets[name].targets)
         if len(set(targets.tolist())) < 2:
-            raise InvalidInputError(f"{samples_dir}: class {name!r} needs positive and negative windows, "
-                                    f"has {int((targets == 1).sum())} and {int((targets == 0).sum())}")
+            raise InvalidInputError(
+                f"{samples_dir}: class {name!r} needs positive and negative windows, "
+                f"has {int((targets == 1).sum())} and {int((targets == 0).sum())}"
+            )
         say(f"  {name}: {int((targets == 1).sum())} positive, {int((targets == 0).sum())} negative windows")
     del everything
     resolution = _common_resolution(samples_dir, sets)
@@ -102,8 +104,10 @@ def train_scene_model(
         clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
         train_accuracy = float((clf.predict(X) == y).mean())
         classifiers[name] = clf
-        say(f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy {train_accuracy:.3f} "
-            f"({time.perf_counter() - t:.1f} s)")
+        say(
+            f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy {train_accuracy:.3f} "
+            f"({time.perf_counter() - t:.1f} s)"
+        )
 
     label_set = _label_set(classes)
     window_sizes = {name: np.asarray(sets[name].window_size, dtype=np.float64) for name in classes}
@@ -138,7 +142,9 @@ def _common_resolution(samples_dir, sets) -> int:
 def _dictionary_windows(samples, limit: int | None, rng: np.random.Generator) -> list:
     """Up to ``limit`` windows of one class for dictionary learning, positives first."""
     targets = np.asarray(samples.targets)
-    order = np.concatenate([rng.permutation(np.flatnonzero(targets == 1)), rng.permutation(np.flatnonzero(targets != 1))])
+    order = np.concatenate(
+        [rng.permutation(np.flatnonzero(targets == 1)), rng.permutation(np.flatnonzero(targets != 1))]
+    )
     if limit is not None:
         order = order[: int(limit)]
     return [samples.grids[i] for i in order]

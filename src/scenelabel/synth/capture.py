@@ -62,12 +62,12 @@ def _embree_caster(mesh: trimesh.Trimesh) -> Callable[[np.ndarray, np.ndarray], 
     from embreex.mesh_construction import TriangleMesh
 
     scene = rtcore_scene.EmbreeScene()
-    TriangleMesh(scene=scene, vertices=np.asarray(mesh.vertices, np.float32),
-                 indices=np.asarray(mesh.faces, np.int32))
+    TriangleMesh(scene=scene, vertices=np.asarray(mesh.vertices, np.float32), indices=np.asarray(mesh.faces, np.int32))
 
     def cast(origins: np.ndarray, directions: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        hit = scene.run(np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32),
-                        output=1)
+        hit = scene.run(
+            np.ascontiguousarray(origins, np.float32), np.ascontiguousarray(directions, np.float32), output=1
+        )
         return hit["primID"], hit["tfar"]
 
     return cast
@@ -122,8 +122,10 @@ def make_caster(mesh: trimesh.Trimesh, caster: str | None = None) -> Callable:
     if caster is None:
         caster = "embree"
         if not embree_available():
-            warnings.warn("embreex is not installed: ray casting falls back to trimesh's slow intersector "
-                          "(pip install embreex)", stacklevel=2)
+            warnings.warn(
+                "embreex is not installed: ray casting falls back to trimesh's slow intersector (pip install embreex)",
+                stacklevel=2,
+            )
             caster = "trimesh"
     factory = RAY_CASTERS.get(caster)
     if factory is None:
@@ -167,8 +169,9 @@ def pixel_rays(intrinsics: CameraIntrinsics, stride: int = 1) -> tuple[np.ndarra
     vs = np.arange(0, intrinsics.height, stride, dtype=np.float64)
     u, v = np.meshgrid(us, vs)
     dirs = np.stack([(u - intrinsics.cx) / intrinsics.fx, (v - intrinsics.cy) / intrinsics.fy, np.ones_like(u)], -1)
-    strided = CameraIntrinsics(len(us), len(vs), intrinsics.fx / stride, intrinsics.fy / stride,
-                               intrinsics.cx / stride, intrinsics.cy / stride)
+    strided = CameraIntrinsics(
+        len(us), len(vs), intrinsics.fx / stride, intrinsics.fy / stride, intrinsics.cx / stride, intrinsics.cy / stride
+    )
     return dirs.reshape(-1, 3), strided
 
 
@@ -180,8 +183,15 @@ def _free(eye: np.ndarray, scene: VirtualScene) -> bool:
     return True
 
 
-def viewpoints(scene: VirtualScene, n_views: int, rng: np.random.Generator, *, trajectory: str = "random",
-               target: np.ndarray | None = None, distance: tuple[float, float] | None = None) -> np.ndarray:
+def viewpoints(
+    scene: VirtualScene,
+    n_views: int,
+    rng: np.random.Generator,
+    *,
+    trajectory: str = "random",
+    target: np.ndarray | None = None,
+    distance: tuple[float, float] | None = None,
+) -> np.ndarray:
     """Camera-to-world poses, shape (n_views, 4, 4), looking at the scene (or ``target``).
 
     ``"random"`` draws each camera's distance (metres, from ``distance`` or
@@ -319,8 +329,11 @@ def capture(
         normals = face_normals[tri]
         flip = np.einsum("ij,ij->i", normals, rays) > 0
         normals[flip] *= -1
-        parts.append(PointCloud(xyz, rgb=face_colors[tri], normals=normals,
-                                fields={"label": labels[tri], "instance": instances[tri]}))
+        parts.append(
+            PointCloud(
+                xyz, rgb=face_colors[tri], normals=normals, fields={"label": labels[tri], "instance": instances[tri]}
+            )
+        )
         if return_frames:
             z = np.zeros(len(directions), np.float32)
             z[pixels] = (xyz - origin) @ pose[:3, 2].astype(np.float32)

@@ -28,8 +28,13 @@ def render_model(model: ObjectModel, size: int = 192) -> np.ndarray:
     center = mesh.bounds.mean(axis=0)
     radius = float(np.linalg.norm(mesh.extents)) / 2
     distance = radius / np.sin(_FOV / 2) * 1.05
-    eye = center + distance * np.array([np.cos(_VIEW_ELEVATION) * np.cos(_VIEW_AZIMUTH),
-                                        np.cos(_VIEW_ELEVATION) * np.sin(_VIEW_AZIMUTH), np.sin(_VIEW_ELEVATION)])
+    eye = center + distance * np.array(
+        [
+            np.cos(_VIEW_ELEVATION) * np.cos(_VIEW_AZIMUTH),
+            np.cos(_VIEW_ELEVATION) * np.sin(_VIEW_AZIMUTH),
+            np.sin(_VIEW_ELEVATION),
+        ]
+    )
     f = size / (2 * np.tan(_FOV / 2))
     directions, _ = pixel_rays(CameraIntrinsics(size, size, f, f, (size - 1) / 2, (size - 1) / 2))
     pose = look_at(eye, center)

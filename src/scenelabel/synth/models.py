@@ -115,12 +115,44 @@ class _Params:
 
 _WOOD = np.array([[150, 111, 51], [120, 81, 45], [181, 136, 99], [92, 64, 51], [205, 170, 125], [60, 40, 30]])
 _PAINT = np.array([[240, 240, 235], [40, 40, 40], [95, 95, 100], [180, 40, 35], [30, 70, 130], [200, 200, 190]])
-_FABRIC = np.array([[120, 120, 130], [60, 70, 110], [150, 40, 40], [190, 180, 160], [70, 100, 70], [45, 45, 50],
-                    [210, 205, 195], [130, 90, 60]])
-_VIVID = np.array([[220, 30, 30], [30, 120, 220], [250, 200, 20], [30, 160, 60], [240, 120, 20], [130, 40, 160],
-                   [240, 240, 240], [20, 20, 20], [200, 60, 140], [60, 200, 200]])
-_CERAMIC = np.array([[245, 245, 240], [230, 225, 210], [40, 60, 120], [170, 40, 40], [60, 130, 80], [30, 30, 30],
-                     [240, 200, 80], [150, 150, 155]])
+_FABRIC = np.array(
+    [
+        [120, 120, 130],
+        [60, 70, 110],
+        [150, 40, 40],
+        [190, 180, 160],
+        [70, 100, 70],
+        [45, 45, 50],
+        [210, 205, 195],
+        [130, 90, 60],
+    ]
+)
+_VIVID = np.array(
+    [
+        [220, 30, 30],
+        [30, 120, 220],
+        [250, 200, 20],
+        [30, 160, 60],
+        [240, 120, 20],
+        [130, 40, 160],
+        [240, 240, 240],
+        [20, 20, 20],
+        [200, 60, 140],
+        [60, 200, 200],
+    ]
+)
+_CERAMIC = np.array(
+    [
+        [245, 245, 240],
+        [230, 225, 210],
+        [40, 60, 120],
+        [170, 40, 40],
+        [60, 130, 80],
+        [30, 30, 30],
+        [240, 200, 80],
+        [150, 150, 155],
+    ]
+)
 _METAL = np.array([[190, 190, 195], [160, 160, 165], [210, 210, 215]])
 _GREEN = np.array([[40, 110, 40], [60, 140, 50], [30, 90, 45], [80, 130, 40]])
 _DARK = np.array([[25, 25, 28], [45, 45, 50], [70, 70, 75]])
@@ -161,8 +193,13 @@ def _revolve(profile_rz: np.ndarray, color, sections: int = 32) -> trimesh.Trime
     return _paint(mesh, color)
 
 
-def _shell_profile(radius_at: Callable[[np.ndarray], np.ndarray], height: float, thickness: float,
-                   n: int = 12, bottom: float | None = None) -> np.ndarray:
+def _shell_profile(
+    radius_at: Callable[[np.ndarray], np.ndarray],
+    height: float,
+    thickness: float,
+    n: int = 12,
+    bottom: float | None = None,
+) -> np.ndarray:
     """Closed (r, z) profile of an open-topped vessel with walls ``thickness`` thick."""
     bottom = thickness if bottom is None else bottom
     z = np.linspace(0.0, height, n)
@@ -216,8 +253,9 @@ def _fine_box(extents, center, color, max_edge: float) -> trimesh.Trimesh:
     return _paint(mesh, color)
 
 
-def _legs(xy_half: tuple[float, float], inset: float, width: float, z0: float, z1: float, color,
-          round_legs: bool) -> list[trimesh.Trimesh]:
+def _legs(
+    xy_half: tuple[float, float], inset: float, width: float, z0: float, z1: float, color, round_legs: bool
+) -> list[trimesh.Trimesh]:
     hx, hy = xy_half
     parts = []
     for sx in (-1, 1):
@@ -269,8 +307,11 @@ def _coffee_mug(p: _Params) -> trimesh.Trimesh:
     _recolor(body, inside, p.color("inner_color", _CERAMIC))
     if p.flag("band", 0.35):
         z0 = p.uniform("band_low", 0.3, 0.55) * height
-        _recolor(body, ~inside & (centroids[:, 2] > z0) & (centroids[:, 2] < z0 + 0.25 * height),
-                 p.color("band_color", _VIVID))
+        _recolor(
+            body,
+            ~inside & (centroids[:, 2] > z0) & (centroids[:, 2] < z0 + 0.25 * height),
+            p.color("band_color", _VIVID),
+        )
     parts = [body]
     if p.flag("handle", 0.95):
         reach = p.uniform("handle_reach", 0.02, 0.035)
@@ -281,7 +322,9 @@ def _coffee_mug(p: _Params) -> trimesh.Trimesh:
         x = wall + reach * np.cos(t) * p.uniform("handle_squareness", 1.0, 1.25)
         path = np.c_[np.maximum(x, wall), np.zeros_like(t), mid + half * np.sin(t)]
         path = np.vstack([[wall - thickness, 0, path[0, 2]], path, [wall - thickness, 0, path[-1, 2]]])
-        handle_color = p.color("handle_color", _CERAMIC) if p.flag("contrast_handle", 0.2) else body.visual.face_colors[0, :3]
+        handle_color = (
+            p.color("handle_color", _CERAMIC) if p.flag("contrast_handle", 0.2) else body.visual.face_colors[0, :3]
+        )
         parts.append(_tube(path, p.uniform("handle_thickness", 0.004, 0.007), handle_color))
     return _join(parts)
 
@@ -291,8 +334,11 @@ def _soda_can(p: _Params) -> trimesh.Trimesh:
     radius = p.uniform("diameter", 0.064, 0.068) / 2
     neck = p.uniform("neck", 0.8, 0.88) * radius
     z = np.r_[0.0, 0.004, np.linspace(0.012, height - 0.014, 12), height - 0.004, height]
-    r = np.interp(z, [0, 0.004, 0.012, height - 0.014, height - 0.004, height],
-                  [radius * 0.8, radius * 0.97, radius, radius, neck, neck])
+    r = np.interp(
+        z,
+        [0, 0.004, 0.012, height - 0.014, height - 0.004, height],
+        [radius * 0.8, radius * 0.97, radius, radius, neck, neck],
+    )
     profile = np.vstack([[0, 0], np.c_[r, z], [neck * 0.92, height], [neck * 0.9, height - 0.003], [0, height - 0.003]])
     mesh = _revolve(profile, p.color("color", _VIVID), sections=36)
     cz = mesh.triangles_center[:, 2]
@@ -300,8 +346,11 @@ def _soda_can(p: _Params) -> trimesh.Trimesh:
     _recolor(mesh, (cz < 0.012) | (cz > height - 0.014), metal)
     for k in range(p.integer("bands", 1, 3)):
         z0 = p.uniform(f"band{k}_low", 0.15, 0.75) * height
-        _recolor(mesh, (cz > z0) & (cz < z0 + p.uniform(f"band{k}_width", 0.06, 0.2) * height) & (cz < height - 0.014),
-                 p.color(f"band{k}_color", _VIVID))
+        _recolor(
+            mesh,
+            (cz > z0) & (cz < z0 + p.uniform(f"band{k}_width", 0.06, 0.2) * height) & (cz < height - 0.014),
+            p.color(f"band{k}_color", _VIVID),
+        )
     return mesh
 
 
@@ -316,8 +365,12 @@ def _cap(p: _Params) -> trimesh.Trimesh:
     dome.apply_scale([length, 1.0, 1.0])
     centroids = dome.triangles_center
     if p.flag("front_logo", 0.5):
-        front = (centroids[:, 0] > 0.4 * radius) & (np.abs(centroids[:, 1]) < 0.35 * radius) & (
-            centroids[:, 2] > 0.3 * crown) & (centroids[:, 2] < 0.75 * crown)
+        front = (
+            (centroids[:, 0] > 0.4 * radius)
+            & (np.abs(centroids[:, 1]) < 0.35 * radius)
+            & (centroids[:, 2] > 0.3 * crown)
+            & (centroids[:, 2] < 0.75 * crown)
+        )
         _recolor(dome, front, p.color("logo_color", _VIVID))
     brim_len = p.uniform("brim_length", 0.06, 0.085)
     phi = np.linspace(-np.pi / 2, np.pi / 2, 15)
@@ -372,8 +425,10 @@ def _table(p: _Params) -> trimesh.Trimesh:
     leg_color = p.color("leg_color", np.vstack([_WOOD, _DARK, _METAL]))
     parts = [top]
     if p.flag("pedestal", 0.15):
-        parts += [_cylinder(p.uniform("pedestal_radius", 0.04, 0.08), 0.03, height - thickness, leg_color),
-                  _cylinder(min(half) * 0.8, 0.0, 0.03, leg_color, sections=28)]
+        parts += [
+            _cylinder(p.uniform("pedestal_radius", 0.04, 0.08), 0.03, height - thickness, leg_color),
+            _cylinder(min(half) * 0.8, 0.0, 0.03, leg_color, sections=28),
+        ]
     else:
         leg = p.uniform("leg_width", 0.04, 0.07)
         inset = p.uniform("leg_inset", 0.02, 0.08)
@@ -397,14 +452,26 @@ def _coffee_table(p: _Params) -> trimesh.Trimesh:
     parts = [top]
     if p.flag("panel_sides", 0.25):
         panel = p.uniform("panel_thickness", 0.025, 0.05)
-        parts += [_box((panel, 2 * half[1] * 0.95, height - thickness), (s * (half[0] * 0.95 - panel / 2), 0,
-                                                                           (height - thickness) / 2), color)
-                  for s in (-1, 1)]
+        parts += [
+            _box(
+                (panel, 2 * half[1] * 0.95, height - thickness),
+                (s * (half[0] * 0.95 - panel / 2), 0, (height - thickness) / 2),
+                color,
+            )
+            for s in (-1, 1)
+        ]
     else:
         leg = p.uniform("leg_width", 0.035, 0.07)
         inset = p.uniform("leg_inset", 0.01, 0.06)
-        parts += _legs(half, inset, leg, 0.0, height - thickness, p.color("leg_color", np.vstack([_WOOD, _DARK])),
-                       p.flag("round_legs", 0.4))
+        parts += _legs(
+            half,
+            inset,
+            leg,
+            0.0,
+            height - thickness,
+            p.color("leg_color", np.vstack([_WOOD, _DARK])),
+            p.flag("round_legs", 0.4),
+        )
     if p.flag("shelf", 0.4):
         shelf_z = p.uniform("shelf_height", 0.08, 0.16)
         parts.append(_box((2 * half[0] * 0.85, 2 * half[1] * 0.85, 0.02), (0, 0, shelf_z), color))
@@ -432,14 +499,20 @@ def _chair(p: _Params) -> trimesh.Trimesh:
         slat_w = width / (2 * n + 1)
         for k in range(n):
             x = -width / 2 + slat_w * (2 * k + 1.5)
-            parts.append(_box((slat_w, back_t * 0.8, top - rail - back_z0), (x, back_y, (back_z0 + top - rail) / 2), color))
+            parts.append(
+                _box((slat_w, back_t * 0.8, top - rail - back_z0), (x, back_y, (back_z0 + top - rail) / 2), color)
+            )
         posts = [(s * (width / 2 - leg / 2), back_y) for s in (-1, 1)]
         parts += [_box((leg, back_t, top - seat_h), (x, y, (seat_h + top) / 2), color) for x, y in posts]
     else:
         parts.append(_box((width, back_t, top - back_z0), (0, back_y, (back_z0 + top) / 2), seat_color))
         if back_z0 > seat_h + 0.01:
-            parts += [_box((leg, back_t, back_z0 - seat_h), (s * (width / 2 - leg / 2), back_y, (seat_h + back_z0) / 2),
-                           color) for s in (-1, 1)]
+            parts += [
+                _box(
+                    (leg, back_t, back_z0 - seat_h), (s * (width / 2 - leg / 2), back_y, (seat_h + back_z0) / 2), color
+                )
+                for s in (-1, 1)
+            ]
     tilt = math.radians(p.uniform("back_tilt", 0.0, 12.0))
     back = _join(parts[5:])
     back.apply_transform(trimesh.transformations.rotation_matrix(-tilt, [1, 0, 0], [0, back_y, seat_h]))
@@ -465,23 +538,33 @@ def _sofa(p: _Params) -> trimesh.Trimesh:
     back_t = p.uniform("back_thickness", 0.15, 0.25)
     base_top = seat_h - p.uniform("cushion_thickness", 0.1, 0.16)
     inner = length - 2 * arm_w
-    parts = [_box((length, depth, base_top - feet), (0, 0, (base_top + feet) / 2), fabric),
-             _box((length, back_t, height - feet), (0, -depth / 2 + back_t / 2, (height + feet) / 2), fabric)]
+    parts = [
+        _box((length, depth, base_top - feet), (0, 0, (base_top + feet) / 2), fabric),
+        _box((length, back_t, height - feet), (0, -depth / 2 + back_t / 2, (height + feet) / 2), fabric),
+    ]
     parts += _legs((length / 2, depth / 2), 0.02, 0.05, 0.0, feet, p.color("feet_color", _DARK), False)
     if arm_w:
         arm_top = p.uniform("arm_height", 0.55, 0.70)
-        parts += [_box((arm_w, depth, arm_top - feet), (s * (length - arm_w) / 2, 0, (arm_top + feet) / 2), fabric)
-                  for s in (-1, 1)]
+        parts += [
+            _box((arm_w, depth, arm_top - feet), (s * (length - arm_w) / 2, 0, (arm_top + feet) / 2), fabric)
+            for s in (-1, 1)
+        ]
     n = p.integer("cushions", 2, 3)
     gap = 0.01
     cw = (inner - gap * (n + 1)) / n
     for k in range(n):
         x = -inner / 2 + gap + cw / 2 + k * (cw + gap)
-        parts.append(_box((cw, depth - back_t - gap, seat_h - base_top), (x, back_t / 2, (seat_h + base_top) / 2),
-                          cushion_color))
+        parts.append(
+            _box((cw, depth - back_t - gap, seat_h - base_top), (x, back_t / 2, (seat_h + base_top) / 2), cushion_color)
+        )
         if p.flag(f"back_cushion{k}", 0.6):
-            parts.append(_box((cw, 0.12, (height - seat_h) * 0.8), (x, -depth / 2 + back_t + 0.06,
-                                                                   seat_h + (height - seat_h) * 0.42), cushion_color))
+            parts.append(
+                _box(
+                    (cw, 0.12, (height - seat_h) * 0.8),
+                    (x, -depth / 2 + back_t + 0.06, seat_h + (height - seat_h) * 0.42),
+                    cushion_color,
+                )
+            )
     return _join(parts)
 
 
@@ -507,8 +590,11 @@ def _bottle(p: _Params) -> trimesh.Trimesh:
     neck = p.uniform("neck_radius", 0.011, 0.016)
     shoulder = p.uniform("shoulder", 0.55, 0.75) * height
     z = np.linspace(0, height, 16)
-    r = np.interp(z, [0, shoulder, shoulder + 0.2 * (height - shoulder), height * 0.9, height],
-                  [radius, radius, neck * 1.6, neck, neck])
+    r = np.interp(
+        z,
+        [0, shoulder, shoulder + 0.2 * (height - shoulder), height * 0.9, height],
+        [radius, radius, neck * 1.6, neck, neck],
+    )
     mesh = _revolve(np.vstack([[0, 0], np.c_[r, z], [0, height]]), p.color("color", np.vstack([_GREEN, _VIVID])))
     cz = mesh.triangles_center[:, 2]
     _recolor(mesh, cz > height * 0.92, p.color("cap_color", _VIVID))
@@ -554,21 +640,31 @@ def _lamp_parts(p: _Params, height: float, shade_r: float, base_r: float) -> tri
     color = p.color("color", np.vstack([_METAL, _DARK, _PAINT[[0]]]))
     shade_h = p.uniform("shade_height", 0.6, 1.0) * shade_r * 2
     shade_top = p.uniform("shade_taper", 0.5, 0.9) * shade_r
-    shade = _revolve(np.array([[shade_r, 0], [shade_top, shade_h], [shade_top - 0.003, shade_h],
-                               [shade_r - 0.003, 0.0]]), p.color("shade_color", np.vstack([_CERAMIC, _FABRIC])), 28)
+    shade = _revolve(
+        np.array([[shade_r, 0], [shade_top, shade_h], [shade_top - 0.003, shade_h], [shade_r - 0.003, 0.0]]),
+        p.color("shade_color", np.vstack([_CERAMIC, _FABRIC])),
+        28,
+    )
     shade.apply_translation([0, 0, height - shade_h])
-    return _join([_cylinder(base_r, 0.0, 0.02, color, sections=24),
-                  _cylinder(0.008, 0.02, height - shade_h * 0.5, color, sections=8), shade])
+    return _join(
+        [
+            _cylinder(base_r, 0.0, 0.02, color, sections=24),
+            _cylinder(0.008, 0.02, height - shade_h * 0.5, color, sections=8),
+            shade,
+        ]
+    )
 
 
 def _lamp(p: _Params) -> trimesh.Trimesh:
-    return _lamp_parts(p, p.uniform("height", 0.35, 0.55), p.uniform("shade_radius", 0.08, 0.14),
-                       p.uniform("base_radius", 0.06, 0.1))
+    return _lamp_parts(
+        p, p.uniform("height", 0.35, 0.55), p.uniform("shade_radius", 0.08, 0.14), p.uniform("base_radius", 0.06, 0.1)
+    )
 
 
 def _floor_lamp(p: _Params) -> trimesh.Trimesh:
-    return _lamp_parts(p, p.uniform("height", 1.4, 1.8), p.uniform("shade_radius", 0.15, 0.25),
-                       p.uniform("base_radius", 0.12, 0.18))
+    return _lamp_parts(
+        p, p.uniform("height", 1.4, 1.8), p.uniform("shade_radius", 0.15, 0.25), p.uniform("base_radius", 0.12, 0.18)
+    )
 
 
 def _plant_parts(p: _Params, pot_h: float, pot_r: float, foliage: float) -> trimesh.Trimesh:
@@ -579,19 +675,23 @@ def _plant_parts(p: _Params, pot_h: float, pot_r: float, foliage: float) -> trim
         ball.vertices *= 1.0 + p.rng.uniform(-0.15, 0.15, ball.vertices.shape)
         ang = p.uniform(f"a{k}", 0, 2 * np.pi)
         off = foliage * p.uniform(f"o{k}", 0.0, 0.35)
-        ball.apply_translation([off * math.cos(ang), off * math.sin(ang), pot_h + foliage * p.uniform(f"z{k}", 0.4, 1.0)])
+        ball.apply_translation(
+            [off * math.cos(ang), off * math.sin(ang), pot_h + foliage * p.uniform(f"z{k}", 0.4, 1.0)]
+        )
         parts.append(_paint(ball, p.color(f"leaf{k}", _GREEN)))
     return _join(parts)
 
 
 def _plant(p: _Params) -> trimesh.Trimesh:
-    return _plant_parts(p, p.uniform("pot_height", 0.07, 0.14), p.uniform("pot_radius", 0.05, 0.09),
-                        p.uniform("foliage", 0.1, 0.2))
+    return _plant_parts(
+        p, p.uniform("pot_height", 0.07, 0.14), p.uniform("pot_radius", 0.05, 0.09), p.uniform("foliage", 0.1, 0.2)
+    )
 
 
 def _floor_plant(p: _Params) -> trimesh.Trimesh:
-    return _plant_parts(p, p.uniform("pot_height", 0.25, 0.45), p.uniform("pot_radius", 0.15, 0.25),
-                        p.uniform("foliage", 0.35, 0.6))
+    return _plant_parts(
+        p, p.uniform("pot_height", 0.25, 0.45), p.uniform("pot_radius", 0.15, 0.25), p.uniform("foliage", 0.35, 0.6)
+    )
 
 
 def _bin(p: _Params) -> trimesh.Trimesh:
@@ -610,8 +710,9 @@ def _cabinet(p: _Params) -> trimesh.Trimesh:
     seam = (mesh.face_normals[:, 1] > 0.9) & (np.abs((c[:, 2] / size[2] * drawers) % 1 - 0.5) > 0.46)
     _recolor(mesh, seam, np.asarray(color) * 0.6)
     handle = p.color("handle_color", _METAL)
-    handles = [_box((0.1, 0.02, 0.02), (0, size[1] / 2 + 0.01, (k + 0.5) * size[2] / drawers), handle)
-               for k in range(drawers)]
+    handles = [
+        _box((0.1, 0.02, 0.02), (0, size[1] / 2 + 0.01, (k + 0.5) * size[2] / drawers), handle) for k in range(drawers)
+    ]
     return _join([mesh] + handles)
 
 
@@ -631,18 +732,39 @@ def _bookshelf(p: _Params) -> trimesh.Trimesh:
             while x < width / 2 - board - 0.05:
                 t = p.rng.uniform(0.02, 0.05)
                 h = p.rng.uniform(0.5, 0.85) * step
-                parts.append(_box((t, depth * 0.8, h), (x + t / 2, 0.0, k * step + board / 2 + h / 2),
-                                  p.color(f"b{k}_{x:.3f}", _VIVID)))
+                parts.append(
+                    _box(
+                        (t, depth * 0.8, h),
+                        (x + t / 2, 0.0, k * step + board / 2 + h / 2),
+                        p.color(f"b{k}_{x:.3f}", _VIVID),
+                    )
+                )
                 x += t + 0.002
     return _join(parts)
 
 
 _FAMILIES: dict[str, Callable[[_Params], trimesh.Trimesh]] = {
-    "bowl": _bowl, "cap": _cap, "cereal_box": _cereal_box, "coffee_mug": _coffee_mug, "soda_can": _soda_can,
-    "chair": _chair, "coffee_table": _coffee_table, "sofa": _sofa, "table": _table,
-    "books": _books, "bottle": _bottle, "box": _box_family, "keyboard": _keyboard, "lamp": _lamp,
-    "monitor": _monitor, "plant": _plant, "bin": _bin, "bookshelf": _bookshelf, "cabinet": _cabinet,
-    "floor_lamp": _floor_lamp, "floor_plant": _floor_plant,
+    "bowl": _bowl,
+    "cap": _cap,
+    "cereal_box": _cereal_box,
+    "coffee_mug": _coffee_mug,
+    "soda_can": _soda_can,
+    "chair": _chair,
+    "coffee_table": _coffee_table,
+    "sofa": _sofa,
+    "table": _table,
+    "books": _books,
+    "bottle": _bottle,
+    "box": _box_family,
+    "keyboard": _keyboard,
+    "lamp": _lamp,
+    "monitor": _monitor,
+    "plant": _plant,
+    "bin": _bin,
+    "bookshelf": _bookshelf,
+    "cabinet": _cabinet,
+    "floor_lamp": _floor_lamp,
+    "floor_plant": _floor_plant,
 }
 
 
@@ -714,8 +836,9 @@ class ModelLibrary:
     Classes outside :data:`CLASSES` are distractors (background in every label set).
     """
 
-    def __init__(self, *, procedural: Iterable[str] = (), files: Mapping[str, list[ObjectModel]] | None = None,
-                 seed: int = 0):
+    def __init__(
+        self, *, procedural: Iterable[str] = (), files: Mapping[str, list[ObjectModel]] | None = None, seed: int = 0
+    ):
         self.procedural = tuple(dict.fromkeys(procedural))
         for name in self.procedural:
             if name not in _FAMILIES:
@@ -731,8 +854,9 @@ class ModelLibrary:
         return cls(procedural=CLASSES + DISTRACTOR_CLASSES, seed=seed)
 
     @classmethod
-    def from_directory(cls, path, *, unit_scale: float = 1.0, up_axis: str = "z", on_error: str = "skip",
-                       seed: int = 0) -> "ModelLibrary":
+    def from_directory(
+        cls, path, *, unit_scale: float = 1.0, up_axis: str = "z", on_error: str = "skip", seed: int = 0
+    ) -> "ModelLibrary":
         """Load a CAD folder with one sub-folder per class of OBJ/OFF/PLY/STL/GLB files.
 
         Parameters
@@ -767,7 +891,8 @@ class ModelLibrary:
                     warnings.warn(f"skipping model {exc}", stacklevel=2)
                     continue
                 files.setdefault(folder.name, []).append(
-                    ObjectModel(folder.name, _normalise(_with_face_colors(mesh)), str(file)))
+                    ObjectModel(folder.name, _normalise(_with_face_colors(mesh)), str(file))
+                )
         if not files:
             raise InvalidInputError(f"{root}: no loadable {'/'.join(MESH_SUFFIXES)} models in any class folder")
         return cls(files=files, seed=seed)

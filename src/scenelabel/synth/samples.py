@@ -109,10 +109,18 @@ class _ShardTask:
     def spec(self) -> dict:
         """What the shard's content depends on; a shard on disk with another spec is remade."""
         return {
-            "format": FORMAT, "version": FORMAT_VERSION, "class": self.class_name, "index": self.index,
-            "positives": self.positives, "negatives": self.negatives, "resolution": self.resolution,
-            "window_size": list(self.size), "stride": self.stride, "seed": self.seed,
-            "capture_mode": self.capture_mode, "attributes": list(ATTRIBUTES),
+            "format": FORMAT,
+            "version": FORMAT_VERSION,
+            "class": self.class_name,
+            "index": self.index,
+            "positives": self.positives,
+            "negatives": self.negatives,
+            "resolution": self.resolution,
+            "window_size": list(self.size),
+            "stride": self.stride,
+            "seed": self.seed,
+            "capture_mode": self.capture_mode,
+            "attributes": list(ATTRIBUTES),
         }
 
 
@@ -197,20 +205,27 @@ def _as_scanned(cloud: PointCloud) -> PointCloud:
     return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K, spacing=SCENE_NORMALS_SPACING))
 
 
-def _scene_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
+def _scene_clouds(
+    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator
+) -> list[PointCloud]:
     """The cloud each planned window is cut from: one capture per scene."""
     region = _reach(np.array([p[1] for p in plan]), np.asarray(task.size))
     fused = capture(scene, stride=task.stride, random_state=rng, region=region).cloud
     return [_as_scanned(_crop(fused, region))] * len(plan)
 
 
-def _window_clouds(scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator) -> list[PointCloud]:
+def _window_clouds(
+    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator
+) -> list[PointCloud]:
     """The cloud each planned window is cut from: its own 3-8 views aimed at its centre."""
     clouds = []
     for _, center, _, _ in plan:
         region = _reach(center[None], np.asarray(task.size))
-        clouds.append(_as_scanned(_crop(capture(scene, stride=task.stride, random_state=rng, target=center,
-                                                region=region).cloud, region)))
+        clouds.append(
+            _as_scanned(
+                _crop(capture(scene, stride=task.stride, random_state=rng, target=center, region=region).cloud, region)
+            )
+        )
     return clouds
 
 
@@ -236,8 +251,9 @@ def _make_shard(task: _ShardTask) -> dict:
     size = np.asarray(task.size)
     need = {"positive": task.positives, **task.negatives}
     asked = sum(need.values())
-    rows: dict[str, list] = {k: [] for k in ("kind", "source", "center", "yaw", "offset", "coverage", "instance",
-                                             "scene", "n_points")}
+    rows: dict[str, list] = {
+        k: [] for k in ("kind", "source", "center", "yaw", "offset", "coverage", "instance", "scene", "n_points")
+    }
     grids: list[VoxelGrid] = []
     scenes = 0
     while sum(need.values()) > 0 and scenes < _MAX_SCENES_PER_WINDOW * asked + 2:
@@ -260,7 +276,9 @@ def _make_shard(task: _ShardTask) -> dict:
             need[what] -= 1
             grids.append(grid)
             rows["kind"].append(what)
-            rows["source"].append(task.class_name if what == "positive" else (obj.class_name if what == "other" else what))
+            rows["source"].append(
+                task.class_name if what == "positive" else (obj.class_name if what == "other" else what)
+            )
             rows["center"].append(center)
             rows["yaw"].append(box.yaw)
             rows["offset"].append(offset)
@@ -280,8 +298,7 @@ def _coverage(cloud: PointCloud, inside: np.ndarray, obj: PlacedObject | None) -
     return float((mine & inside).sum() / max(mine.sum(), 1))
 
 
-def _write_shard(path: Path, task: _ShardTask, grids: list[VoxelGrid], rows: dict, scenes: int,
-                 seconds: float) -> dict:
+def _write_shard(path: Path, task: _ShardTask, grids: list[VoxelGrid], rows: dict, scenes: int, seconds: float) -> dict:
     counts = [len(g) for g in grids]
     offsets = np.zeros(len(grids) + 1, np.int64)
     offsets[1:] = np.cumsum(counts)
@@ -304,10 +321,13 @@ def _write_shard(path: Path, task: _ShardTask, grids: list[VoxelGrid], rows: dic
         arrays[f"attr_{name}"] = (np.concatenate(values) if values else np.zeros((0, width))).astype(np.float16)
     kinds = rows["kind"]
     summary = {
-        "file": f"{task.class_name}/{path.name}", "count": len(grids),
-        "positives": kinds.count("positive"), "negatives": len(kinds) - kinds.count("positive"),
+        "file": f"{task.class_name}/{path.name}",
+        "count": len(grids),
+        "positives": kinds.count("positive"),
+        "negatives": len(kinds) - kinds.count("positive"),
         "by_source": {s: rows["source"].count(s) for s in sorted(set(rows["source"]))},
-        "scenes": scenes, "seconds": round(seconds, 3),
+        "scenes": scenes,
+        "seconds": round(seconds, 3),
     }
     arrays["meta"] = np.array(json.dumps({"spec": task.spec, "summary": summary}))
     with atomic_path(path) as tmp:
@@ -394,13 +414,31 @@ def generate_samples(
         negatives = int(round(per_class * negatives_per_positive))
         n_shards = max(1, math.ceil((per_class + negatives) / shard_size))
         voxel_size, grid_shape = window_shape(Box(np.zeros(3), size), resolution)
-        per_class_info[name] = {"kind": kind, "window_size": size.tolist(), "grid_shape": list(grid_shape),
-                                "voxel_size": voxel_size, "stride": stride}
+        per_class_info[name] = {
+            "kind": kind,
+            "window_size": size.tolist(),
+            "grid_shape": list(grid_shape),
+            "voxel_size": voxel_size,
+            "stride": stride,
+        }
         class_index = CLASSES.index(name)
         for k, (pos, neg) in enumerate(zip(_split(per_class, n_shards), _split(negatives, n_shards))):
             entropy = np.random.SeedSequence([seed, class_index, k]).generate_state(1)[0]
-            tasks.append(_ShardTask(name, k, pos, _negative_counts(neg), resolution, tuple(size.tolist()), stride,
-                                    int(entropy), capture_mode, library, str(out_dir / name / f"shard-{k:05d}.npz")))
+            tasks.append(
+                _ShardTask(
+                    name,
+                    k,
+                    pos,
+                    _negative_counts(neg),
+                    resolution,
+                    tuple(size.tolist()),
+                    stride,
+                    int(entropy),
+                    capture_mode,
+                    library,
+                    str(out_dir / name / f"shard-{k:05d}.npz"),
+                )
+            )
     results = parallel_map(_make_shard, tasks, n_jobs=n_jobs, scheduler=scheduler, desc="training windows")
     for task, summary in zip(tasks, results):
         info = per_class_info[task.class_name]
@@ -411,10 +449,17 @@ def generate_samples(
         for source, n in summary["by_source"].items():
             by_source[source] = by_source.get(source, 0) + n
     manifest = {
-        "format": FORMAT, "version": FORMAT_VERSION, "resolution": resolution, "seed": seed,
-        "negatives_per_positive": negatives_per_positive, "attributes": list(ATTRIBUTES),
-        "capture_mode": capture_mode, "off_center_range": list(OFF_CENTER_RANGE),
-        "positive_jitter": POSITIVE_JITTER, "negative_mix": NEGATIVE_MIX, "other_shifted": OTHER_SHIFTED,
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "resolution": resolution,
+        "seed": seed,
+        "negatives_per_positive": negatives_per_positive,
+        "attributes": list(ATTRIBUTES),
+        "capture_mode": capture_mode,
+        "off_center_range": list(OFF_CENTER_RANGE),
+        "positive_jitter": POSITIVE_JITTER,
+        "negative_mix": NEGATIVE_MIX,
+        "other_shifted": OTHER_SHIFTED,
         "classes": _merge_classes(out_dir, resolution, per_class_info),
         "seconds": round(time.perf_counter() - start, 3),
     }
@@ -440,7 +485,11 @@ def _read_manifest(out_dir: Path) -> dict:
         raise FormatError(path, "no sample manifest here; expected the output folder of generate_samples") from None
     except (OSError, ValueError) as exc:
         raise FormatError(path, f"unreadable sample manifest ({exc})") from None
-    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT or manifest.get("version", 0) > FORMAT_VERSION:
+    if (
+        not isinstance(manifest, dict)
+        or manifest.get("format") != FORMAT
+        or manifest.get("version", 0) > FORMAT_VERSION
+    ):
         raise FormatError(path, f"not a {FORMAT} manifest of version <= {FORMAT_VERSION}")
     return manifest
 
@@ -483,17 +532,25 @@ class SampleSet:
     def window_size(self) -> np.ndarray:
         """The window size, shape (3,), metres, of a set of one class."""
         if len(self.window_sizes) != 1:
-            raise InvalidInputError(f"samples of {len(self.window_sizes)} classes have several window sizes; "
-                                    "use window_sizes or load one class")
+            raise InvalidInputError(
+                f"samples of {len(self.window_sizes)} classes have several window sizes; "
+                "use window_sizes or load one class"
+            )
         return next(iter(self.window_sizes.values())).copy()
 
     def select(self, index: np.ndarray) -> "SampleSet":
         """The samples at ``index`` (mask or integer indices)."""
         index = np.arange(len(self))[np.asarray(index)]
         names = set(self.classes[index].tolist())
-        return SampleSet([self.grids[i] for i in index], self.classes[index], self.targets[index],
-                         self.source_class[index], {k: v for k, v in self.window_sizes.items() if k in names},
-                         self.manifest, {k: v[index] for k, v in self.meta.items()})
+        return SampleSet(
+            [self.grids[i] for i in index],
+            self.classes[index],
+            self.targets[index],
+            self.source_class[index],
+            {k: v for k, v in self.window_sizes.items() if k in names},
+            self.manifest,
+            {k: v[index] for k, v in self.meta.items()},
+        )
 
 
 def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> SampleSet:
@@ -505,13 +562,28 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
     out_dir = Path(out_dir)
     manifest = _read_manifest(out_dir)
     available = manifest["classes"]
-    wanted = list(available) if class_name is None else [class_name] if isinstance(class_name, str) else list(class_name)
+    wanted = (
+        list(available) if class_name is None else [class_name] if isinstance(class_name, str) else list(class_name)
+    )
     missing = [c for c in wanted if c not in available]
     if missing:
         raise InvalidInputError(f"{out_dir}: no samples of {', '.join(missing)}; it has {', '.join(available)}")
     grids: list[VoxelGrid] = []
-    columns: dict[str, list] = {k: [] for k in ("classes", "targets", "source_class", "center", "yaw", "offset",
-                                                "coverage", "instance", "scene", "n_points")}
+    columns: dict[str, list] = {
+        k: []
+        for k in (
+            "classes",
+            "targets",
+            "source_class",
+            "center",
+            "yaw",
+            "offset",
+            "coverage",
+            "instance",
+            "scene",
+            "n_points",
+        )
+    }
     sizes = {}
     for name in wanted:
         info = available[name]
@@ -526,8 +598,9 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
             except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
                 raise FormatError(path, f"unreadable sample shard ({exc})") from None
             if len(arrays.get("target", ())) != shard["count"] or "offsets" not in arrays:
-                raise FormatError(path, f"shard holds {len(arrays.get('target', ()))} windows, the manifest says "
-                                        f"{shard['count']}")
+                raise FormatError(
+                    path, f"shard holds {len(arrays.get('target', ()))} windows, the manifest says {shard['count']}"
+                )
             bounds = arrays["offsets"]
             coords = arrays["coords"].astype(np.int32)
             attrs = {a: arrays[f"attr_{a}"].astype(np.float32) for a in ATTRIBUTES if f"attr_{a}" in arrays}
@@ -542,6 +615,11 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
                 columns[key].append(arrays[key])
     joined = {k: np.concatenate(v) if v else np.zeros(0) for k, v in columns.items()}
     return SampleSet(
-        grids, joined["classes"].astype(str), joined["targets"].astype(np.int64), joined["source_class"].astype(str),
-        sizes, manifest, {k: joined[k] for k in ("center", "yaw", "offset", "coverage", "instance", "scene", "n_points")},
+        grids,
+        joined["classes"].astype(str),
+        joined["targets"].astype(np.int64),
+        joined["source_class"].astype(str),
+        sizes,
+        manifest,
+        {k: joined[k] for k in ("center", "yaw", "offset", "coverage", "instance", "scene", "n_points")},
     )

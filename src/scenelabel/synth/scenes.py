@@ -110,7 +110,11 @@ class VirtualScene:
 
     def label_of(self, obj: PlacedObject) -> int:
         """The label id of a placed object (background for classes outside the label set)."""
-        return self.label_set.id_of(obj.class_name) if obj.class_name in self.label_set.names else self.label_set.background
+        return (
+            self.label_set.id_of(obj.class_name)
+            if obj.class_name in self.label_set.names
+            else self.label_set.background
+        )
 
     def mesh(self) -> trimesh.Trimesh:
         """Every object and the background in one mesh.
@@ -208,8 +212,19 @@ def _inside_triangles(points: np.ndarray, triangles: np.ndarray) -> np.ndarray:
 
 
 # Wood, grey, beige and dark carpet tones.
-_FLOOR_COLORS = np.array([[150, 110, 70], [120, 85, 55], [190, 160, 120], [128, 128, 125], [170, 170, 165],
-                          [200, 190, 170], [70, 70, 80], [110, 60, 50]], dtype=np.float64)
+_FLOOR_COLORS = np.array(
+    [
+        [150, 110, 70],
+        [120, 85, 55],
+        [190, 160, 120],
+        [128, 128, 125],
+        [170, 170, 165],
+        [200, 190, 170],
+        [70, 70, 80],
+        [110, 60, 50],
+    ],
+    dtype=np.float64,
+)
 
 
 def _floor(rng: np.random.Generator, half: float) -> trimesh.Trimesh:
@@ -248,15 +263,27 @@ def _classes_to_place(include: Sequence[str], pool: Sequence[str], count: int, r
     return list(include) + order[:extra]
 
 
-def _random_pose(model: ObjectModel, rng: np.random.Generator, center: np.ndarray, spread: float,
-                 z: float) -> np.ndarray:
+def _random_pose(
+    model: ObjectModel, rng: np.random.Generator, center: np.ndarray, spread: float, z: float
+) -> np.ndarray:
     xy = center + rng.normal(0.0, spread, 2)
     return _pose(xy, z, rng.uniform(0.0, 2 * np.pi), rng.uniform(*SCALE_RANGE))
 
 
-def _place(objects: list[PlacedObject], model: ObjectModel, class_name: str, rng: np.random.Generator, *,
-           center: np.ndarray, spread: float, z: float, gap: float, support: int,
-           fits: Callable[[np.ndarray], bool], edge_margin: float = 0.0) -> bool:
+def _place(
+    objects: list[PlacedObject],
+    model: ObjectModel,
+    class_name: str,
+    rng: np.random.Generator,
+    *,
+    center: np.ndarray,
+    spread: float,
+    z: float,
+    gap: float,
+    support: int,
+    fits: Callable[[np.ndarray], bool],
+    edge_margin: float = 0.0,
+) -> bool:
     """Try random poses for ``model`` until its footprint fits and overlaps nothing; append it.
 
     ``fits`` gets the footprint grown by ``edge_margin``; ``gap`` is the least distance kept
@@ -267,8 +294,10 @@ def _place(objects: list[PlacedObject], model: ObjectModel, class_name: str, rng
         grown = _footprint(pose, model.size, gap / 2)
         if not fits(_footprint(pose, model.size, edge_margin)):
             continue
-        if any(o.support == support and rectangles_overlap(grown, _footprint(o.pose, o.model.size, gap / 2))
-               for o in objects):
+        if any(
+            o.support == support and rectangles_overlap(grown, _footprint(o.pose, o.model.size, gap / 2))
+            for o in objects
+        ):
             continue
         objects.append(PlacedObject(model, class_name, len(objects) + 1, pose, support))
         return True
@@ -278,7 +307,9 @@ def _place(objects: list[PlacedObject], model: ObjectModel, class_name: str, rng
 def _check_include(include: Sequence[str], allowed: Sequence[str], kind: str) -> None:
     wrong = [c for c in include if c not in allowed]
     if wrong:
-        raise InvalidInputError(f"{', '.join(wrong)} cannot appear in a {kind} scene; {kind} classes: {', '.join(allowed)}")
+        raise InvalidInputError(
+            f"{', '.join(wrong)} cannot appear in a {kind} scene; {kind} classes: {', '.join(allowed)}"
+        )
 
 
 def _count(rng: np.random.Generator, bounds: tuple[int, int]) -> int:
@@ -337,8 +368,9 @@ def make_tabletop_scene(
     elif table_class not in ("table", "coffee_table"):
         raise InvalidInputError(f"table_class must be 'table' or 'coffee_table', got {table_class!r}")
     table_model = library.sample(table_class, rng)
-    table = PlacedObject(table_model, table_class, 1,
-                         _pose(np.zeros(2), 0.0, rng.uniform(0, 2 * np.pi), rng.uniform(*SCALE_RANGE)))
+    table = PlacedObject(
+        table_model, table_class, 1, _pose(np.zeros(2), 0.0, rng.uniform(0, 2 * np.pi), rng.uniform(*SCALE_RANGE))
+    )
     triangles, top = _top_triangles(table.world_mesh())
     objects = [table]
 
@@ -356,13 +388,34 @@ def make_tabletop_scene(
     for k, name in enumerate(wanted):
         # Distractors go anywhere on the top, the objects of interest close together.
         near = k < n_classes
-        placed = _place(objects, library.sample(name, rng), name, rng, center=cluster if near else np.zeros(2),
-                        spread=spread if near else 0.35, z=top, gap=rng.uniform(0.005, 0.03), support=1, fits=fits,
-                        edge_margin=_TABLE_EDGE_MARGIN)
+        placed = _place(
+            objects,
+            library.sample(name, rng),
+            name,
+            rng,
+            center=cluster if near else np.zeros(2),
+            spread=spread if near else 0.35,
+            z=top,
+            gap=rng.uniform(0.005, 0.03),
+            support=1,
+            fits=fits,
+            edge_margin=_TABLE_EDGE_MARGIN,
+        )
         if not placed and k < len(include):
             # A required object goes anywhere on the top rather than be missing.
-            _place(objects, library.sample(name, rng), name, rng, center=np.zeros(2), spread=0.5, z=top,
-                   gap=0.005, support=1, fits=fits, edge_margin=_TABLE_EDGE_MARGIN)
+            _place(
+                objects,
+                library.sample(name, rng),
+                name,
+                rng,
+                center=np.zeros(2),
+                spread=0.5,
+                z=top,
+                gap=0.005,
+                support=1,
+                fits=fits,
+                edge_margin=_TABLE_EDGE_MARGIN,
+            )
     return VirtualScene("tabletop", objects, LABELS, [_floor(rng, 4.0)])
 
 
@@ -401,8 +454,18 @@ def make_furniture_scene(
     objects: list[PlacedObject] = []
     spread = rng.uniform(0.7, 1.1)
     for name in wanted:
-        _place(objects, library.sample(name, rng), name, rng, center=np.zeros(2), spread=spread, z=0.0,
-               gap=rng.uniform(0.1, 0.4), support=0, fits=lambda corners: True)
+        _place(
+            objects,
+            library.sample(name, rng),
+            name,
+            rng,
+            center=np.zeros(2),
+            spread=spread,
+            z=0.0,
+            gap=rng.uniform(0.1, 0.4),
+            support=0,
+            fits=lambda corners: True,
+        )
     if not objects:
         raise InvalidInputError("a furniture scene needs at least one object: raise n_objects or n_distractors")
     return VirtualScene("furniture", objects, LABELS, [_floor(rng, 6.0)])
