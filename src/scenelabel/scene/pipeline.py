@@ -545,7 +545,9 @@ def label_scene(
                 hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-        result = _assign(probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0), rest)
+        result = _assign(
+            probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0), rest
+        )
         results.append(result)
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
