@@ -290,7 +290,8 @@ def capture(
     Notes
     -----
     Colours are the flat face colours (no lighting), and normals the exact face normals, not
-    estimates from the noisy points.
+    estimates from the noisy points; training windows and benchmarks replace or drop them, as
+    a real scan has none.
     """
     rng = np.random.default_rng(random_state)
     if n_views is None:
