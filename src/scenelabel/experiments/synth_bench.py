@@ -275,10 +275,10 @@ def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> 
     methods = list(result["methods"])
     rows = []
     for name in [n for n in order if n in names]:
+        i = list(names).index(name)
         cells = []
         for method in methods:
             per_class = result["methods"][method]["points"]["per_class"]
-            i = list(names).index(name)
             cells.append(
                 f"{format_percent(per_class['precision'][i], 5)} / {format_percent(per_class['recall'][i], 5)}"
             )

@@ -62,8 +62,11 @@ OBJECT_LABEL = "object"
 """The label of things that stand on the ground or a support but fit none of the model's classes."""
 _OBJECT_COLOR = (150, 120, 200)
 
+# A sliding window claims the voxels within its side over this: the half-diagonal of the
+# class's footprint, which the window side exceeds by 15 % (synth.samples.WINDOW_MARGIN).
+_CLAIM_DIVISOR = 2.3
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
-# claimed half-footprint (side / 2.3) of some window centre.
+# claimed half-footprint of some window centre.
 _SLIDE_STEP = 0.4
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
@@ -720,6 +723,28 @@ class _Windows:
         self.xyz = self.cloud.xyz.astype(np.float64)
         self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
 
+    def _standing_windows(
+        self,
+        nearby: PointCloud,
+        xy: np.ndarray,
+        height: float,
+        support_height: float,
+        size: np.ndarray,
+        yaws: Sequence[float],
+    ) -> list:
+        """The voxelised windows of one class at ``xy``, one per yaw, standing on the support.
+
+        As the training windows: centred at the object's mid-height (``height`` above the
+        support, at most the window's), so the support's surface is inside the bottom margin.
+        """
+        centre = (xy[0], xy[1], support_height + min(height, size[2]) / 2)
+        return [
+            voxelize_window(
+                nearby, Box(centre, size, yaw), resolution=self.model.resolution, attributes=self.model.voxel_attributes
+            )
+            for yaw in yaws
+        ]
+
     def probabilities(
         self,
         points: np.ndarray,
@@ -749,16 +774,8 @@ class _Windows:
                 out[name] = 0.0  # a speck far smaller than any object of the class: no window needed
                 continue
             nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
-            for yaw in yaws:
-                # As the training windows: centred at the object's mid-height, so the support's
-                # surface is inside the bottom margin of the window.
-                box = Box((centre[0], centre[1], support_height + min(height, size[2]) / 2), size, yaw)
-                grids.append(
-                    voxelize_window(
-                        nearby, box, resolution=self.model.resolution, attributes=self.model.voxel_attributes
-                    )
-                )
-                jobs.append(name)
+            grids += self._standing_windows(nearby, centre, height, support_height, size, yaws)
+            jobs += [name] * len(yaws)
         if grids:
             features = self.model.features(grids)
             jobs = np.asarray(jobs)
@@ -776,10 +793,10 @@ class _Windows:
 
         A blob wider than one object of a class (touching objects, an object against a larger
         one) may hold several things: that class's window slides over it on a grid of
-        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws, standing on the
-        support, as the paper's detectors slide over images. Each voxel of the blob takes the
-        best response of the windows centred within an object's half-footprint of it (the
-        window side / 2.3, the footprint's half-diagonal), or of the nearest window.
+        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws,
+        standing on the support, as the paper's detectors slide over images. Each voxel of the blob takes the
+        best response of the windows centred within an object's half-footprint of it
+        (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window.
 
         Returns
         -------
@@ -819,14 +836,8 @@ class _Windows:
                 nearby = self.cloud.select(region[np.einsum("ij,ij->i", offsets, offsets) <= reach**2])
                 under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
                 height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
-                for yaw in yaws:
-                    box = Box((xy[0], xy[1], support_height + min(height, size[2]) / 2), size, yaw)
-                    grids.append(
-                        voxelize_window(
-                            nearby, box, resolution=self.model.resolution, attributes=self.model.voxel_attributes
-                        )
-                    )
-                    jobs.append(name)
+                grids += self._standing_windows(nearby, xy, height, support_height, size, yaws)
+                jobs += [name] * len(yaws)
         if not grids:
             return {}
         features = self.model.features(grids)
@@ -839,7 +850,7 @@ class _Windows:
                 .max(axis=1)
             )
             d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
-            claim = d2 <= (float(self.model.window_sizes[name][0]) / 2.3) ** 2
+            claim = d2 <= (float(self.model.window_sizes[name][0]) / _CLAIM_DIVISOR) ** 2
             best = np.where(claim, p[None, :], -1.0).max(axis=1)
             out[name] = np.where(best >= 0, best, p[np.argmin(d2, axis=1)])
         return out
