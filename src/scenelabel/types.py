@@ -234,12 +234,15 @@ class RGBDFrame:
     color : ndarray, shape (H, W, 3), uint8, optional
     pose : ndarray, shape (4, 4)
         Camera-to-world transform (the camera looks along +z, x right, y down).
+    fields : dict of str -> ndarray, shape (H, W)
+        Per-pixel annotations (a synthetic capture's ``label`` and ``instance``).
     """
 
     depth: np.ndarray
     intrinsics: CameraIntrinsics
     color: np.ndarray | None = None
     pose: np.ndarray = field(default_factory=lambda: np.eye(4))
+    fields: dict[str, np.ndarray] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.depth = np.asarray(self.depth, dtype=np.float32)
@@ -250,6 +253,9 @@ class RGBDFrame:
         self.pose = np.asarray(self.pose, dtype=np.float64)
         if self.pose.shape != (4, 4):
             raise InvalidInputError(f"pose must be 4 x 4, got {self.pose.shape}")
+        for name, values in self.fields.items():
+            if np.shape(values) != self.depth.shape:
+                raise InvalidInputError(f"field {name!r} has shape {np.shape(values)}, the depth {self.depth.shape}")
 
 
 # Background grey, then one hue per HMP3D class in class order (bowl red, cap green, cereal box

@@ -271,7 +271,8 @@ def capture(
         strided size and intrinsics).
     random_state : int or Generator, optional
     return_frames : bool, default False
-        Also return the RGB-D frames (depth in metres, 0 where nothing was hit).
+        Also return the RGB-D frames (depth in metres, 0 where nothing was hit), with the
+        ``label`` and ``instance`` of every pixel in their ``fields`` (0 where nothing was hit).
     target : ndarray, shape (3,), optional
         Point the cameras look at; default the scene's focus.
     distance : (float, float), optional
@@ -341,7 +342,14 @@ def capture(
             color = np.zeros((len(directions), 3), np.uint8)
             color[pixels] = face_colors[tri]
             shape = (frame_intrinsics.height, frame_intrinsics.width)
-            frames.append(RGBDFrame(z.reshape(shape), frame_intrinsics, color.reshape(shape + (3,)), pose))
+            pixel_fields = {}
+            for name, values in (("label", labels), ("instance", instances)):
+                image = np.zeros(len(directions), np.int32)
+                image[pixels] = values[tri]
+                pixel_fields[name] = image.reshape(shape)
+            frames.append(
+                RGBDFrame(z.reshape(shape), frame_intrinsics, color.reshape(shape + (3,)), pose, pixel_fields)
+            )
     return Capture(PointCloud.concatenate(parts), frames, poses[:, :3, 3].copy(), poses)
 
 
