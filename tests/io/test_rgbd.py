@@ -13,6 +13,7 @@ from scenelabel.io.rgbd import (
     read_depth,
     read_frame,
     read_intrinsics,
+    read_sequence,
     read_trajectory,
     write_color,
     write_depth,
@@ -158,3 +159,38 @@ def test_errors(tmp_path):
         read_intrinsics(tmp_path)
     with pytest.raises(InvalidInputError):
         fuse_frames([])
+
+
+def test_sequence_folder_round_trip(tmp_path):
+    k = CameraIntrinsics(8, 6, 7.0, 7.0, 3.5, 2.5)
+    poses = [np.eye(4), np.eye(4)]
+    poses[1][0, 3] = 0.25
+    frames = [
+        RGBDFrame(np.full((6, 8), 1.0 + i, np.float32), k, np.full((6, 8, 3), 40 * i, np.uint8), pose)
+        for i, pose in enumerate(poses)
+    ]
+    for i, frame in enumerate(frames):
+        write_color(tmp_path / "color" / f"{i:06d}.png", frame.color)
+        write_depth(tmp_path / "depth" / f"{i:06d}.png", frame.depth)
+    write_intrinsics(tmp_path / "intrinsics.json", k)
+    write_trajectory(tmp_path / "trajectory.log", poses)
+    read = read_sequence(tmp_path)
+    assert len(read) == 2 and read[1].intrinsics == k
+    np.testing.assert_allclose(read[1].depth, 2.0)
+    np.testing.assert_allclose(read[1].pose, poses[1])
+    assert (read[1].color == 40).all()
+
+
+def test_sequence_folder_errors(tmp_path):
+    with pytest.raises(FormatError, match="folder"):
+        read_sequence(tmp_path / "missing")
+    (tmp_path / "depth").mkdir()
+    write_depth(tmp_path / "depth" / "0.png", np.ones((4, 4), np.float32))
+    with pytest.raises(FormatError, match="colour images"):
+        read_sequence(tmp_path)
+    write_color(tmp_path / "color" / "0.png", np.zeros((4, 4, 3), np.uint8))
+    with pytest.raises(FormatError, match="trajectory"):
+        read_sequence(tmp_path)
+    write_trajectory(tmp_path / "trajectory.log", [np.eye(4), np.eye(4)])
+    with pytest.raises(FormatError, match="2 poses for 1 frames"):
+        read_sequence(tmp_path, intrinsics=CameraIntrinsics(4, 4, 4.0, 4.0, 1.5, 1.5))

@@ -213,6 +213,12 @@ class EvaluationReport:
     accuracy: float
     extra: dict = field(default_factory=dict)
 
+    @property
+    def macro_f(self) -> float:
+        """The harmonic mean of the macro precision and recall (NaN when both are 0 or NaN)."""
+        p, r = self.macro_precision, self.macro_recall
+        return 2 * p * r / (p + r) if p + r > 0 else float("nan")
+
     def to_dict(self) -> dict:
         """A JSON-ready dict (NaN becomes None)."""
 
@@ -231,7 +237,11 @@ class EvaluationReport:
                 "support": [int(s) for s in self.support],
             },
             "confusion": self.confusion.astype(int).tolist(),
-            "macro": {"precision": scalar(self.macro_precision), "recall": scalar(self.macro_recall)},
+            "macro": {
+                "precision": scalar(self.macro_precision),
+                "recall": scalar(self.macro_recall),
+                "f": scalar(self.macro_f),
+            },
             "weighted": {
                 "precision": scalar(self.weighted_precision),
                 "recall": scalar(self.weighted_recall),

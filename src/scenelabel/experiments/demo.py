@@ -40,19 +40,60 @@ from scenelabel.learn.model import SceneModel
 from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
 from scenelabel.scene.training import train_scene_model
 
-# Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
-PAPER_HMP3D = {
-    "bowl": (100.0, 96.2),
-    "cap": (91.3, 98.2),
-    "cereal_box": (85.1, 100.0),
-    "coffee_mug": (90.0, 93.9),
-    "soda_can": (100.0, 81.9),
-    "coffee_table": (96.1, 100.0),
-    "chair": (57.6, 100.0),
-    "sofa": (82.7, 100.0),
-    "table": (95.3, 98.7),
-    "background": (99.9, 80.0),
-    "overall": (89.8, 94.9),
+# Table I of the HMP3D paper (precision / recall in %, RGB-D Scenes v.2, real data), all four rows.
+PAPER_TABLE_I = {
+    "Det3DMRF": {
+        "bowl": (65.4, 84.7),
+        "cap": (62.9, 98.7),
+        "cereal_box": (64.2, 96.3),
+        "coffee_mug": (48.1, 84.7),
+        "soda_can": (61.1, 95.1),
+        "coffee_table": (12.7, 15.8),
+        "chair": (18.4, 20.8),
+        "sofa": (25.1, 30.9),
+        "table": (14.6, 22.1),
+        "background": (43.9, 99.5),
+        "overall": (41.6, 64.9),
+    },
+    "HMP2D": {
+        "bowl": (74.4, 85.0),
+        "cap": (74.9, 98.6),
+        "cereal_box": (79.9, 98.6),
+        "coffee_mug": (64.4, 87.8),
+        "soda_can": (78.2, 98.1),
+        "coffee_table": (11.9, 17.9),
+        "chair": (17.7, 17.2),
+        "sofa": (29.3, 39.8),
+        "table": (16.4, 23.3),
+        "background": (42.9, 99.6),
+        "overall": (49.0, 66.6),
+    },
+    "HMP3D": {
+        "bowl": (100.0, 96.2),
+        "cap": (91.3, 98.2),
+        "cereal_box": (85.1, 100.0),
+        "coffee_mug": (90.0, 93.9),
+        "soda_can": (100.0, 81.9),
+        "coffee_table": (96.1, 100.0),
+        "chair": (57.6, 100.0),
+        "sofa": (82.7, 100.0),
+        "table": (95.3, 98.7),
+        "background": (99.9, 80.0),
+        "overall": (89.8, 94.9),
+    },
+    "HMP2D+3D": {
+        "bowl": (97.0, 89.1),
+        "cap": (82.7, 99.0),
+        "cereal_box": (96.2, 99.3),
+        "coffee_mug": (81.0, 92.6),
+        "soda_can": (97.7, 98.0),
+        "coffee_table": (98.7, 98.0),
+        "chair": (89.7, 94.5),
+        "sofa": (92.5, 92.0),
+        "table": (97.6, 96.0),
+        "background": (95.8, 95.0),
+        "overall": (92.8, 95.3),
+    },
 }
 # Table I's column order.
 TABLE_ORDER = (
@@ -93,6 +134,9 @@ class DemoConfig:
         Tabletop and furniture scenes of the training library on which the MRF's lambda is chosen.
     stride_factor : int
         Multiplies the pixel stride drawn for each validation and test capture (1: the drawn 1-2).
+    detector_scenes : (int, int)
+        Tabletop and furniture scenes of the training library whose frames (three views each)
+        train the image detectors.
     voxel_size : float
         Scene grid of segmentation and MRF, metres.
     """
@@ -109,6 +153,7 @@ class DemoConfig:
     test_scenes: tuple[int, int]
     validation_scenes: tuple[int, int]
     stride_factor: int
+    detector_scenes: tuple[int, int] = (8, 8)
     voxel_size: float = 0.02
 
 
@@ -142,6 +187,7 @@ CONFIGS: dict[str, DemoConfig] = {
         test_scenes=(7, 7),
         validation_scenes=(4, 4),
         stride_factor=1,
+        detector_scenes=(40, 40),
     ),
     # A seconds-long smoke run for tests.
     "tiny": DemoConfig(
@@ -157,6 +203,7 @@ CONFIGS: dict[str, DemoConfig] = {
         test_scenes=(1, 1),
         validation_scenes=(1, 0),
         stride_factor=8,
+        detector_scenes=(1, 1),
         voxel_size=0.03,
     ),
 }
@@ -206,56 +253,75 @@ def run_demo(
     seconds: dict[str, float] = {}
     started = time.perf_counter()
 
-    model = build_demo_model(out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=6, seconds=seconds)
-    lam = model.params["mrf"]["lambda"]
+    model = build_demo_model(out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=7, seconds=seconds)
+    lam, alpha = model.params["mrf"]["lambda"], model.params["mrf"]["alpha"]
     t = time.perf_counter()
     model_path = model.save(out / "model")
+    # The Det3DMRF row's HOG detectors: the same frames and windows, other features (not part of the model).
+    hog = train_demo_detectors(cfg, model, seed=seed, kind="hog")
     seconds["validation"] += time.perf_counter() - t
 
     say(
-        f"[4/6] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes "
+        f"[5/7] generating {cfg.test_scenes[0]} tabletop and {cfg.test_scenes[1]} furniture test scenes "
         "(unseen seeds and shapes)"
     )
     t = time.perf_counter()
     scenes = make_test_scenes(cfg, seed=seed)
     seconds["test_scenes"] = time.perf_counter() - t
 
-    say(f"[5/6] labelling the test scenes (MRF lambda {lam:g})")
+    say(f"[6/7] labelling the test scenes (MRF lambda {lam:g}, image weight alpha {alpha:.3g})")
     t = time.perf_counter()
-    predictions, labelings = label_bench_scenes(model, scenes, voxel_size=cfg.voxel_size, log=say)
+    predictions, labelings = label_bench_scenes(
+        model, scenes, voxel_size=cfg.voxel_size, baseline_detectors=hog, log=say
+    )
     predictions["hmp3d_mrf_paper_lambda"] = [
-        known_classes(labeling.with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set) for labeling in labelings
+        known_classes(labeling.with_image_weight(1.0).with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set)
+        for labeling in labelings
     ]
     per_scene = [_scene_report(out / "scenes", scene, labeling) for scene, labeling in zip(scenes, labelings)]
     seconds["labelling"] = time.perf_counter() - t
 
-    say("[6/6] evaluating")
+    say("[7/7] evaluating")
     names = list(model.label_set.names)
     y_true = np.concatenate([scene.labels for scene in scenes])
-    without, with_mrf, with_paper_mrf = (
-        evaluate_labels(y_true, np.concatenate(predictions[m]), names)
-        for m in ("hmp3d", "hmp3d_mrf", "hmp3d_mrf_paper_lambda")
-    )
+    reports = {m: evaluate_labels(y_true, np.concatenate(p), names) for m, p in predictions.items()}
     scores = score_scenes(
-        scenes, {m: predictions[m] for m in ("hmp3d", "hmp3d_mrf")}, names, model.label_set.background
+        scenes, {m: predictions[m] for m in ("hmp3d", "hmp3d_mrf", "hmp2d3d_mrf")}, names, model.label_set.background
     )
-    table = table_one(without, with_mrf, with_paper_mrf, lam) + "\n\n" + format_objects(scores, names, TABLE_ORDER)
-    plot_confusion_matrix(
-        with_mrf.confusion, names, out / "confusion.png", title="HMP3D + MRF, held-out synthetic scenes"
+    table = (
+        table_one(reports, lam, alpha)
+        + "\n\n"
+        + paper_table_one()
+        + "\n\n"
+        + format_objects(scores, names, TABLE_ORDER)
+        + "\n\n"
+        + where_fusion_helps(reports["hmp3d_mrf"], reports["hmp2d3d_mrf"])
     )
     plot_confusion_matrix(
-        without.confusion, names, out / "confusion_without_mrf.png", title="HMP3D alone, held-out synthetic scenes"
+        reports["hmp2d3d_mrf"].confusion,
+        names,
+        out / "confusion.png",
+        title="HMP2D+3D + MRF, held-out synthetic scenes",
+    )
+    plot_confusion_matrix(
+        reports["hmp3d"].confusion,
+        names,
+        out / "confusion_without_mrf.png",
+        title="HMP3D alone, held-out synthetic scenes",
     )
     seconds["total"] = time.perf_counter() - started
     evaluation = {
-        "hmp3d": without.to_dict(),
-        "hmp3d_mrf": with_mrf.to_dict(),
-        "hmp3d_mrf_paper_lambda": with_paper_mrf.to_dict(),
+        **{m: r.to_dict() for m, r in reports.items()},
         "objects_and_scenes": {m: {k: v for k, v in r.items() if k != "points"} for m, r in scores["methods"].items()},
         "lambda": lam,
         "lambda_sweep_on_validation": model.params["mrf"]["sweep"],
+        "alpha": alpha,
+        "alpha_sweep_on_validation": model.params["mrf"]["alpha_sweep"],
         "paper_lambda": PAPER_LAMBDA,
-        "paper_hmp3d_table_i": {k: {"precision": p, "recall": r} for k, (p, r) in PAPER_HMP3D.items()},
+        "paper_table_i": {
+            row: {k: {"precision": p, "recall": r} for k, (p, r) in figures.items()}
+            for row, figures in PAPER_TABLE_I.items()
+        },
     }
     report = {
         "config": asdict(cfg),
@@ -321,28 +387,54 @@ def build_demo_model(
     model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
     seconds["training"] = time.perf_counter() - t
 
+    say(f"[3/{steps}] training the image detectors on frames of {sum(cfg.detector_scenes)} scenes")
+    t = time.perf_counter()
+    model.detectors = train_demo_detectors(cfg, model, seed=seed, kind="hmp2d", log=say)
+    seconds["detectors"] = time.perf_counter() - t
+
     say(
-        f"[3/{steps}] choosing the MRF's lambda on {sum(cfg.validation_scenes)} validation scenes "
-        "of the training library"
+        f"[4/{steps}] choosing the MRF's lambda and the image weight alpha on {sum(cfg.validation_scenes)} "
+        "validation scenes of the training library"
     )
     t = time.perf_counter()
     validation = make_bench_scenes(
-        cfg.validation_scenes, seed=seed + 7, library_seed=seed, prefix="validation-", stride_factor=cfg.stride_factor
+        cfg.validation_scenes,
+        seed=seed + 7,
+        library_seed=seed,
+        prefix="validation-",
+        stride_factor=cfg.stride_factor,
+        with_frames=True,
     )
     lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
-    for value, (p, r) in sweep.items():
-        say(
-            f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %"
-            + ("  <- chosen" if value == lam else "")
-        )
-    model.params["mrf"] = {
-        "lambda": lam,
-        "epsilon": PAPER_EPSILON,
-        "chosen_on": f"{len(validation)} validation scenes",
-        "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()},
-    }
+    _say_sweep(say, "lambda", sweep, lam)
+    model.params["mrf"] = {"lambda": lam, "epsilon": PAPER_EPSILON, "chosen_on": f"{len(validation)} validation scenes"}
+    alpha, alpha_sweep = choose_alpha(model, validation, cfg.voxel_size)
+    _say_sweep(say, "alpha", alpha_sweep, alpha)
+    model.params["mrf"].update(
+        alpha=alpha,
+        sweep={f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()},
+        alpha_sweep={f"{v:.3f}": {"precision": p, "recall": r} for v, (p, r) in alpha_sweep.items()},
+    )
     seconds["validation"] = time.perf_counter() - t
     return model
+
+
+def _say_sweep(say: Callable[[str], None], name: str, sweep: dict, chosen: float) -> None:
+    for value, (p, r) in sweep.items():
+        say(
+            f"  {name} {value:.3g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %"
+            + ("  <- chosen" if value == chosen else "")
+        )
+
+
+def train_demo_detectors(cfg: DemoConfig, model: SceneModel, *, seed: int, kind: str, log=None):
+    """Image detectors of ``kind`` for the model's classes, on annotated frames of the training library."""
+    from scenelabel.learn.image_detectors import train_detectors
+    from scenelabel.synth.frames import annotated_frames
+    from scenelabel.synth.models import ModelLibrary
+
+    frames = annotated_frames(cfg.detector_scenes, library=ModelLibrary.builtin(seed=seed), seed=seed + 11)
+    return train_detectors(frames, model.label_set, model.window_sizes, kind=kind, random_state=seed, log=log)
 
 
 def _config(config: str | DemoConfig) -> DemoConfig:
@@ -396,24 +488,25 @@ def make_test_scenes(cfg: DemoConfig, *, seed: int) -> list[BenchScene]:
     Made like the benchmark's (:func:`~scenelabel.experiments.synth_bench.make_bench_scenes`):
     capture settings drawn per scene, positions and colours only.
     """
-    return make_bench_scenes(cfg.test_scenes, seed=seed + 1_000_003, stride_factor=cfg.stride_factor)
+    return make_bench_scenes(cfg.test_scenes, seed=seed + 1_000_003, stride_factor=cfg.stride_factor, with_frames=True)
 
 
 LAMBDA_GRID = (0.5, 1.0, 1.5, 2.0, 3.0, 5.0, 10.0, 50.0)
-LAMBDA_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
+# The voxel term's weight in eq. 2, from the paper's 1/6 to the voxel classifiers alone.
+ALPHA_GRID = (1 / 6, 1 / 3, 1 / 2, 2 / 3, 5 / 6, 1.0)
+VALIDATION_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
 
 
 def choose_lambda(
     model: SceneModel, scenes: list[BenchScene], voxel_size: float, grid: tuple[float, ...] = LAMBDA_GRID
 ) -> tuple[float, dict[float, tuple[float, float]]]:
-    """The MRF lambda of ``grid`` that does best on labelled validation scenes.
+    """The MRF lambda of ``grid`` that does best on labelled validation scenes (voxel classifiers only).
 
-    Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence.
-    The score is the pooled macro precision + recall plus the mean over scenes of the worst
-    class recall in each: a lambda that merges one scene's small objects into their table
-    loses there even when the pooled figures barely move. The smallest lambda within
-    :data:`LAMBDA_MARGIN` of the best score is taken: the sweep is often flat over a wide range,
-    and a larger lambda than the validation scenes need is what erases small objects elsewhere.
+    Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence,
+    and the values are scored by :func:`choose_on_validation`. The smallest lambda within
+    :data:`VALIDATION_MARGIN` of the best score is taken: the sweep is often flat over a wide
+    range, and a larger lambda than the validation scenes need is what erases small objects
+    elsewhere.
 
     Returns
     -------
@@ -421,25 +514,56 @@ def choose_lambda(
     sweep : dict of float -> (precision, recall)
         The pooled macro figures of each lambda.
     """
-    names = list(model.label_set.names)
-    background = model.label_set.background
     labels = {lam: [] for lam in grid}
     for scene in scenes:
-        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False)
+        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False, use_images=False)
         for lam in grid:
             labels[lam].append(known_classes(labeling.with_mrf(lam=lam).labels, labeling.label_set))
+    return choose_on_validation(model, scenes, labels)
+
+
+def choose_alpha(
+    model: SceneModel, scenes: list[BenchScene], voxel_size: float, grid: tuple[float, ...] = ALPHA_GRID
+) -> tuple[float, dict[float, tuple[float, float]]]:
+    """The weight alpha of the voxel term against the image term (eq. 2) that does best on validation.
+
+    Each scene is labelled once with its frames (and the model's lambda), then re-weighed for
+    every alpha of ``grid``; scored as :func:`choose_lambda`, the smallest alpha (the most image
+    weight, toward the paper's 1/6) within :data:`VALIDATION_MARGIN` of the best is taken.
+    """
+    if model.detectors is None or not all(s.frames for s in scenes):
+        raise InvalidInputError("choosing alpha needs a model with image detectors and scenes with frames")
+    labels = {alpha: [] for alpha in grid}
+    for scene in scenes:
+        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, frames=scene.frames)
+        for alpha in grid:
+            labels[alpha].append(known_classes(labeling.with_image_weight(alpha).labels, labeling.label_set))
+    return choose_on_validation(model, scenes, labels)
+
+
+def choose_on_validation(
+    model: SceneModel, scenes: list[BenchScene], labels: dict[float, list[np.ndarray]]
+) -> tuple[float, dict[float, tuple[float, float]]]:
+    """The smallest value whose labels score within :data:`VALIDATION_MARGIN` of the best, and the sweep.
+
+    The score is the pooled macro precision + recall plus the mean over scenes of the worst
+    class recall in each: a setting that merges one scene's small objects into their table loses
+    there even when the pooled figures barely move.
+    """
+    names = list(model.label_set.names)
+    background = model.label_set.background
     y = np.concatenate([scene.labels for scene in scenes])
     sweep, score = {}, {}
-    for lam in grid:
-        report = evaluate_labels(y, np.concatenate(labels[lam]), names)
-        sweep[lam] = (float(report.macro_precision), float(report.macro_recall))
+    for value, predicted in labels.items():
+        report = evaluate_labels(y, np.concatenate(predicted), names)
+        sweep[value] = (float(report.macro_precision), float(report.macro_recall))
         worst = [
             min(scene_class_recall(s.labels, pred, names, background).values(), default=1.0)
-            for s, pred in zip(scenes, labels[lam])
+            for s, pred in zip(scenes, predicted)
         ]
-        score[lam] = float(np.nan_to_num(sum(sweep[lam]))) + float(np.mean(worst))
+        score[value] = float(np.nan_to_num(sum(sweep[value]))) + float(np.mean(worst))
     top = max(score.values())
-    return min(lam for lam in grid if score[lam] >= top - LAMBDA_MARGIN), sweep
+    return min(v for v in labels if score[v] >= top - VALIDATION_MARGIN), sweep
 
 
 def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> dict:
@@ -486,30 +610,56 @@ def _pr(report, name: str) -> str:
     return f"{format_percent(p, 5)} / {format_percent(r, 5)}"
 
 
-def table_one(without, with_mrf, with_paper_mrf, lam: float) -> str:
-    """Table I layout: rows are the classes and the macro average, columns the methods (P / R %)."""
-    reports = (without, with_mrf, with_paper_mrf)
-    rows = []
-    for name in TABLE_ORDER:
-        if name not in without.names:
-            continue
-        rows.append([name, *(_pr(r, name) for r in reports), "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D[name])])
-    rows.append(
-        [
-            "overall (macro)",
-            *(f"{format_percent(r.macro_precision, 5)} / {format_percent(r.macro_recall, 5)}" for r in reports),
-            "{:5.1f} / {:5.1f}".format(*PAPER_HMP3D["overall"]),
-        ]
-    )
-    header = [
-        "class",
-        "HMP3D alone",
-        f"HMP3D + MRF (lambda {lam:g})",
-        f"HMP3D + MRF (paper lambda {PAPER_LAMBDA:g})",
-        "paper HMP3D, Table I",
-    ]
+# Table I's rows as the demo measures them: method key, column title.
+DEMO_ROWS = (
+    ("det3dmrf", "Det3DMRF"),
+    ("hmp2d_mrf", "HMP2D"),
+    ("hmp3d", "HMP3D alone"),
+    ("hmp3d_mrf", "HMP3D"),
+    ("hmp2d3d_mrf", "HMP2D+3D"),
+    ("hmp3d_mrf_paper_lambda", "HMP3D, paper lambda"),
+)
+
+
+def _macro(report) -> str:
+    return f"{format_percent(report.macro_precision, 5)} / {format_percent(report.macro_recall, 5)}"
+
+
+def table_one(reports: dict, lam: float, alpha: float) -> str:
+    """Table I layout: rows are the classes and the macro average, columns the methods (P / R %).
+
+    All rows but "HMP3D alone" go through the MRF; Det3DMRF and HMP2D use the image term alone
+    (HOG and HMP2D detectors), HMP3D the voxel term alone, HMP2D+3D both with weight ``alpha``.
+    """
+    methods = [(key, title) for key, title in DEMO_ROWS if key in reports]
+    first = reports[methods[0][0]]
+    rows = [[name, *(_pr(reports[key], name) for key, _ in methods)] for name in TABLE_ORDER if name in first.names]
+    rows.append(["overall (macro)", *(_macro(reports[key]) for key, _ in methods)])
     title = (
-        "Per-point precision / recall (%) on held-out synthetic scenes (ours); "
-        "the last column is the paper's HMP3D row on real RGB-D Scenes v.2"
+        f"Per-point precision / recall (%) on held-out synthetic scenes (ours; MRF lambda {lam:g}, "
+        f"alpha {alpha:.3g}, paper lambda {PAPER_LAMBDA:g})"
     )
-    return title + "\n" + format_table(rows, header)
+    return title + "\n" + format_table(rows, ["class", *(title for _, title in methods)])
+
+
+def paper_table_one() -> str:
+    """The paper's Table I (real RGB-D Scenes v.2), in the layout of :func:`table_one`."""
+    rows = [
+        [name, *("{:5.1f} / {:5.1f}".format(*PAPER_TABLE_I[row][name]) for row in PAPER_TABLE_I)]
+        for name in (*TABLE_ORDER, "overall")
+    ]
+    return "The paper's Table I (RGB-D Scenes v.2, real data)\n" + format_table(rows, ["class", *PAPER_TABLE_I])
+
+
+def where_fusion_helps(voxels_only, fused) -> str:
+    """A line per class whose F-measure the image term changed by at least one point, and the macro F."""
+    lines = []
+    for i, name in enumerate(fused.names):
+        before, after = voxels_only.f1[i], fused.f1[i]
+        if np.isfinite(before) and np.isfinite(after) and abs(after - before) >= 0.01:
+            lines.append(f"  {name}: F {100 * before:.1f} -> {100 * after:.1f}")
+    head = (
+        f"Image evidence (HMP2D+3D against HMP3D, both with the MRF): macro F {100 * voxels_only.macro_f:.1f} -> "
+        f"{100 * fused.macro_f:.1f}"
+    )
+    return "\n".join([head, *(lines or ["  no class changed by a point of F"])])

@@ -18,7 +18,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -75,6 +75,8 @@ class BenchScene:
     instances : ndarray, shape (N,), int64
         True object id per point (0: floor and other background).
     settings : CaptureSettings
+    frames : list of RGBDFrame
+        The posed colour and depth frames of the capture (no per-pixel truth), when asked for.
     """
 
     name: str
@@ -83,6 +85,7 @@ class BenchScene:
     labels: np.ndarray
     instances: np.ndarray
     settings: CaptureSettings
+    frames: list = field(default_factory=list)
 
 
 def make_bench_scenes(
@@ -92,6 +95,7 @@ def make_bench_scenes(
     library_seed: int | None = None,
     prefix: str = "",
     stride_factor: int = 1,
+    with_frames: bool = False,
 ) -> list[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings.
 
@@ -108,6 +112,8 @@ def make_bench_scenes(
         Put before each scene's name.
     stride_factor : int
         Multiplies each drawn pixel stride (quick runs and tests; 1 for the benchmark).
+    with_frames : bool
+        Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
@@ -131,7 +137,10 @@ def make_bench_scenes(
                 noise_sigma=settings.noise_sigma,
                 depth_noise=settings.noise == "kinect",
                 random_state=rng,
-            ).cloud
+                return_frames=with_frames,
+            )
+            frames = [replace(f, fields={}) for f in shot.frames]
+            shot = shot.cloud
             scenes.append(
                 BenchScene(
                     f"{prefix}{kind}{i}",
@@ -140,6 +149,7 @@ def make_bench_scenes(
                     np.asarray(shot.fields["label"], np.int64),
                     np.asarray(shot.fields["instance"], np.int64),
                     settings,
+                    frames,
                 )
             )
     return scenes
@@ -234,6 +244,7 @@ def label_bench_scenes(
     *,
     voxel_size: float | None = None,
     other_objects: bool = True,
+    baseline_detectors=None,
     log: Callable[[str], None] | None = None,
 ) -> tuple[dict[str, list[np.ndarray]], list]:
     """Label each scene (floor mode) with and without the MRF; the labellings are returned too.
@@ -241,20 +252,37 @@ def label_bench_scenes(
     With ``other_objects`` the ``object`` label counts as background in the predictions, as the
     truth has no such class: the figures then say what labelling other objects costs the
     known classes.
+
+    When the model has image detectors and the scenes their frames, the rows of Table I are
+    all made from one labelling: ``hmp3d`` / ``hmp3d_mrf`` weigh the image term by zero
+    (alpha = 1), ``hmp2d_mrf`` the voxel term by zero (alpha = 0), ``hmp2d3d`` / ``hmp2d3d_mrf``
+    use the model's alpha, and ``det3dmrf`` replaces the image evidence by that of
+    ``baseline_detectors`` (the HOG detectors of the Det3DMRF row) with alpha = 0. The
+    labellings returned are the model's own (fused where it can).
     """
+    from scenelabel.scene.fusion import image_evidence
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
-    predictions: dict[str, list[np.ndarray]] = {"hmp3d": [], "hmp3d_mrf": []}
+    predictions: dict[str, list[np.ndarray]] = {}
     labelings = []
     background = model.label_set.background
     for scene in scenes:
         started = time.perf_counter()
-        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, other_objects=other_objects)
-        for method, labels in (("hmp3d", labeling.labels_unary), ("hmp3d_mrf", labeling.labels)):
-            predictions[method].append(known_classes(labels, labeling.label_set))
+        labeling = label_scene(
+            scene.cloud,
+            model,
+            mode="floor",
+            voxel_size=voxel_size,
+            other_objects=other_objects,
+            frames=scene.frames or None,
+        )
+        rows = _table_rows(labeling, scene, baseline_detectors, image_evidence)
+        for method, labels in rows.items():
+            predictions.setdefault(method, []).append(known_classes(labels, labeling.label_set))
         labelings.append(labeling)
-        recall = scene_class_recall(scene.labels, predictions["hmp3d_mrf"][-1], model.label_set.names, background)
+        best = "hmp2d3d_mrf" if "hmp2d3d_mrf" in rows else "hmp3d_mrf"
+        recall = scene_class_recall(scene.labels, predictions[best][-1], model.label_set.names, background)
         say(
             f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, "
             f"stride {scene.settings.stride}, "
@@ -265,7 +293,32 @@ def label_bench_scenes(
     return predictions, labelings
 
 
-METHOD_TITLES = {"hmp3d": "HMP3D alone", "hmp3d_mrf": "HMP3D + MRF"}
+def _table_rows(labeling, scene: BenchScene, baseline_detectors, image_evidence) -> dict[str, np.ndarray]:
+    """Per Table I method, the point labels of one scene (see :func:`label_bench_scenes`)."""
+    if labeling.voxel_image_unary is None:
+        return {"hmp3d": labeling.labels_unary, "hmp3d_mrf": labeling.labels}
+    voxels_only = labeling.with_image_weight(1.0)
+    rows = {
+        "hmp3d": voxels_only.labels_unary,
+        "hmp3d_mrf": voxels_only.labels,
+        "hmp2d_mrf": labeling.with_image_weight(0.0).labels,
+        "hmp2d3d": labeling.labels_unary,
+        "hmp2d3d_mrf": labeling.labels,
+    }
+    if baseline_detectors is not None:
+        hog = image_evidence(scene.cloud, baseline_detectors, labeling.label_set, scene.frames)
+        rows["det3dmrf"] = labeling.with_image(hog.log_probabilities, alpha=0.0).labels
+    return rows
+
+
+METHOD_TITLES = {
+    "hmp3d": "HMP3D alone",
+    "hmp3d_mrf": "HMP3D + MRF",
+    "det3dmrf": "Det3DMRF (HOG + MRF)",
+    "hmp2d_mrf": "HMP2D + MRF",
+    "hmp2d3d": "HMP2D+3D alone",
+    "hmp2d3d_mrf": "HMP2D+3D + MRF",
+}
 
 
 def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> str:

@@ -371,3 +371,56 @@ def _voxel_average(cloud: PointCloud, voxel_size: float) -> PointCloud:
 
     rgb = None if cloud.rgb is None else mean(cloud.rgb.astype(np.float64))
     return PointCloud(xyz=mean(cloud.xyz.astype(np.float64)).astype(np.float32), rgb=rgb)
+
+
+# ------------------------------------------------------------------------------- sequences
+
+# Folder names of the colour and depth images in the layouts read by read_sequence.
+_COLOR_FOLDERS = ("color", "image", "rgb")
+_DEPTH_FOLDERS = ("depth",)
+
+
+def read_sequence(
+    folder: str | os.PathLike, *, depth_scale: float = 1000.0, intrinsics: CameraIntrinsics | None = None
+) -> list[RGBDFrame]:
+    """Read a posed RGB-D sequence folder.
+
+    The layout is Open3D's reconstruction system's and Redwood's, and what ``scenelabel synth
+    scenes --frames`` writes: ``color/`` (or ``image/``, ``rgb/``) and ``depth/`` with one PNG
+    per frame, paired in name order; ``intrinsics.json`` (Open3D ``PinholeCameraIntrinsic``;
+    the Kinect default when absent and no ``intrinsics`` are given); ``trajectory.log`` (one
+    camera-to-world pose per frame).
+
+    Raises
+    ------
+    FormatError
+        A piece is missing or unreadable, or the frame and pose counts differ.
+    """
+    folder = Path(folder)
+    if not folder.is_dir():
+        raise FormatError(folder, "an RGB-D sequence is a folder (color/, depth/, trajectory.log)")
+    colors = _images(folder, _COLOR_FOLDERS)
+    depths = _images(folder, _DEPTH_FOLDERS)
+    if not depths:
+        raise FormatError(folder, "no depth/ folder of PNG images")
+    if not colors:
+        raise FormatError(folder, f"no colour images (one of {', '.join(f + '/' for f in _COLOR_FOLDERS)})")
+    if len(colors) != len(depths):
+        raise FormatError(folder, f"{len(colors)} colour and {len(depths)} depth images; they pair one to one")
+    if intrinsics is None:
+        path = folder / "intrinsics.json"
+        intrinsics = read_intrinsics(path) if path.is_file() else CameraIntrinsics.kinect()
+    trajectory = folder / "trajectory.log"
+    if not trajectory.is_file():
+        raise FormatError(folder, "no trajectory.log: the frames' poses are needed to place their pixels")
+    poses = read_trajectory(trajectory)
+    if len(poses) != len(depths):
+        raise FormatError(trajectory, f"{len(poses)} poses for {len(depths)} frames")
+    return [read_frame(c, d, intrinsics, depth_scale=depth_scale, pose=p) for c, d, p in zip(colors, depths, poses)]
+
+
+def _images(folder: Path, names: Sequence[str]) -> list[Path]:
+    for name in names:
+        if (folder / name).is_dir():
+            return sorted(p for p in (folder / name).iterdir() if p.suffix.lower() == ".png")
+    return []

@@ -26,6 +26,7 @@ from scenelabel.types import LABEL_SET_SCHEMA, LabelSet, VoxelGrid
 KIND = "SceneModel"
 KIND_VERSION = 1
 HMP_FOLDER = "hmp3d"
+DETECTORS_FOLDER = "image_detectors"
 
 # HMP3D section V.A: furniture stands on the ground; tabletop objects lie on a table or coffee table.
 GROUPS = ("furniture", "tabletop")
@@ -43,7 +44,11 @@ PARAMS_SCHEMA = Obj(
         # Training provenance is free-form; the one entry the pipeline reads back is typed.
         "params": Obj(
             {},
-            optional={"mrf": Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)},
+            optional={
+                "mrf": Obj(
+                    {}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6), "alpha": Num(0.0, 1.0)}, extra=True
+                )
+            },
             extra=True,
         ),
         "classifier_params": MapOf(
@@ -58,7 +63,8 @@ PARAMS_SCHEMA = Obj(
             )
         ),
         "hmp3d_folder": Str(min_len=1, max_len=255),
-    }
+    },
+    optional={"image_detectors_folder": Str(min_len=1, max_len=255)},
 )
 
 
@@ -85,6 +91,9 @@ class SceneModel:
         The voxel attributes the windows need (what HMP3D codes).
     params : dict
         Training parameters and provenance, recorded in the model file.
+    detectors : ImageDetectors, optional
+        Sliding-window detectors over RGB-D frames (HMP3D section V.A.1), whose per-pixel
+        distributions join the voxel classifiers' in the MRF's data term.
     """
 
     hmp: Any
@@ -95,6 +104,7 @@ class SceneModel:
     resolution: int
     voxel_attributes: tuple[str, ...]
     params: dict[str, Any] = field(default_factory=dict)
+    detectors: Any = None
 
     def __post_init__(self) -> None:
         classes = tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
@@ -112,6 +122,10 @@ class SceneModel:
             raise InvalidInputError(f"unknown class groups {bad}; groups are {', '.join(GROUPS)}")
         self.window_sizes = {c: np.asarray(s, dtype=np.float64).reshape(3) for c, s in self.window_sizes.items()}
         self.voxel_attributes = tuple(self.voxel_attributes)
+        if self.detectors is not None and not set(self.detectors.classes) <= set(classes):
+            raise InvalidInputError(
+                f"image detectors of {sorted(set(self.detectors.classes) - set(classes))} are not classes of the model"
+            )
 
     @property
     def classes(self) -> tuple[str, ...]:
@@ -162,9 +176,11 @@ class SceneModel:
             "classifier_params": {c: clf.get_params() for c, clf in self.classifiers.items()},
             "hmp3d_folder": HMP_FOLDER,
         }
-        return save_model(
-            path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays, parts={HMP_FOLDER: self.hmp}
-        )
+        parts = {HMP_FOLDER: self.hmp}
+        if self.detectors is not None:
+            manifest["image_detectors_folder"] = DETECTORS_FOLDER
+            parts[DETECTORS_FOLDER] = self.detectors
+        return save_model(path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays, parts=parts)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SceneModel":
@@ -204,6 +220,14 @@ class SceneModel:
                 "platt": data.array(f"classifier{i}.platt", (2,), np.float64),
             }
             classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
+        detectors = None
+        if "image_detectors_folder" in p:
+            from scenelabel.learn.image_detectors import ImageDetectors
+
+            folder = data.sub_folder(p["image_detectors_folder"])
+            if not folder.is_dir():
+                raise data.error(f"the image detectors ({p['image_detectors_folder']}/) are missing")
+            detectors = ImageDetectors.load(folder)
         try:
             return cls(
                 hmp,
@@ -214,6 +238,7 @@ class SceneModel:
                 p["resolution"],
                 tuple(p["voxel_attributes"]),
                 p["params"],
+                detectors,
             )
         except InvalidInputError as exc:
             raise data.error(f"inconsistent scene model ({exc})") from None

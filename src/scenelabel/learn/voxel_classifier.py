@@ -118,8 +118,11 @@ class VoxelClassifier:
 
     def predict_proba(self, X: np.ndarray) -> np.ndarray:
         """Calibrated ``p(class | window)``, shape (n,), strictly inside (0, 1)."""
-        scores = self.decision_function(X)
-        p = expit(-(self.platt_a_ * scores + self.platt_b_))
+        return self.probability(self.decision_function(X))
+
+    def probability(self, scores: np.ndarray) -> np.ndarray:
+        """The calibrated probability of decision values ``scores`` (the sigmoid alone)."""
+        p = expit(-(self.platt_a_ * np.asarray(scores, dtype=np.float64) + self.platt_b_))
         return np.clip(p, 1e-12, 1 - 1e-12)
 
     def predict(self, X: np.ndarray) -> np.ndarray:

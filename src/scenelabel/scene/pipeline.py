@@ -42,8 +42,9 @@ from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
+from scenelabel.scene.fusion import image_evidence
 from scenelabel.scene.mrf import data_term, label_voxels_mrf
-from scenelabel.types import LabelSet, PointCloud, as_point_cloud
+from scenelabel.types import LabelSet, PointCloud, RGBDFrame, as_point_cloud
 
 MODES = ("floor", "tabletop")
 
@@ -144,6 +145,12 @@ class SceneLabeling:
     timings : dict of str -> float
         Seconds per stage, and ``total``.
     mode : str
+    image : dict or None
+        How the image evidence was made (alpha, frames, seconds), None without it.
+    voxel_image_unary : ndarray, shape (V, L), float32, optional
+        The image term alone: ``-mean ln p_im`` over each voxel's points.
+    mrf_params : (float, float)
+        The lambda and epsilon the MRF ran with.
     """
 
     labels: np.ndarray
@@ -164,6 +171,9 @@ class SceneLabeling:
     blobs: list[BlobResult] = field(default_factory=list)
     timings: dict[str, float] = field(default_factory=dict)
     mode: str = "floor"
+    image: dict | None = None
+    voxel_image_unary: np.ndarray | None = None
+    mrf_params: tuple[float, float] = (DEFAULT_LAMBDA, PAPER_EPSILON)
 
     @property
     def probabilities(self) -> np.ndarray:
@@ -204,6 +214,51 @@ class SceneLabeling:
             voxel_labels=final,
             energy_initial=e0,
             energy_final=e1,
+            mrf_params=(lam, epsilon),
+        )
+
+    def with_image(self, log_probabilities: np.ndarray, *, alpha: float | None = None) -> "SceneLabeling":
+        """The same voxel evidence with other image evidence, ``ln p_im`` per input point (N, L).
+
+        ``alpha`` defaults to the one this labelling used (else the paper's).
+        """
+        log_p = np.asarray(log_probabilities, dtype=np.float64)
+        if log_p.shape != (len(self.point_voxel), len(self.label_set)):
+            raise InvalidInputError(
+                f"image log probabilities must have shape ({len(self.point_voxel)}, {len(self.label_set)}), "
+                f"got {log_p.shape}"
+            )
+        valid = self.point_voxel >= 0
+        voxel_image = data_term(self.point_voxel[valid], len(self.voxel_labels), log_p[valid])
+        alpha = float((self.image or {}).get("alpha", PAPER_ALPHA)) if alpha is None else alpha
+        return replace(self, voxel_image_unary=voxel_image.astype(np.float32)).with_image_weight(alpha)
+
+    def with_image_weight(self, alpha: float, *, use_mrf: bool = True) -> "SceneLabeling":
+        """The same evidence with the voxel term weighted ``alpha`` against the image term (eq. 2).
+
+        ``alpha = 0`` labels from the image detectors alone (the HMP2D row of Table I), 1 from
+        the voxel classifiers alone.
+        """
+        if self.voxel_image_unary is None:
+            raise InvalidInputError("this labelling has no image evidence to weigh")
+        unary = _unary(self.voxel_probabilities.astype(np.float64), self.voxel_image_unary.astype(np.float64), alpha)
+        initial = np.argmin(unary, axis=1).astype(np.int32)
+        final, e0, e1 = initial, None, None
+        if use_mrf:
+            final, e0, e1 = _solve(
+                self.voxel_coords, self.voxel_normals, unary, self.mrf_nodes, initial, *self.mrf_params
+            )
+        background = self.label_set.background
+        return replace(
+            self,
+            labels=_to_points(final, self.point_voxel, background),
+            labels_unary=_to_points(initial, self.point_voxel, background),
+            voxel_labels_initial=initial,
+            voxel_labels=final,
+            voxel_unary=unary.astype(np.float32),
+            energy_initial=e0,
+            energy_final=e1,
+            image={**(self.image or {}), "alpha": float(alpha)},
         )
 
     def points_per_class(self, labels: np.ndarray | None = None) -> dict[str, int]:
@@ -233,6 +288,7 @@ class SceneLabeling:
             "seconds": {k: round(v, 4) for k, v in self.timings.items()},
             "blobs": [b.to_dict() for b in self.blobs],
             "transform": np.asarray(self.transform).round(6).tolist(),
+            "image_evidence": self.image,
         }
 
     def to_open3d(self, cloud: PointCloud | np.ndarray):
@@ -354,7 +410,9 @@ def label_scene(
     voxel_size: float | None = None,
     use_mrf: bool = True,
     image_log_probabilities: np.ndarray | None = None,
-    alpha: float = PAPER_ALPHA,
+    frames: Sequence[RGBDFrame] | None = None,
+    use_images: bool = True,
+    alpha: float | None = None,
     epsilon: float = PAPER_EPSILON,
     lam: float | None = None,
     ground_tolerance: float = 0.02,
@@ -393,10 +451,19 @@ def label_scene(
         Minimise the MRF; False keeps the classifiers' labelling.
     image_log_probabilities : ndarray, shape (N, L), optional
         ``ln p_im(y | x)`` per input point from RGB-D image detectors (eq. 2), in label-id
-        order; without it ``p_im`` is uniform.
-    alpha, epsilon : float
-        MRF parameters, the paper's 1/6 and 1/4. ``alpha`` weighs the voxel classifiers
-        against the image detectors and is used only with ``image_log_probabilities``.
+        order. Without it, a model with image detectors makes it from ``frames``, or from the
+        cloud itself when it is organised (:func:`scenelabel.scene.fusion.image_evidence`);
+        otherwise ``p_im`` is uniform.
+    frames : sequence of RGBDFrame, optional
+        Posed colour frames of the scene, in the cloud's coordinates, for the image detectors.
+    use_images : bool, default True
+        False ignores the model's image detectors.
+    alpha : float, optional
+        Weight of the voxel classifiers against the image detectors (eq. 2): by default the one
+        stored with the model (chosen on validation scenes), else the paper's 1/6. Used only
+        with image evidence.
+    epsilon : float
+        The pairwise term's epsilon, the paper's 1/4.
     lam : float, optional
         MRF smoothness weight: by default the one stored with the model (chosen on validation
         scenes, see :func:`scenelabel.experiments.demo.choose_lambda`), else
@@ -513,6 +580,14 @@ def label_scene(
 
     labels = with_object_label(model.label_set) if other_objects else model.label_set
     n_labels = len(labels)
+    image = None
+    if image_log_probabilities is None and use_images and model.detectors is not None:
+        if frames is not None or (cloud.is_organized and cloud.rgb is not None):
+            evidence = image_evidence(cloud, model.detectors, labels, frames)
+            image_log_probabilities, image = evidence.log_probabilities, evidence.summary()
+            lap("image detectors")
+    if alpha is None:
+        alpha = float(model.params.get("mrf", {}).get("alpha", PAPER_ALPHA))
     background = labels.background
     # What stands above the ground or the support and fits no class: background, or "object".
     rest = labels.id_of(OBJECT_LABEL) if other_objects else background
@@ -569,15 +644,17 @@ def label_scene(
     lap("classify")
 
     probs = _floored(probs)
-    if image_log_probabilities is None:
-        unary = data_term(np.arange(n_vox), n_vox, np.log(probs))
-    else:
+    voxel_image = None
+    if image_log_probabilities is not None:
         log_p_im = np.asarray(image_log_probabilities, dtype=np.float64)
         if log_p_im.shape != (len(cloud), n_labels):
             raise InvalidInputError(
                 f"image_log_probabilities must have shape ({len(cloud)}, {n_labels}), got {log_p_im.shape}"
             )
-        unary = data_term(point_voxel, n_vox, np.log(probs)[point_voxel], log_p_im[valid], alpha=alpha)
+        # Eq. 2's mean over a voxel's points splits into the two terms' means, as p_vox is the
+        # voxel's own: keeping the image mean apart lets with_image_weight() re-weigh them.
+        voxel_image = data_term(point_voxel, n_vox, log_p_im[valid])
+    unary = _unary(probs, voxel_image, alpha)
     unary = np.asarray(unary, dtype=np.float64)
     initial = np.argmin(unary, axis=1).astype(np.int32)
     # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
@@ -611,7 +688,20 @@ def label_scene(
         blobs=results,
         timings=timings,
         mode=mode,
+        image=None if image_log_probabilities is None else {"alpha": alpha, **(image or {"given": True})},
+        voxel_image_unary=None if voxel_image is None else voxel_image.astype(np.float32),
+        mrf_params=(lam, epsilon),
     )
+
+
+def _unary(probs: np.ndarray, voxel_image: np.ndarray | None, alpha: float) -> np.ndarray:
+    """Eq. 2 per voxel: ``-(alpha ln p_vox + (1 - alpha) mean ln p_im)``, or ``-ln p_vox`` without images."""
+    voxel_term = data_term(np.arange(len(probs)), len(probs), np.log(probs))
+    if voxel_image is None:
+        return voxel_term
+    if not 0 <= alpha <= 1:
+        raise InvalidInputError(f"alpha must be in [0, 1], got {alpha}")
+    return alpha * voxel_term + (1 - alpha) * voxel_image
 
 
 def _solve(coords, normals, unary, nodes, initial, lam, epsilon):

@@ -8,7 +8,8 @@ Here each class has a linear SVM over a ``4 x 4`` grid of pooled cells of a dens
   100 atoms each), max pooled per cell;
 - ``"hog"``: histograms of oriented gradients (Dalal and Triggs: 9 unsigned orientation bins,
   magnitude weighted, of the grayscale and of the relative depth), summed per cell and
-  L2-Hys normalised per window: the Det3DMRF baseline's features.
+  L2 normalised per window (Dalal and Triggs found L2 and L2-Hys alike): the Det3DMRF
+  baseline's features.
 
 Every pixel has a depth, so a window's size in pixels follows from its class's physical size
 and the depth at its centre: no image pyramid is searched. The cells of all windows are read
@@ -52,7 +53,6 @@ CELLS = 4  # a window is CELLS x CELLS pooled cells
 _STEP = 4  # pixels between window centres
 _MAX_LEVEL = 6  # cells of at most 2^6 pixels
 _HOG_BINS = 9
-_HYS_CLIP = 0.2
 # Windows below this calibrated probability paint nothing (pixels keep the floor).
 _PAINT_MIN = 0.02
 _FLOOR = 1e-3
@@ -175,30 +175,66 @@ def _grid_windows(view: FrameView, size: np.ndarray) -> _Windows:
     return _windows_at(view, rows[keep], cols[keep], depth[keep], size)
 
 
-def _window_features(maps: _CellMaps, windows: _Windows, kind: str) -> np.ndarray:
-    """Features (n, CELLS^2 * C) of windows: their cells read from the nearest cell map."""
-    n = len(windows.rows)
-    channels = maps.get(0, 0).shape[2]
-    out = np.zeros((n, CELLS, CELLS, channels), np.float32)
+def _levels(windows: _Windows) -> tuple[np.ndarray, np.ndarray]:
+    """Each window's cell map: the power-of-two cell sides nearest its quarter height and width."""
     level_r = np.clip(np.rint(np.log2(np.maximum(windows.height / CELLS, 1.0))), 0, _MAX_LEVEL).astype(int)
     level_c = np.clip(np.rint(np.log2(np.maximum(windows.width / CELLS, 1.0))), 0, _MAX_LEVEL).astype(int)
+    return level_r, level_c
+
+
+def _by_cell_map(maps: _CellMaps, windows: _Windows):
+    """Per cell map in use: the windows on it, the map padded with CELLS empty cells, and the
+    rows and columns (n, CELLS) of each window's cells in the padded map."""
+    level_r, level_c = _levels(windows)
     steps = np.arange(CELLS)
-    for a, b in set(zip(level_r.tolist(), level_c.tolist())):
+    for a, b in sorted(set(zip(level_r.tolist(), level_c.tolist()))):
         chosen = np.flatnonzero((level_r == a) & (level_c == b))
-        cells = maps.get(a, b)
-        padded = np.pad(cells, ((CELLS, CELLS), (CELLS, CELLS), (0, 0)))
+        padded = np.pad(maps.get(a, b), ((CELLS, CELLS), (CELLS, CELLS), (0, 0)))
         r0 = np.rint((windows.rows[chosen] - windows.height[chosen] / 2) / 2**a).astype(int)
         c0 = np.rint((windows.cols[chosen] - windows.width[chosen] / 2) / 2**b).astype(int)
         r = np.clip(r0[:, None] + steps + CELLS, 0, padded.shape[0] - 1)
         c = np.clip(c0[:, None] + steps + CELLS, 0, padded.shape[1] - 1)
+        yield chosen, padded, r, c
+
+
+def _window_features(maps: _CellMaps, windows: _Windows) -> np.ndarray:
+    """L2-normalised features (n, CELLS^2 * C) of windows: their cells read from their cell map."""
+    n = len(windows.rows)
+    out = np.zeros((n, CELLS, CELLS, maps.get(0, 0).shape[2]), np.float32)
+    for chosen, padded, r, c in _by_cell_map(maps, windows):
         out[chosen] = padded[r[:, :, None], c[:, None, :]]
-    out = out.reshape(n, -1)
-    if kind == "hog":  # L2-Hys
-        out = np.minimum(l2_normalize(out), _HYS_CLIP)
-    return l2_normalize(out)
+    return l2_normalize(out.reshape(n, -1))
+
+
+def _window_scores(maps: _CellMaps, windows: _Windows, clf: VoxelClassifier) -> np.ndarray:
+    """``clf``'s decision values of the windows' features, without building them.
+
+    A window's score is ``sum_ij <cell_ij, w_ij> / ||cells|| + b``: each cell map is multiplied
+    once by the template's ``CELLS^2`` parts, and a window adds up ``CELLS^2`` of those products
+    and of the cells' squared norms (the same eps as :func:`l2_normalize`).
+    """
+    out = np.zeros(len(windows.rows))
+    template = np.asarray(clf.coef_, np.float32).reshape(CELLS * CELLS, -1)
+    k = np.arange(CELLS * CELLS).reshape(CELLS, CELLS)
+    for chosen, padded, r, c in _by_cell_map(maps, windows):
+        products = padded @ template.T  # (h, w, CELLS^2)
+        energy = np.einsum("ijc,ijc->ij", padded, padded, dtype=np.float64)
+        rr, cc = r[:, :, None], c[:, None, :]
+        dots = products[rr, cc, k].sum(axis=(1, 2), dtype=np.float64)
+        out[chosen] = dots / np.sqrt(energy[rr, cc].sum(axis=(1, 2)) + 1e-8)
+    return out + clf.intercept_
 
 
 # --------------------------------------------------------------------------- detectors
+
+PARAMS_SCHEMA = Obj(
+    {
+        "kind": Str(choices=FEATURE_KINDS),
+        "classes": List(Str(min_len=1, max_len=255), 1, 4096),
+        "sizes": List(List(Num(1e-3, 1e3), 2, 2), 1, 4096),
+        "classifier": Obj({}, extra=True),
+    }
+)
 
 
 class ImageDetectors:
@@ -248,7 +284,7 @@ class ImageDetectors:
         out = {}
         for name, clf in self.classifiers.items():
             windows = _grid_windows(view, self.sizes[name])
-            p = clf.predict_proba(_window_features(maps, windows, self.kind)) if len(windows.rows) else np.zeros(0)
+            p = clf.probability(_window_scores(maps, windows, clf))
             out[name] = _paint(view, windows, p, float(self.sizes[name].max()))
         return out
 
@@ -271,38 +307,23 @@ class ImageDetectors:
 
     # -- persistence -------------------------------------------------------------------------
     def save(self, path: str | os.PathLike) -> None:
-        """Write the detectors (and their HMP2D beside them) as a model folder."""
-        from scenelabel.io.atomic import atomic_path
-
-        with atomic_path(path, directory=True) as tmp:
-            arrays = {}
-            for i, (name, clf) in enumerate(self.classifiers.items()):
-                arrays.update({f"class{i}_{k}": v for k, v in clf.to_arrays().items()})
-            params = {
-                "kind": self.kind,
-                "classes": list(self.classifiers),
-                "sizes": [[float(v) for v in self.sizes[c]] for c in self.classifiers],
-                "classifier": next(iter(self.classifiers.values())).get_params(),
-            }
-            save_model(tmp / "detectors", kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays)
-            if self.hmp is not None:
-                self.hmp.save(tmp / "hmp2d")
+        """Write the detectors as a model folder, their HMP2D in the sub-folder ``hmp2d``."""
+        arrays = {}
+        for i, clf in enumerate(self.classifiers.values()):
+            arrays.update({f"class{i}_{k}": v for k, v in clf.to_arrays().items()})
+        params = {
+            "kind": self.kind,
+            "classes": list(self.classifiers),
+            "sizes": [[float(v) for v in self.sizes[c]] for c in self.classifiers],
+            "classifier": next(iter(self.classifiers.values())).get_params(),
+        }
+        parts = {} if self.hmp is None else {"hmp2d": self.hmp}
+        save_model(path, kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays, parts=parts)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "ImageDetectors":
         """Read detectors written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
-        from pathlib import Path
-
-        path = Path(path)
-        schema = Obj(
-            {
-                "kind": Str(choices=FEATURE_KINDS),
-                "classes": List(Str(), 1, 4096),
-                "sizes": List(List(Num(0.0, 1e3), 2, 2), 1, 4096),
-                "classifier": Obj({}, extra=True),
-            }
-        )
-        data = load_model(path / "detectors", kind=KIND, max_kind_version=KIND_VERSION, params_schema=schema)
+        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
         params = data.params
         if len(params["sizes"]) != len(params["classes"]):
             raise data.error(f"{len(params['sizes'])} window sizes for {len(params['classes'])} classes")
@@ -311,8 +332,16 @@ class ImageDetectors:
             prefix = f"class{i}_"
             arrays = {k[len(prefix) :]: v for k, v in data.arrays.items() if k.startswith(prefix)}
             classifiers[name] = VoxelClassifier.from_arrays(arrays, params["classifier"])
-        hmp = HMP2D.load(path / "hmp2d") if params["kind"] == "hmp2d" else None
-        return cls(params["kind"], classifiers, dict(zip(params["classes"], params["sizes"])), hmp=hmp)
+        hmp = None
+        if params["kind"] == "hmp2d":
+            folder = data.sub_folder("hmp2d")
+            if not folder.is_dir():
+                raise data.error("the HMP2D dictionaries (hmp2d/) are missing")
+            hmp = HMP2D.load(folder)
+        try:
+            return cls(params["kind"], classifiers, dict(zip(params["classes"], params["sizes"])), hmp=hmp)
+        except InvalidInputError as exc:
+            raise data.error(f"inconsistent image detectors ({exc})") from None
 
 
 def cell_maps(view: FrameView, kind: str, hmp: HMP2D | None) -> _CellMaps:
@@ -370,10 +399,9 @@ def _examples(
     label_set: LabelSet,
     name: str,
     size: np.ndarray,
-    kind: str,
     rng: np.random.Generator,
     negatives_per_view: int,
-    scorer: Callable[[np.ndarray], np.ndarray] | None = None,
+    scorer: VoxelClassifier | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Window features and 0/1 targets of one class over the training views.
 
@@ -396,7 +424,7 @@ def _examples(
                 depths.append(z)
         if rows:
             pos = _windows_at(view, np.array(rows), np.array(cols), np.array(depths), size)
-            features.append(_window_features(m, pos, kind))
+            features.append(_window_features(m, pos))
             ys.append(np.ones(len(rows), np.int64))
         grid = _grid_windows(view, size)
         off = view.fields["label"][grid.rows, grid.cols] != target
@@ -407,10 +435,10 @@ def _examples(
             chosen = rng.choice(candidates, size=min(negatives_per_view, len(candidates)), replace=False)
         else:
             sub = _Windows(*(getattr(grid, f)[candidates] for f in ("rows", "cols", "depth", "height", "width")))
-            scores = scorer(_window_features(m, sub, kind))
+            scores = _window_scores(m, sub, scorer)
             chosen = candidates[np.argsort(-scores)[:negatives_per_view]]
         neg = _Windows(*(getattr(grid, f)[chosen] for f in ("rows", "cols", "depth", "height", "width")))
-        features.append(_window_features(m, neg, kind))
+        features.append(_window_features(m, neg))
         ys.append(np.zeros(len(chosen), np.int64))
     return np.concatenate(features), np.concatenate(ys)
 
@@ -422,7 +450,7 @@ def train_detectors(
     *,
     kind: str = "hmp2d",
     hmp: HMP2D | None = None,
-    negatives_per_view: int = 40,
+    negatives_per_view: int = 20,
     C: float = 1.0,
     random_state: int = 0,
     log: Callable[[str], None] | None = None,
@@ -441,7 +469,7 @@ def train_detectors(
     hmp : HMP2D, optional
         For ``"hmp2d"``: a one-layer HMP2D over ``(("gray",), ("depth",))``; fitted on the
         frames here when not fitted yet (default :class:`HMP2D` with ``random_state``).
-    negatives_per_view : int, default 40
+    negatives_per_view : int, default 20
         Random negatives per frame and class, and as many hard negatives in the second round.
     C : float
         SVM regularisation.
@@ -468,14 +496,12 @@ def train_detectors(
     classifiers, sizes = {}, {}
     for name, size3d in window_sizes.items():
         size = image_window_size(size3d)
-        x, y = _examples(views, maps, label_set, name, size, kind, rng, negatives_per_view)
+        x, y = _examples(views, maps, label_set, name, size, rng, negatives_per_view)
         if y.sum() < 2:
             say(f"  {name}: {int(y.sum())} instances seen in the frames, no detector")
             continue
         clf = VoxelClassifier(C=C, random_state=random_state).fit(x, y)
-        hard_x, hard_y = _examples(
-            views, maps, label_set, name, size, kind, rng, negatives_per_view, scorer=clf.decision_function
-        )
+        hard_x, hard_y = _examples(views, maps, label_set, name, size, rng, negatives_per_view, scorer=clf)
         hard_x, hard_y = hard_x[hard_y == 0], hard_y[hard_y == 0]
         clf = VoxelClassifier(C=C, random_state=random_state).fit(
             np.concatenate([x, hard_x]), np.concatenate([y, hard_y])
