@@ -38,3 +38,21 @@ def test_quiet_before_or_after_the_command(tmp_path, capsys):
     progress.set_quiet(False)
     assert main(["info", str(tmp_path / "missing.pcd")]) == 2 and not progress.quiet_requested()
     assert "no such file" in capsys.readouterr().err
+
+
+def test_training_options_show_hmp3d_defaults_and_pass_on_only_what_is_given():
+    code = (
+        "import sys; from scenelabel.cli import build_parser\n"
+        "parser = build_parser(['scene'])\n"
+        "print('NUMBA', 'numba' in sys.modules)\n"
+        "try:\n    parser.parse_args(['train', '--help'])\nexcept SystemExit:\n    pass\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
+    from scenelabel.cli._options import given
+    from scenelabel.features.hmp import HMP3D
+
+    defaults = HMP3D().get_params()
+    assert "NUMBA False" in out  # the defaults are looked up only when the help is shown
+    assert f"(default {','.join(map(str, defaults['n_atoms']))})" in " ".join(out.split())
+    args = build_parser(["scene"]).parse_args(["train", "--samples", "s", "-o", "m", "--sparsity", "3,4"])
+    assert given(args, "n_atoms", "n_nonzero_coefs", "pool_size") == {"n_nonzero_coefs": (3, 4)}

@@ -5,7 +5,7 @@ import pytest
 
 from scenelabel import InvalidInputError
 from scenelabel.scene.mrf import (
-    ALPHA,
+    PAPER_ALPHA,
     convexity,
     data_term,
     label_voxels_mrf,
@@ -56,7 +56,7 @@ def test_data_term_is_the_mean_log_likelihood():
     np.testing.assert_allclose(unary[1], -np.log([0.9, 0.1]))
     np.testing.assert_allclose(unary[2], [0, 0])  # no points
     both = data_term(point_voxel, 3, log_p_vox, np.log(p_im))
-    expected = -(ALPHA * np.log(p_vox[:2]) + (1 - ALPHA) * np.log(p_im[:2])).mean(axis=0)
+    expected = -(PAPER_ALPHA * np.log(p_vox[:2]) + (1 - PAPER_ALPHA) * np.log(p_im[:2])).mean(axis=0)
     np.testing.assert_allclose(both[0], expected)
     with np.errstate(divide="ignore"):
         assert np.isfinite(data_term(np.array([0]), 1, np.log([[0.0, 1.0]]))).all()

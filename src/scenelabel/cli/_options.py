@@ -1,12 +1,15 @@
-"""Argument types shared by several command modules."""
+"""Argument types and options shared by several command modules."""
 
 from __future__ import annotations
 
 import argparse
+import importlib
+import inspect
+from typing import Any, Callable
 
 
 def int_pair(text: str) -> tuple[int, int]:
-    """``"150,1000"`` -> ``(150, 1000)``: a per-layer setting of HMP3D's two layers."""
+    """``"3,4"`` -> ``(3, 4)``: a per-layer setting of HMP3D's two layers."""
     try:
         a, b = (int(v) for v in text.split(","))
     except ValueError:
@@ -27,3 +30,66 @@ def add_scheduler(parser: argparse.ArgumentParser) -> None:
         help="a dask.distributed scheduler (tcp://host:8786) to run the work on; needs "
         "pip install 'scenelabel[distributed]'",
     )
+
+
+class _SignatureDefault:
+    """The default of one parameter of a library callable, looked up when a help text shows it.
+
+    Help is the only place the command line needs it, and importing the callable's module
+    (HMP3D brings numba) at parser construction would slow every command's start-up.
+    """
+
+    def __init__(self, owner: str, parameter: str) -> None:
+        self.owner = owner
+        self.parameter = parameter
+
+    def value(self) -> Any:
+        module, name = self.owner.split(":")
+        return inspect.signature(getattr(importlib.import_module(module), name)).parameters[self.parameter].default
+
+    def __str__(self) -> str:
+        value = self.value()
+        return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+
+
+class _LibraryDefaultOption(argparse.Action):
+    """Stores the value like ``store``; keeps the library default for ``%(library_default)s`` in the help."""
+
+    def __init__(self, option_strings, dest, *, owner: str, **kwargs) -> None:
+        super().__init__(option_strings, dest, **kwargs)
+        self.library_default = _SignatureDefault(owner, dest)
+
+    def __call__(self, parser, namespace, values, option_string=None) -> None:
+        setattr(namespace, self.dest, values)
+
+
+def add_library_option(
+    parser: argparse.ArgumentParser,
+    flag: str,
+    parameter: str,
+    owner: str,
+    what: str,
+    *,
+    type: Callable[[str], Any] = int_pair,
+    note: str = "",
+) -> None:
+    """An option for parameter ``parameter`` of ``owner`` (``"module:name"``), which defaults it.
+
+    The option defaults to None, so that only what the user sets is passed on (see
+    :func:`given`); its help shows the owner's default, read from the owner's signature.
+    """
+    parser.add_argument(
+        flag,
+        dest=parameter,
+        metavar=flag.lstrip("-").upper().replace("-", "_"),
+        type=type,
+        default=None,
+        action=_LibraryDefaultOption,
+        owner=owner,
+        help=f"{what} (default %(library_default)s{note})",
+    )
+
+
+def given(args: argparse.Namespace, *parameters: str) -> dict[str, Any]:
+    """The ``parameters`` the command line set (not None): the others keep the library's defaults."""
+    return {name: getattr(args, name) for name in parameters if getattr(args, name) is not None}

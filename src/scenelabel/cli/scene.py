@@ -6,9 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
+from scenelabel.cli._options import add_jobs, add_library_option, add_scheduler, given, int_pair
 from scenelabel.io.atomic import check_outputs, output_unit
 from scenelabel.progress import quiet_requested, stage
+
+# The estimator whose defaults the training options keep unless they are given.
+_HMP3D = "scenelabel.features.hmp:HMP3D"
+_HMP3D_OPTIONS = ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter", "pool_size", "layer2_patch")
 
 
 def register(commands, group) -> None:
@@ -21,12 +25,12 @@ def register(commands, group) -> None:
     )
     p.add_argument("--samples", required=True, type=Path, help="samples folder")
     p.add_argument("-o", "--output", required=True, type=Path, help="model folder to write")
-    p.add_argument("--atoms", type=int_pair, default=(150, 1000), help="dictionary sizes M1,M2 (default 150,1000)")
-    p.add_argument("--sparsity", type=int_pair, default=(5, 10), help="OMP non-zeros T1,T2 (default 5,10)")
-    p.add_argument("--patches", type=int_pair, default=(100_000, 50_000), help="training patches per layer")
-    p.add_argument("--ksvd-iter", type=int_pair, default=(10, 10), help="K-SVD iterations per layer")
-    p.add_argument("--pool-size", type=int, default=5, help="layer-1 pooling cell in voxels (default 5)")
-    p.add_argument("--layer2-patch", type=int, default=4, help="layer-2 patch in pooled cells (default 4)")
+    add_library_option(p, "--atoms", "n_atoms", _HMP3D, "dictionary sizes M1,M2")
+    add_library_option(p, "--sparsity", "n_nonzero_coefs", _HMP3D, "OMP non-zeros T1,T2")
+    add_library_option(p, "--patches", "n_patches", _HMP3D, "training patches per layer")
+    add_library_option(p, "--ksvd-iter", "ksvd_iter", _HMP3D, "K-SVD iterations per layer")
+    add_library_option(p, "--pool-size", "pool_size", _HMP3D, "layer-1 pooling cell in voxels", type=int)
+    add_library_option(p, "--layer2-patch", "layer2_patch", _HMP3D, "layer-2 patch in pooled cells", type=int)
     p.add_argument("--dictionary-windows", type=int, default=None, help="windows per class for the dictionaries")
     p.add_argument("--classes", type=lambda s: s.split(","), default=None, help="comma-separated classes (default all)")
     p.add_argument("-C", type=float, default=1.0, help="SVM regularisation (default 1)")
@@ -161,7 +165,7 @@ def register(commands, group) -> None:
         "-o", "--output", type=Path, default=Path("scenelabel-demo"), help="report folder (default scenelabel-demo)"
     )
     size = p.add_mutually_exclusive_group()
-    size.add_argument("--full", action="store_true", help="the paper's settings (80 voxels, M1=150, M2=1000; hours)")
+    size.add_argument("--full", action="store_true", help="the paper's settings (80 voxels, HMP3D's defaults; hours)")
     size.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0)
     add_jobs(p)
@@ -226,16 +230,7 @@ def _train(args) -> int:
     from scenelabel.scene.training import train_scene_model
 
     check_outputs([args.output], directory=True)
-    hmp = HMP3D(
-        n_atoms=args.atoms,
-        n_nonzero_coefs=args.sparsity,
-        n_patches=args.patches,
-        ksvd_iter=args.ksvd_iter,
-        pool_size=args.pool_size,
-        layer2_patch=args.layer2_patch,
-        random_state=args.seed,
-        n_jobs=args.jobs,
-    )
+    hmp = HMP3D(**given(args, *_HMP3D_OPTIONS), random_state=args.seed, n_jobs=args.jobs)
     model = train_scene_model(
         args.samples,
         classes=args.classes,

@@ -5,12 +5,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from scenelabel.cli._options import add_jobs, add_scheduler, int_pair
+from scenelabel.cli._options import add_jobs, add_library_option, add_scheduler, given
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.report import format_table, write_json
 
 # Dataset name -> its folder under the shared data.
 _DATA_FOLDERS = {"psb": "psb", "modelnet": "modelnet10-subset"}
+# Where the defaults of the options below live: the benchmark's own, else HMP3D's.
+_BENCHMARK = "scenelabel.experiments.shapes:run_shape_benchmark"
+_HMP3D = "scenelabel.features.hmp:HMP3D"
 
 
 def register(commands, group) -> None:
@@ -23,20 +26,17 @@ def register(commands, group) -> None:
     )
     p.add_argument("--dataset", required=True, choices=sorted(_DATA_FOLDERS))
     p.add_argument("--root", type=Path, help="dataset folder (default: ../shared/data/<psb|modelnet10-subset>)")
-    p.add_argument("--resolution", type=int, default=80, help="voxels along the longest side (default 80, the paper's)")
-    p.add_argument(
-        "--atoms",
-        type=int_pair,
-        default=(150, 1000),
-        help="dictionary sizes M1,M2 (default 150,1000; the paper's PSB run: 144,2000)",
+    add_library_option(
+        p, "--resolution", "resolution", _BENCHMARK, "voxels along the longest side", type=int, note=", the paper's"
     )
-    p.add_argument("--sparsity", type=int_pair, default=(5, 10), help="OMP non-zeros per layer (default 5,10)")
-    p.add_argument(
-        "--patches", type=int_pair, default=(100_000, 20_000), help="training patches per layer (default 100000,20000)"
+    add_library_option(
+        p, "--atoms", "n_atoms", _HMP3D, "dictionary sizes M1,M2", note="; the paper's PSB run: 144,2000"
     )
-    p.add_argument("--ksvd-iter", type=int_pair, default=(10, 5), help="K-SVD iterations per layer (default 10,5)")
+    add_library_option(p, "--sparsity", "n_nonzero_coefs", _HMP3D, "OMP non-zeros per layer")
+    add_library_option(p, "--patches", "n_patches", _BENCHMARK, "training patches per layer")
+    add_library_option(p, "--ksvd-iter", "ksvd_iter", _BENCHMARK, "K-SVD iterations per layer")
     p.add_argument("--density", type=float, help="surface samples per unit area (default 4 * resolution^2)")
-    p.add_argument("--svm-c", type=float, default=1.0, help="LinearSVC C (default 1)")
+    add_library_option(p, "--svm-c", "svm_c", _BENCHMARK, "LinearSVC C", type=float)
     p.add_argument("--sign-split", action="store_true", help="pool positive and negative code parts separately")
     p.add_argument("--absolute", action="store_true", help="pool absolute code values")
     add_jobs(p)
@@ -92,13 +92,8 @@ def _run(args: argparse.Namespace) -> int:
     result = run_shape_benchmark(
         args.dataset,
         root,
-        resolution=args.resolution,
-        n_atoms=args.atoms,
-        n_nonzero_coefs=args.sparsity,
-        n_patches=args.patches,
-        ksvd_iter=args.ksvd_iter,
+        **given(args, "resolution", "n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter", "svm_c"),
         density=args.density,
-        svm_c=args.svm_c,
         cache_dir=args.cache,
         n_jobs=args.jobs,
         scheduler=args.scheduler,

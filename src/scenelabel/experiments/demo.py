@@ -37,7 +37,8 @@ from scenelabel.experiments.synth_bench import (
 )
 from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
-from scenelabel.scene.pipeline import PAPER_EPSILON, PAPER_LAMBDA, SceneLabeling, label_scene
+from scenelabel.scene.mrf import PAPER_EPSILON, PAPER_LAMBDA
+from scenelabel.scene.pipeline import SceneLabeling, label_scene
 from scenelabel.scene.training import train_scene_model
 
 # Table I of the HMP3D paper, its HMP3D row (precision / recall in %, RGB-D Scenes v.2, real data).
@@ -78,9 +79,9 @@ class DemoConfig:
     resolution : int
         Voxels along a window's longest side (paper: 80).
     n_atoms, n_nonzero_coefs : (int, int)
-        HMP3D dictionary sizes and sparsities (paper: 150 / 1000 and 5 / 10).
+        HMP3D dictionary sizes and sparsities (paper: HMP3D's defaults).
     pool_size, layer2_patch : int
-        HMP3D pooling cell and layer-2 patch (paper: 5 and 4).
+        HMP3D pooling cell and layer-2 patch (paper: HMP3D's defaults).
     n_patches, ksvd_iter : (int, int)
         Dictionary-learning patches and K-SVD iterations per layer.
     per_class : int
@@ -112,6 +113,9 @@ class DemoConfig:
     voxel_size: float = 0.02
 
 
+# The HMP3D parameters a DemoConfig sets.
+_HMP3D_SETTINGS = ("n_atoms", "n_nonzero_coefs", "pool_size", "layer2_patch", "n_patches", "ksvd_iter")
+
 CONFIGS: dict[str, DemoConfig] = {
     # Sized to finish in under ten minutes on two cores.
     "default": DemoConfig(
@@ -128,15 +132,10 @@ CONFIGS: dict[str, DemoConfig] = {
         validation_scenes=(2, 2),
         stride_factor=1,
     ),
-    # The paper's settings (section V.A.1) with many more windows: hours on a laptop.
+    # The paper's settings (section V.A.1, HMP3D's defaults) with many more windows: hours on a laptop.
     "full": DemoConfig(
         resolution=80,
-        n_atoms=(150, 1000),
-        n_nonzero_coefs=(5, 10),
-        pool_size=5,
-        layer2_patch=4,
-        n_patches=(100_000, 50_000),
-        ksvd_iter=(10, 10),
+        **{name: value for name, value in HMP3D().get_params().items() if name in _HMP3D_SETTINGS},
         per_class=500,
         dictionary_windows=100,
         test_scenes=(7, 7),
@@ -375,16 +374,7 @@ def train_demo_model(
     samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1, log: Callable[[str], None] | None = None
 ) -> SceneModel:
     """The demo's scene model from its training windows."""
-    hmp = HMP3D(
-        n_atoms=cfg.n_atoms,
-        n_nonzero_coefs=cfg.n_nonzero_coefs,
-        pool_size=cfg.pool_size,
-        layer2_patch=cfg.layer2_patch,
-        n_patches=cfg.n_patches,
-        ksvd_iter=cfg.ksvd_iter,
-        random_state=seed,
-        n_jobs=n_jobs,
-    )
+    hmp = HMP3D(**{name: getattr(cfg, name) for name in _HMP3D_SETTINGS}, random_state=seed, n_jobs=n_jobs)
     return train_scene_model(
         samples_dir, hmp=hmp, dictionary_windows=cfg.dictionary_windows, random_state=seed, log=log
     )

@@ -294,8 +294,8 @@ def run_shape_benchmark(
     root: str | os.PathLike,
     *,
     resolution: int = 80,
-    n_atoms: tuple[int, int] = (150, 1000),
-    n_nonzero_coefs: tuple[int, int] = (5, 10),
+    n_atoms: tuple[int, int] | None = None,
+    n_nonzero_coefs: tuple[int, int] | None = None,
     n_patches: tuple[int, int] = (100_000, 20_000),
     ksvd_iter: tuple[int, int] = (10, 5),
     density: float | None = None,
@@ -315,10 +315,10 @@ def run_shape_benchmark(
         The dataset folder (PSB: holds ``benchmark/``; ModelNet: holds the class folders).
     resolution : int, default 80
         Voxels along the longest side (paper).
-    n_atoms : (int, int), default (150, 1000)
-        Dictionary sizes (paper, V.A; its PSB run used (144, 2000), also accepted).
-    n_nonzero_coefs : (int, int), default (5, 10)
-        OMP sparsity per layer.
+    n_atoms : (int, int), optional
+        Dictionary sizes; default HMP3D's (paper, V.A; its PSB run used (144, 2000), also accepted).
+    n_nonzero_coefs : (int, int), optional
+        OMP sparsity per layer; default HMP3D's.
     n_patches : (int, int), default (100_000, 20_000)
         Training patches per layer. Layer 2 uses fewer than HMP3D's 50,000 so that its
         9600-dimensional K-SVD fits in a few minutes and under 1 GiB on two cores.
@@ -365,10 +365,13 @@ def run_shape_benchmark(
     unknown = set(hmp_options or {}) - set(HMP3D().get_params()) | ({"n_jobs", "scheduler"} & set(hmp_options or {}))
     if unknown:
         raise InvalidInputError(f"hmp_options {sorted(unknown)} are not HMP3D parameters this benchmark passes on")
-    # The pooling options are always spelled out, so the API and the CLI share cache keys.
+    # HMP3D fills in the sizes left out; the pooling options are always spelled out, so the API
+    # and the CLI share cache keys.
+    given = {"n_atoms": n_atoms, "n_nonzero_coefs": n_nonzero_coefs}
+    sizes = HMP3D(**{name: value for name, value in given.items() if value is not None}).get_params()
     hmp_params = {
-        "n_atoms": tuple(n_atoms),
-        "n_nonzero_coefs": tuple(n_nonzero_coefs),
+        "n_atoms": tuple(sizes["n_atoms"]),
+        "n_nonzero_coefs": tuple(sizes["n_nonzero_coefs"]),
         "n_patches": tuple(n_patches),
         "ksvd_iter": tuple(ksvd_iter),
         "random_state": int(random_state),

@@ -283,9 +283,9 @@ class HMP3D(BaseEstimator):
         Attribute sets; each is a tuple of :class:`~scenelabel.types.VoxelGrid` attribute names
         (``normal``, ``rgb``, ``gray``, ``occupancy``) whose channels are stacked into one patch.
         Each set gets its own pair of dictionaries and the features are concatenated.
-    n_atoms : (int, int), default (150, 1000)
+    n_atoms : (int, int), default M1 = 150, M2 = 1000
         Dictionary sizes M1, M2 (paper, V.A; its PSB run used 144 and 2000).
-    n_nonzero_coefs : (int, int), default (5, 10)
+    n_nonzero_coefs : (int, int), default T1 = 5, T2 = 10
         OMP sparsity T1, T2.
     patch_size : int, default 5
         Layer-1 patch edge in voxels (5 x 5 x 5 x 3 = 375 dimensions for normals).
@@ -299,7 +299,7 @@ class HMP3D(BaseEstimator):
         Pool the positive and negative parts of each code separately (codes of length 2 M).
     absolute : bool, default False
         Pool absolute values of the codes (ignored with ``sign_split``).
-    n_patches : (int, int), default (100_000, 50_000)
+    n_patches : (int, int), default 100,000 and 50,000
         Training patches sampled for each layer's dictionary (at most; each grid gives up to
         ``ceil(n / n_grids)`` drawn uniformly from its candidate positions).
     ksvd_iter : (int, int), default (10, 10)

@@ -24,9 +24,9 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.segment import neighbour_pairs as _grid_neighbour_pairs
 
 # Paper defaults (section V.A): "The MRF parameters were alpha = 1/6, epsilon = 1/4, and lambda = 50".
-ALPHA = 1.0 / 6.0
-EPSILON = 0.25
-LAMBDA = 50.0
+PAPER_ALPHA = 1.0 / 6.0
+PAPER_EPSILON = 0.25
+PAPER_LAMBDA = 50.0
 # Normals closer than this (chord length between unit vectors; 0.05 is about 2.9 degrees, the
 # scatter of voxel-averaged Kinect normals on a flat surface) count as equally smooth, so the
 # weight lambda / d stays finite: at most lambda (1 + epsilon) / 0.05 = 1250 with the defaults.
@@ -91,8 +91,8 @@ def pairwise_weights(
     normals: np.ndarray,
     pairs: np.ndarray,
     *,
-    lam: float = LAMBDA,
-    epsilon: float = EPSILON,
+    lam: float = PAPER_LAMBDA,
+    epsilon: float = PAPER_EPSILON,
     min_distance: float = MIN_NORMAL_DISTANCE,
 ) -> np.ndarray:
     """Eq. 3: the cost w_ij = lam / d(n_i, n_j) * (I(n_i, n_j) + epsilon) of cutting pair (i, j).
@@ -142,7 +142,7 @@ def data_term(
     log_p_vox: np.ndarray,
     log_p_im: np.ndarray | None = None,
     *,
-    alpha: float = ALPHA,
+    alpha: float = PAPER_ALPHA,
 ) -> np.ndarray:
     """Eq. 2: psi_v(y) = -mean over the voxel's points of alpha ln p_vox + (1 - alpha) ln p_im.
 
@@ -508,8 +508,8 @@ def label_voxels_mrf(
     normals: np.ndarray,
     unary: np.ndarray,
     *,
-    lam: float = LAMBDA,
-    epsilon: float = EPSILON,
+    lam: float = PAPER_LAMBDA,
+    epsilon: float = PAPER_EPSILON,
     min_distance: float = MIN_NORMAL_DISTANCE,
     **kwargs,
 ) -> MRFResult:

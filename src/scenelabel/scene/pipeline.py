@@ -42,15 +42,11 @@ from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
-from scenelabel.scene.mrf import data_term, label_voxels_mrf
+from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_voxels_mrf
 from scenelabel.types import LabelSet, PointCloud, as_point_cloud
 
 MODES = ("floor", "tabletop")
 
-# The MRF's paper parameters (HMP3D section V.A.1).
-PAPER_ALPHA = 1 / 6
-PAPER_EPSILON = 1 / 4
-PAPER_LAMBDA = 50.0
 # Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
 DEFAULT_LAMBDA = 3.0
 
@@ -400,7 +396,7 @@ def label_scene(
     lam : float, optional
         MRF smoothness weight: by default the one stored with the model (chosen on validation
         scenes, see :func:`scenelabel.experiments.demo.choose_lambda`), else
-        :data:`DEFAULT_LAMBDA`. The paper's is 50 (:data:`PAPER_LAMBDA`); see Notes.
+        :data:`DEFAULT_LAMBDA`. The paper's is 50 (:data:`~scenelabel.scene.mrf.PAPER_LAMBDA`); see Notes.
     ground_tolerance : float, default 0.02
         Points within this height of the ground (or support) belong to it, metres.
     min_blob_voxels : int, default 15
