@@ -5,16 +5,16 @@ import pytest
 from conftest import data_path
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.eval.folds import scene_folds, segment_folds
 from scenelabel.io.clouds import write_cloud
 from scenelabel.io.segments import (
     Segment,
     SegmentDataset,
     load_generic,
     load_mosd,
+    load_segment_dataset,
     load_synthetic,
     mosd_category,
-    scene_folds,
-    segment_folds,
     segments_from_cloud,
 )
 from scenelabel.types import PointCloud
@@ -56,6 +56,18 @@ def test_generic_loader_reads_labelled_clouds(tmp_path, suffix):
         load_generic(tmp_path, segment_field="instance")
     with pytest.raises(InvalidInputError):
         load_generic(tmp_path / "nothing-here")
+
+
+def test_dataset_kinds_pass_each_loader_its_own_options(tmp_path):
+    write_cloud(tmp_path / "scene0.pcd", _scene(0, field="part"))
+    data = load_segment_dataset("generic", [tmp_path], segment_field="part", mosd_task=None, min_points=None)
+    assert len(data) == 6 and data.class_names == ["label 0", "label 1", "label 2"]
+    with pytest.raises(InvalidInputError, match="unknown dataset kind"):
+        load_segment_dataset("kitti", [tmp_path])
+    with pytest.raises(InvalidInputError, match="one folder"):
+        load_segment_dataset("mosd", [tmp_path, tmp_path])
+    with pytest.raises(InvalidInputError, match="label maps"):
+        load_segment_dataset("cornell", [tmp_path])
 
 
 def test_synthetic_loader_instances_are_segments_and_names_from_sidecar(tmp_path):

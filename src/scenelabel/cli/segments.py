@@ -7,21 +7,20 @@ from pathlib import Path
 
 from scenelabel.cli._options import add_jobs, add_scheduler
 from scenelabel.errors import InvalidInputError
+from scenelabel.eval.folds import SPLITS
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
 from scenelabel.experiments.segments import (
     CLASSIFIERS,
     CONTROLS,
-    DATASETS,
     DEFAULT_FEATURES,
     FEATURES,
     SCALINGS,
     RawFeatures,
     evaluate_segments,
-    load_segment_dataset,
     parse_features,
 )
 from scenelabel.io.cornell import SETTINGS
-from scenelabel.io.segments import MOSD_TASKS, SPLITS
+from scenelabel.io.segments import DATASETS, MOSD_TASKS, load_segment_dataset
 
 
 def register(commands, group) -> None:

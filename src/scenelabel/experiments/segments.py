@@ -26,6 +26,7 @@ from sklearn.dummy import DummyClassifier
 from sklearn.preprocessing import MinMaxScaler
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.eval.folds import SPLITS
 from scenelabel.eval.metrics import evaluate_labels
 from scenelabel.features.bow import BagOfWords
 from scenelabel.features.color import rgb_histogram
@@ -33,7 +34,7 @@ from scenelabel.features.context import context_features
 from scenelabel.features.shape import shape_features
 from scenelabel.features.sift2d import segment_sift2d
 from scenelabel.features.sift3d import segment_sift3d
-from scenelabel.io.segments import SPLITS, Segment, SegmentDataset
+from scenelabel.io.segments import Segment, SegmentDataset
 from scenelabel.learn.knn import ChiSquaredKNN
 from scenelabel.learn.rbf_svm import RBFSVMGridSearch
 from scenelabel.parallel import parallel_map
@@ -406,52 +407,3 @@ def evaluate_segments(
             "total_s": time.perf_counter() - start,
         },
     }
-
-
-def _load_cornell(paths, *, setting="office", labelmaps=None, min_points=1, **_):
-    from scenelabel.io.cornell import load_cornell
-
-    if labelmaps is None:
-        raise InvalidInputError(
-            "the Cornell data needs its label maps: give the folder with labels.txt and "
-            "office_labelmap.txt / home_labelmap.txt (--labelmaps)"
-        )
-    return load_cornell(paths, labelmaps, setting, min_points=min_points)
-
-
-def _load_mosd(paths, *, mosd_task="table-object", min_points=10, **_):
-    from scenelabel.io.segments import load_mosd
-
-    if len(paths) != 1:
-        raise InvalidInputError("the mOSD loader takes one folder or file")
-    return load_mosd(paths[0], task=mosd_task, min_points=min_points)
-
-
-def _load_generic(paths, *, segment_field="segment", label_field="label", min_points=10, **_):
-    from scenelabel.io.segments import load_generic
-
-    return load_generic(paths, segment_field=segment_field, label_field=label_field, min_points=min_points)
-
-
-def _load_synthetic(paths, *, min_points=10, **_):
-    from scenelabel.io.segments import load_synthetic
-
-    return load_synthetic(paths, min_points=min_points)
-
-
-# Segment datasets by kind; each takes the paths and the options that concern it.
-DATASETS: dict[str, Callable[..., SegmentDataset]] = {
-    "cornell": _load_cornell,
-    "mosd": _load_mosd,
-    "generic": _load_generic,
-    "synthetic": _load_synthetic,
-}
-
-
-def load_segment_dataset(kind: str, paths: Sequence[str], **options) -> SegmentDataset:
-    """Load a segment dataset of a kind in :data:`DATASETS` (options: ``setting``, ``labelmaps``,
-    ``mosd_task``, ``segment_field``, ``label_field``, ``min_points``; each loader takes its own)."""
-    if kind not in DATASETS:
-        raise InvalidInputError(f"unknown dataset kind {kind!r}; known: {', '.join(DATASETS)}")
-    options = {name: value for name, value in options.items() if value is not None}
-    return DATASETS[kind](list(paths), **options)

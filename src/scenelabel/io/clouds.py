@@ -18,7 +18,7 @@ import numpy as np
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.io.atomic import write_text_atomic
 from scenelabel.io.pcd import read_pcd, write_pcd
-from scenelabel.io.ply import _require_finite, read_ply, write_ply
+from scenelabel.io.ply import read_ply, require_finite, write_ply
 from scenelabel.types import PointCloud, as_point_cloud
 
 _TEXT_SUFFIXES = (".xyz", ".txt", ".pts")
@@ -59,7 +59,7 @@ def _read_text(path: Path) -> PointCloud:
 def _write_text(path: Path, cloud: PointCloud) -> None:
     if len(cloud) == 0:
         raise InvalidInputError("cannot write an empty cloud")
-    _require_finite(cloud, "text point")
+    require_finite(cloud, "text point")
     precision = "%.9g" if cloud.xyz.dtype == np.float32 else "%.17g"
     columns, formats = [cloud.xyz.astype(np.float64)], [precision] * 3
     if cloud.rgb is not None:

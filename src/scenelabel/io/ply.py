@@ -280,7 +280,14 @@ def _ply_compatible(name: str, values: np.ndarray) -> np.ndarray:
     return values
 
 
-def _require_finite(cloud: PointCloud, kind: str) -> None:
+def require_finite(cloud: PointCloud, kind: str) -> None:
+    """Refuse a cloud with non-finite coordinates for a ``kind`` of file that cannot hold them.
+
+    Raises
+    ------
+    InvalidInputError
+        Naming how many points are bad and how to drop them.
+    """
     bad = int((~cloud.finite_mask()).sum())
     if bad:
         raise InvalidInputError(
@@ -317,7 +324,7 @@ def write_ply(
     n = len(cloud)
     if n == 0:
         raise InvalidInputError("cannot write an empty cloud")
-    _require_finite(cloud, "PLY")
+    require_finite(cloud, "PLY")
     columns = _vertex_columns(cloud, labels)
     record = np.empty(
         n,

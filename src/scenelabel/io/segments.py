@@ -1,10 +1,10 @@
-"""Segment datasets: labelled segments of scene clouds, their loaders, and cross-validation splits.
+"""Segment datasets: labelled segments of scene clouds and their loaders.
 
 A segment is the set of points of a labelled cloud that share a segment id; each segment gets
 one class. Loaders here read any labelled segmented cloud (``load_generic``), the mOSD tabletop
 scenes (``load_mosd``) and synthetic scenes with instance and class labels (``load_synthetic``);
-the Cornell stitched clouds are in :mod:`scenelabel.io.cornell`. Splits are by segment
-(stratified k-fold, the segment paper's protocol) or by scene (grouped k-fold, as Koppula et al.).
+the Cornell stitched clouds are in :mod:`scenelabel.io.cornell`. :func:`load_segment_dataset`
+reads any of them by kind name. The cross-validation splits are in :mod:`scenelabel.eval.folds`.
 """
 
 from __future__ import annotations
@@ -490,43 +490,44 @@ def load_mosd(root: str | os.PathLike, *, task: str = "table-object", min_points
     )
 
 
-def segment_folds(dataset: SegmentDataset, n_folds: int = 4, random_state=0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Stratified k-fold over segments (the segment paper's protocol; scenes may share folds).
+def _load_cornell(paths, *, setting="office", labelmaps=None, min_points=1, **_):
+    from scenelabel.io.cornell import load_cornell  # the Cornell reader builds on this module
 
-    Returns
-    -------
-    list of (train_index, test_index)
-        ``n_folds`` pairs of disjoint index arrays whose test parts cover every segment once.
-    """
-    import warnings
-
-    from sklearn.model_selection import StratifiedKFold
-
-    labels = dataset.labels
-    if n_folds < 2 or n_folds > len(dataset):
-        raise InvalidInputError(f"{n_folds} folds need 2 <= folds <= {len(dataset)} segments")
-    counts = np.bincount(labels)
-    if counts.max() < n_folds:
+    if labelmaps is None:
         raise InvalidInputError(
-            f"{n_folds} folds need a class with at least {n_folds} segments (largest has {counts.max()})"
+            "the Cornell data needs its label maps: give the folder with labels.txt and "
+            "office_labelmap.txt / home_labelmap.txt (--labelmaps)"
         )
-    splitter = StratifiedKFold(n_splits=n_folds, shuffle=True, random_state=random_state)
-    with warnings.catch_warnings():  # rare classes (fewer segments than folds) are expected
-        warnings.filterwarnings("ignore", message="The least populated class", category=UserWarning)
-        return [(train, test) for train, test in splitter.split(np.zeros(len(labels)), labels)]
+    return load_cornell(paths, labelmaps, setting, min_points=min_points)
 
 
-def scene_folds(dataset: SegmentDataset, n_folds: int = 4, random_state=0) -> list[tuple[np.ndarray, np.ndarray]]:
-    """Grouped k-fold: every scene's segments fall in one fold (Koppula et al.'s split by scene)."""
-    from sklearn.model_selection import GroupKFold
-
-    scenes = dataset.scenes
-    n_scenes = len(set(scenes.tolist()))
-    if n_folds < 2 or n_folds > n_scenes:
-        raise InvalidInputError(f"{n_folds} folds by scene need 2 <= folds <= {n_scenes} scenes")
-    splitter = GroupKFold(n_splits=n_folds, shuffle=True, random_state=random_state)
-    return [(train, test) for train, test in splitter.split(np.zeros(len(scenes)), groups=scenes)]
+def _load_mosd(paths, *, mosd_task="table-object", min_points=10, **_):
+    if len(paths) != 1:
+        raise InvalidInputError("the mOSD loader takes one folder or file")
+    return load_mosd(paths[0], task=mosd_task, min_points=min_points)
 
 
-# Cross-validation splits by name.
-SPLITS: dict[str, Callable[..., list[tuple[np.ndarray, np.ndarray]]]] = {"segment": segment_folds, "scene": scene_folds}
+def _load_generic(paths, *, segment_field="segment", label_field="label", min_points=10, **_):
+    return load_generic(paths, segment_field=segment_field, label_field=label_field, min_points=min_points)
+
+
+def _load_synthetic(paths, *, min_points=10, **_):
+    return load_synthetic(paths, min_points=min_points)
+
+
+# Segment datasets by kind; each takes the paths and the options that concern it.
+DATASETS: dict[str, Callable[..., SegmentDataset]] = {
+    "cornell": _load_cornell,
+    "mosd": _load_mosd,
+    "generic": _load_generic,
+    "synthetic": _load_synthetic,
+}
+
+
+def load_segment_dataset(kind: str, paths: Sequence[str], **options) -> SegmentDataset:
+    """Load a segment dataset of a kind in :data:`DATASETS` (options: ``setting``, ``labelmaps``,
+    ``mosd_task``, ``segment_field``, ``label_field``, ``min_points``; each loader takes its own)."""
+    if kind not in DATASETS:
+        raise InvalidInputError(f"unknown dataset kind {kind!r}; known: {', '.join(DATASETS)}")
+    options = {name: value for name, value in options.items() if value is not None}
+    return DATASETS[kind](list(paths), **options)
