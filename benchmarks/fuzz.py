@@ -366,8 +366,8 @@ def make_input(target: str, seeds: list[tuple[str, bytes]], seed: int, index: in
 
 
 def _run_one(target: str, path: Path) -> None:
-    from scenelabel.cli.files import file_info
     from scenelabel.io import rgbd
+    from scenelabel.io.info import file_info
     from scenelabel.learn.model import SceneModel
 
     if target in ("pcd", "ply", "text", "mesh"):
@@ -387,7 +387,7 @@ def _run_one(target: str, path: Path) -> None:
 def _worker(conn, scratch: str) -> None:
     import resource
 
-    import scenelabel.cli.files  # noqa: F401  (imports before the limit: they are not the input's memory)
+    import scenelabel.io.info  # noqa: F401  (imports before the limit: they are not the input's memory)
     import scenelabel.learn.model  # noqa: F401
     from scenelabel.errors import ScenelabelError
 

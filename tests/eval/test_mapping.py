@@ -81,3 +81,20 @@ def test_ids_of_another_scheme_and_disjoint_labels_are_refused():
         evaluate_clouds(_cloud([0, 1]), truth, names=NAMES)
     with pytest.raises(InvalidInputError, match="p.ply: no 'segment' field"):
         evaluate_clouds(pred, truth, field="segment", sources=("p.ply", "t.pcd"))
+
+
+def test_evaluate_files_takes_the_class_names_a_labelled_ply_carries(tmp_path):
+    from scenelabel.eval.mapping import evaluate_files
+    from scenelabel.io.clouds import write_cloud
+    from scenelabel.types import LabelSet
+
+    write_cloud(tmp_path / "pred.ply", _cloud([0, 1, 2, 2]), labels=LabelSet.from_names(["bowl", "table"]))
+    write_cloud(tmp_path / "pred.pcd", _cloud([0, 1, 2, 2]))
+    write_cloud(tmp_path / "truth.pcd", _cloud([0, 1, 2, 1]))
+    report = evaluate_files(tmp_path / "pred.ply", tmp_path / "truth.pcd", default_names=["x", "y", "z"])
+    assert report.names == ["background", "bowl", "table"] and report.extra["points"] == 4
+    assert evaluate_files(tmp_path / "pred.pcd", tmp_path / "truth.pcd", default_names=NAMES).names == NAMES
+    assert evaluate_files(tmp_path / "pred.pcd", tmp_path / "truth.pcd").names == ["0", "1", "2"]
+    write_cloud(tmp_path / "short.pcd", _cloud([0, 1]))
+    with pytest.raises(InvalidInputError, match="pred.pcd has 4 points"):
+        evaluate_files(tmp_path / "pred.pcd", tmp_path / "short.pcd")

@@ -43,3 +43,16 @@ def test_given_origin_and_shape_drop_outside_points_and_dense_views_agree():
     assert grid.occupancy()[:, 0, 0].tolist() == [True, False, True]
     np.testing.assert_allclose(grid.dense("count")[:, 0, 0, 0], [1, 0, 1])
     np.testing.assert_allclose(grid.centers(), [[0.05, 0.05, 0.05], [0.25, 0.05, 0.05]])
+
+
+def test_voxel_cloud_has_one_point_per_voxel_with_its_attributes():
+    from scenelabel.geometry.voxelize import voxel_cloud
+
+    xyz = np.array([[0.01, 0.01, 0.01], [0.09, 0.05, 0.02], [0.15, 0.01, 0.01], [np.nan, 0, 0]])
+    rgb = np.array([[255, 0, 0], [0, 0, 255], [0, 255, 0], [1, 1, 1]])
+    voxels, summary = voxel_cloud(PointCloud(xyz, rgb=rgb), voxel_size=0.1)
+    assert len(voxels) == 2 and voxels.fields["ijk"].tolist() == [[0, 0, 0], [1, 0, 0]]
+    np.testing.assert_allclose(voxels.xyz, voxelize(PointCloud(xyz), voxel_size=0.1).centers())
+    np.testing.assert_array_equal(voxels.rgb[0], [128, 0, 128])
+    assert voxels.fields["count"].tolist() == [2, 1] and voxels.normals is None
+    assert summary["points"] == 4 and summary["points_used"] == 3 and summary["voxels"] == 2

@@ -20,10 +20,10 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from scenelabel.cli.files import file_info
 from scenelabel.errors import ScenelabelError
 from scenelabel.io import rgbd
 from scenelabel.io.clouds import write_cloud
+from scenelabel.io.info import file_info
 from scenelabel.io.pcd import write_pcd
 from scenelabel.types import CameraIntrinsics, PointCloud
 from tests.conftest import DATA_ROOT

@@ -261,6 +261,20 @@ def test_combination_is_a_distribution_favouring_confident_classes():
     assert np.argmax(combine_probabilities({"can": 0.1, "box": 0.2}, LABELS)) == 0
 
 
+def test_auto_mode_is_tabletop_for_an_organised_frame_with_the_camera_up():
+    from scenelabel.scene.pipeline import resolve_mode
+
+    frame = PointCloud(np.zeros((6, 3)), width=3, height=2)
+    scan = PointCloud(np.zeros((6, 3)))
+    assert resolve_mode(frame) == ("tabletop", (0.0, -1.0, 0.0))
+    assert resolve_mode(scan) == ("floor", (0.0, 0.0, 1.0))
+    assert resolve_mode(frame, "floor") == ("floor", (0.0, 0.0, 1.0))
+    assert resolve_mode(scan, "tabletop") == ("tabletop", (0.0, 0.0, 1.0))
+    assert resolve_mode(frame, "auto", (1, 0, 0)) == ("tabletop", (1, 0, 0))
+    with pytest.raises(InvalidInputError, match="modes are auto, floor, tabletop"):
+        resolve_mode(scan, "outdoor")
+
+
 def test_bad_inputs_are_refused(model):
     with pytest.raises(InvalidInputError):
         label_scene(PointCloud(np.zeros((0, 3))), model)

@@ -9,17 +9,13 @@ from pathlib import Path
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
-from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
+from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxel_cloud
 from scenelabel.io.atomic import check_outputs
 from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
-from scenelabel.io.mesh import MESH_SUFFIXES, load_mesh
-from scenelabel.io.pcd import DATA_KINDS, read_pcd_header
-from scenelabel.io.ply import PLY_TYPES, read_ply_header
+from scenelabel.io.info import file_info
+from scenelabel.io.mesh import MESH_SUFFIXES
+from scenelabel.io.pcd import DATA_KINDS
 from scenelabel.types import PointCloud
-
-_HISTOGRAM_FIELDS = ("label", "segment", "instance")
-_HISTOGRAM_TOP = 20
-_TYPE_CODES = {"i": "I", "u": "U", "f": "F", "b": "U"}
 
 
 def register(commands, group) -> None:
@@ -62,95 +58,6 @@ def register(commands, group) -> None:
 
 
 # -------------------------------------------------------------------------------------- info
-
-
-def _histogram(values: np.ndarray) -> dict:
-    ids, counts = np.unique(values.reshape(-1), return_counts=True)
-    order = np.argsort(-counts, kind="stable")[:_HISTOGRAM_TOP]
-    return {
-        "distinct": int(len(ids)),
-        "top": [[ids[i].item(), int(counts[i])] for i in order],
-        "more": int(max(0, len(ids) - _HISTOGRAM_TOP)),
-    }
-
-
-def _bounds(xyz: np.ndarray) -> list[list[float]] | None:
-    finite = np.isfinite(xyz).all(axis=1)
-    if not finite.any():
-        return None
-    return [xyz[finite].min(axis=0).astype(float).tolist(), xyz[finite].max(axis=0).astype(float).tolist()]
-
-
-def _file_fields(path: Path, cloud: PointCloud) -> tuple[str, list[dict]]:
-    """The format line and the fields as the file declares them."""
-    suffix = path.suffix.lower()
-    if suffix == ".pcd":
-        header = read_pcd_header(path)
-        fields = [
-            {"name": n, "type": f"{t}{s}", "count": c}
-            for n, t, s, c in zip(header.fields, header.types, header.sizes, header.counts)
-        ]
-        return f"PCD (DATA {header.data}, VERSION {header.version})", fields
-    if suffix == ".ply":  # the header only: read_cloud has read and checked the data
-        header = read_ply_header(path)
-        types = [
-            (p.name, np.dtype(PLY_TYPES[p.type])) for p in header.element("vertex").properties if p.length_type is None
-        ]
-        fields = [{"name": n, "type": f"{_TYPE_CODES[t.kind]}{t.itemsize}", "count": 1} for n, t in types]
-        return f"PLY ({header.format})", fields
-    names = (
-        ["x", "y", "z"]
-        + (["intensity"] if "intensity" in cloud.fields else [])
-        + (["r", "g", "b"] if cloud.rgb is not None else [])
-    )
-    return "text columns", [{"name": n, "type": "text", "count": 1} for n in names]
-
-
-def cloud_info(path: Path) -> dict:
-    """What ``scenelabel info`` reports for a point-cloud file."""
-    cloud = read_cloud(path)
-    format_name, fields = _file_fields(path, cloud)
-    info = {
-        "file": str(path),
-        "kind": "point cloud",
-        "format": format_name,
-        "points": len(cloud),
-        "organized": [cloud.width, cloud.height] if cloud.is_organized else None,
-        "fields": fields,
-        "nan_points": int((~cloud.finite_mask()).sum()),
-        "bounds": _bounds(cloud.xyz),
-        "histograms": {
-            n: _histogram(cloud.fields[n])
-            for n in _HISTOGRAM_FIELDS
-            if n in cloud.fields and cloud.fields[n].dtype.kind in "iu"
-        },
-    }
-    if path.suffix.lower() == ".ply" and getattr(read_ply_header(path).element("face"), "count", 0):
-        info["mesh"] = _mesh_summary(path)
-    return info
-
-
-def _mesh_summary(path: Path) -> dict:
-    mesh = load_mesh(path)
-    return {
-        "vertices": int(len(mesh.vertices)),
-        "faces": int(len(mesh.faces)),
-        "area": float(mesh.area),
-        "watertight": bool(mesh.is_watertight),
-        "bounds": mesh.bounds.astype(float).tolist(),
-    }
-
-
-def file_info(path: Path) -> dict:
-    """``info`` for any supported file: point clouds by their suffix, meshes by theirs."""
-    suffix = path.suffix.lower()
-    if suffix in SUFFIXES:
-        return cloud_info(path)
-    if suffix in MESH_SUFFIXES:
-        return {"file": str(path), "kind": "mesh", "format": suffix[1:].upper(), **_mesh_summary(path)}
-    raise FormatError(
-        path, f"unknown suffix {path.suffix or '(none)'!r}; expected one of {', '.join(SUFFIXES + MESH_SUFFIXES[:-1])}"
-    )
 
 
 def _type_label(field: dict) -> str:
@@ -231,34 +138,6 @@ def _convert(args: argparse.Namespace) -> int:
 def _cloud_parts(cloud: PointCloud) -> list[str]:
     parts = ["xyz"] + (["rgb"] if cloud.rgb is not None else []) + (["normals"] if cloud.normals is not None else [])
     return parts + list(cloud.fields)
-
-
-def voxel_cloud(
-    cloud: PointCloud, *, voxel_size: float | None = None, resolution: int | None = None
-) -> tuple[PointCloud, dict]:
-    """The occupied voxel centres of ``cloud`` as a cloud with the voxel attributes, and a summary."""
-    grid = voxelize(cloud, voxel_size=voxel_size, resolution=resolution)
-    attributes = dict(grid.attributes)
-    rgb = attributes.pop("rgb", None)
-    normals = attributes.pop("normal", None)
-    fields = {name: values[:, 0] if values.shape[1] == 1 else values for name, values in attributes.items()}
-    fields["ijk"] = grid.coords
-    out = PointCloud(
-        xyz=grid.centers(),
-        rgb=None if rgb is None else np.rint(rgb * 255.0),
-        normals=normals,
-        fields=fields,
-    )
-    summary = {
-        "points": len(cloud),
-        "points_used": int((grid.point_voxel >= 0).sum()),
-        "voxels": len(grid),
-        "voxel_size": grid.voxel_size,
-        "shape": list(grid.shape),
-        "origin": grid.origin.tolist(),
-        "attributes": list(grid.attributes),
-    }
-    return out, summary
 
 
 def _voxelize(args: argparse.Namespace) -> int:

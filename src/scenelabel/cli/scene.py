@@ -318,9 +318,9 @@ def _top_classes(row: dict, shown: int = 4) -> str:
 
 
 def _evaluate(args) -> int:
-    from scenelabel.eval.mapping import LabelMapping, evaluate_clouds
+    from scenelabel.eval.mapping import LabelMapping, evaluate_files
     from scenelabel.eval.report import format_percent, format_table, plot_confusion_matrix, write_json
-    from scenelabel.io.clouds import read_cloud
+    from scenelabel.synth.scenes import LABELS
 
     outputs = [p for p in (args.confusion, args.json) if p is not None]
     check_outputs(outputs)
@@ -329,14 +329,8 @@ def _evaluate(args) -> int:
         from scenelabel.experiments.presets import MAPPING_PRESETS
 
         mapping = LabelMapping.resolve(args.mapping, MAPPING_PRESETS)
-    names = _names(args.names, args.prediction)
-    report = evaluate_clouds(
-        read_cloud(args.prediction),
-        read_cloud(args.truth),
-        field=args.field,
-        names=names,
-        mapping=mapping,
-        sources=(str(args.prediction), str(args.truth)),
+    report = evaluate_files(
+        args.prediction, args.truth, field=args.field, names=args.names, default_names=LABELS.names, mapping=mapping
     )
     rows = [
         [n, format_percent(report.precision[i]), format_percent(report.recall[i]), int(report.support[i])]
@@ -377,21 +371,6 @@ def _evaluate(args) -> int:
     if args.json is not None:
         print(f"figures: {args.json}")
     return 0
-
-
-def _names(given, prediction: Path) -> list[str]:
-    """The prediction's class names: given, else those its labelled PLY names, else the built-in ones."""
-    if given is not None:
-        return list(given)
-    if prediction.suffix.lower() == ".ply":
-        from scenelabel.io.ply import read_ply_label_set
-
-        named = read_ply_label_set(prediction)
-        if named is not None:
-            return list(named.names)
-    from scenelabel.synth.scenes import LABELS
-
-    return list(LABELS.names)
 
 
 def _model(args) -> int:

@@ -4,7 +4,8 @@ A ground truth rarely uses the ids of our classes: mOSD labels segments (1-9 the
 20 and above the objects'), other data sets have their own class lists. A
 :class:`LabelMapping` sends the truth's ids, and the prediction's class names, to common target
 names; :func:`evaluate_clouds` aligns two clouds, leaves out what cannot be compared (invalid
-points, truth ids the mapping leaves out) and scores the rest per class.
+points, truth ids the mapping leaves out) and scores the rest per class; :func:`evaluate_files`
+does it for two cloud files, taking the class names a labelled PLY carries.
 
 A mapping is written as ``KEY=TARGET`` pairs, in a ``--map`` string (``1-9=table,20-=object``)
 or a JSON object (``{"1-9": "table", "20-": "object"}``). A key is one of
@@ -239,6 +240,51 @@ def evaluate_clouds(
         mapping=None if mapping is None else mapping.to_pairs(),
     )
     return report
+
+
+def evaluate_files(
+    prediction: str | os.PathLike,
+    truth: str | os.PathLike,
+    *,
+    field: str = "label",
+    names: Sequence[str] | None = None,
+    default_names: Sequence[str] | None = None,
+    mapping: LabelMapping | None = None,
+) -> EvaluationReport:
+    """:func:`evaluate_clouds` of two cloud files (``scenelabel evaluate``).
+
+    Parameters
+    ----------
+    prediction, truth : path-like
+        Cloud files (any suffix :func:`~scenelabel.io.clouds.read_cloud` reads).
+    field : str, default "label"
+    names : sequence of str, optional
+        Class names of the prediction's ids. None: the names a labelled PLY prediction gives in
+        its header (:func:`~scenelabel.io.ply.read_ply_label_set`), else ``default_names``.
+    default_names : sequence of str, optional
+        The names when neither ``names`` nor the file gives them; None: the ids name themselves.
+    mapping : LabelMapping, optional
+
+    Returns
+    -------
+    EvaluationReport
+        As :func:`evaluate_clouds`; messages name the two files.
+    """
+    from scenelabel.io.clouds import read_cloud
+    from scenelabel.io.ply import read_ply_label_set
+
+    prediction, truth = Path(prediction), Path(truth)
+    if names is None and prediction.suffix.lower() == ".ply":
+        named = read_ply_label_set(prediction)
+        names = None if named is None else named.names
+    return evaluate_clouds(
+        read_cloud(prediction),
+        read_cloud(truth),
+        field=field,
+        names=default_names if names is None else names,
+        mapping=mapping,
+        sources=(str(prediction), str(truth)),
+    )
 
 
 def _ids(ids: np.ndarray, shown: int = 8) -> str:

@@ -116,3 +116,47 @@ def voxelize(
         norm = np.linalg.norm(normal, axis=1, keepdims=True)
         attrs["normal"] = np.divide(normal, norm, out=np.zeros_like(normal), where=norm > 0)
     return VoxelGrid(lo, float(voxel_size), tuple(int(s) for s in grid_shape), coords, attrs, point_voxel)
+
+
+def voxel_cloud(
+    cloud: PointCloud, *, voxel_size: float | None = None, resolution: int | None = None
+) -> tuple[PointCloud, dict]:
+    """The occupied voxel centres of ``cloud`` as a cloud with the voxel attributes, and a summary.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+    voxel_size, resolution : optional
+        As :func:`voxelize` (exactly one).
+
+    Returns
+    -------
+    voxels : PointCloud
+        One point per occupied voxel: its centre, the mean colour (0-255) and normal, and the
+        other attributes (``occupancy``, ``gray``, ``count``) plus ``ijk``, the grid index, as fields.
+    summary : dict
+        ``points``, ``points_used`` (finite), ``voxels``, ``voxel_size``, ``shape``, ``origin``
+        and ``attributes``.
+    """
+    grid = voxelize(cloud, voxel_size=voxel_size, resolution=resolution)
+    attributes = dict(grid.attributes)
+    rgb = attributes.pop("rgb", None)
+    normals = attributes.pop("normal", None)
+    fields = {name: values[:, 0] if values.shape[1] == 1 else values for name, values in attributes.items()}
+    fields["ijk"] = grid.coords
+    out = PointCloud(
+        xyz=grid.centers(),
+        rgb=None if rgb is None else np.rint(rgb * 255.0),
+        normals=normals,
+        fields=fields,
+    )
+    summary = {
+        "points": len(cloud),
+        "points_used": int((grid.point_voxel >= 0).sum()),
+        "voxels": len(grid),
+        "voxel_size": grid.voxel_size,
+        "shape": list(grid.shape),
+        "origin": grid.origin.tolist(),
+        "attributes": list(grid.attributes),
+    }
+    return out, summary

@@ -20,8 +20,7 @@ from scenelabel.io.atomic import check_outputs
 from scenelabel.io.clouds import SUFFIXES, read_cloud
 from scenelabel.learn.model import SceneModel
 from scenelabel.parallel import parallel_map
-from scenelabel.scene.pipeline import SceneLabeling, label_scene
-from scenelabel.types import PointCloud
+from scenelabel.scene.pipeline import SceneLabeling, label_scene, resolve_mode
 
 
 def scene_name(path: str | os.PathLike) -> str:
@@ -62,16 +61,6 @@ def find_scenes(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     return found
 
 
-def scene_settings(cloud: PointCloud, mode: str = "auto", up: Sequence[float] | None = None) -> tuple[str, tuple]:
-    """The labelling mode and up hint of ``cloud``: ``auto`` is tabletop for an organised
-    (single-frame) cloud, floor otherwise; a tabletop frame's up is the camera's -y."""
-    if mode == "auto":
-        mode = "tabletop" if cloud.is_organized else "floor"
-    if up is None:
-        up = (0.0, -1.0, 0.0) if mode == "tabletop" and cloud.is_organized else (0.0, 0.0, 1.0)
-    return mode, tuple(up)
-
-
 def label_files(
     paths: Sequence[str | os.PathLike],
     model: SceneModel | Callable[[], SceneModel],
@@ -98,7 +87,8 @@ def label_files(
     out_dir : path-like
         Receives each scene's ``<name>.labelled.ply``, ``.summary.json``, ``.png`` and ``.html``.
     mode, up
-        See :func:`scene_settings`.
+        The labelling mode and up hint of every scene (see
+        :func:`~scenelabel.scene.pipeline.resolve_mode`: ``"auto"`` chooses per scene).
     n_jobs : int, default 1
         Scenes labelled at once (worker processes; ``-1`` all cores).
     scheduler : str, optional
@@ -151,7 +141,7 @@ def _label_one(
     say = log or (lambda message: None)
     try:
         cloud = read_cloud(path)
-        scene_mode, scene_up = scene_settings(cloud, mode, up)
+        scene_mode, scene_up = resolve_mode(cloud, mode, up)
         say(f"labelling {path} ({len(cloud)} points) in {scene_mode} mode")
         started = time.perf_counter()
         labeling = label_scene(cloud, model, mode=scene_mode, up_hint=scene_up, log=log, **options)

@@ -46,6 +46,10 @@ from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_vo
 from scenelabel.types import LabelSet, PointCloud, as_point_cloud
 
 MODES = ("floor", "tabletop")
+# Up in the input when no hint is given: +z, or the camera's -y for a single organised frame in
+# tabletop mode (a Kinect camera frame: x right, y down, z forward).
+_UP = (0.0, 0.0, 1.0)
+_CAMERA_UP = (0.0, -1.0, 0.0)
 
 # Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
 DEFAULT_LAMBDA = 3.0
@@ -340,13 +344,41 @@ class SceneLabeling:
         return paths
 
 
+def resolve_mode(
+    cloud: PointCloud, mode: str = "auto", up_hint: Sequence[float] | None = None
+) -> tuple[str, tuple[float, ...]]:
+    """The labelling mode and up hint :func:`label_scene` uses for ``cloud``.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+    mode : {"auto", "floor", "tabletop"}
+        ``"auto"`` is tabletop for an organised (single-frame) cloud, floor otherwise.
+    up_hint : (3,) float, optional
+        Kept when given; else +z, or the camera's -y for an organised cloud in tabletop mode.
+
+    Returns
+    -------
+    mode : str
+        ``"floor"`` or ``"tabletop"``.
+    up_hint : tuple of float
+    """
+    if mode == "auto":
+        mode = "tabletop" if cloud.is_organized else "floor"
+    if mode not in MODES:
+        raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are auto, {', '.join(MODES)}")
+    if up_hint is None:
+        up_hint = _CAMERA_UP if mode == "tabletop" and cloud.is_organized else _UP
+    return mode, tuple(up_hint)
+
+
 def label_scene(
     cloud: PointCloud | np.ndarray,
     model: SceneModel,
     *,
     mode: str = "floor",
     ground: str | Plane | None = None,
-    up_hint: Sequence[float] = (0.0, 0.0, 1.0),
+    up_hint: Sequence[float] | None = None,
     voxel_size: float | None = None,
     use_mrf: bool = True,
     image_log_probabilities: np.ndarray | None = None,
@@ -371,17 +403,20 @@ def label_scene(
         background. Normals are used when present (NaN rows are re-estimated with the rest),
         otherwise estimated (oriented toward ``cloud.viewpoint`` when it has one).
     model : SceneModel
-    mode : {"floor", "tabletop"}
+    mode : {"floor", "tabletop", "auto"}
         ``"floor"``: a room; furniture stands on the ground, tabletop objects on tables.
         ``"tabletop"``: a view of a table top; the dominant plane is the support (``table``).
+        ``"auto"``: tabletop for an organised (single-frame) cloud, floor otherwise, as
+        ``scenelabel label`` does (:func:`resolve_mode`).
     ground : None, "auto", "min-z" or Plane
         The plane things stand on (the floor, or the support in tabletop mode). None and
         ``"auto"`` find it by RANSAC (the lowest large plane facing ``up_hint`` in floor mode;
         the largest plane, facing the sensor, in tabletop mode); ``"min-z"`` takes the scene as
         already level with the plane at the lowest z (0.1st percentile, against stray points);
         a :class:`Plane` is used as given.
-    up_hint : (3,) float, default +z
+    up_hint : (3,) float, optional
         Roughly which way is up in the input (for a Kinect camera frame, ``(0, -1, 0)``).
+        Default +z, or the camera's -y for an organised cloud in tabletop mode.
     voxel_size : float, optional
         Edge of the scene grid (segmentation and MRF), metres; default 0.02 in floor mode and
         0.01 in tabletop mode (close-range views of small objects).
@@ -448,8 +483,7 @@ def label_scene(
     cloud = as_point_cloud(cloud)
     if lam is None:
         lam = float(model.params.get("mrf", {}).get("lambda", DEFAULT_LAMBDA))
-    if mode not in MODES:
-        raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are {', '.join(MODES)}")
+    mode, up_hint = resolve_mode(cloud, mode, up_hint)
     if len(cloud) == 0:
         raise InvalidInputError("cannot label an empty cloud")
     say = log or (lambda message: None)
