@@ -9,6 +9,10 @@ def test_pointcloud_validates_shapes_and_selects():
     assert cloud.rgb.dtype == np.uint8
     sub = cloud.select(np.array([True, False, True, False]))
     assert len(sub) == 2 and list(sub.fields["label"]) == [0, 2]
+    cloud.metadata["source"] = "scan.pcd"
+    for copy in (cloud.select([0, 1]), cloud.with_fields(score=np.ones(4))):
+        assert copy.metadata == {"source": "scan.pcd"} and copy.metadata is not cloud.metadata
+    assert PointCloud(np.zeros((1, 3))).metadata == {}
     with pytest.raises(InvalidInputError):
         PointCloud(np.zeros((4, 2)))
     with pytest.raises(InvalidInputError):

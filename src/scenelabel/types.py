@@ -7,7 +7,7 @@ Meshes are ``trimesh.Trimesh`` objects and need no type of their own.
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Iterable, Mapping
+from typing import Any, Iterable, Mapping
 
 import numpy as np
 
@@ -34,6 +34,10 @@ class PointCloud:
         The image size of an organised cloud (``width * height == N``), row-major.
     viewpoint : ndarray, shape (7,), optional
         Sensor pose as in PCD files: ``tx ty tz qw qx qy qz``.
+    metadata : dict of str -> object
+        What is known about the cloud as a whole, kept by :meth:`select` and
+        :meth:`with_fields`: ``pcd_header``, the header of the PCD file it was read from
+        (:func:`~scenelabel.io.pcd.read_pcd`), with which writing it back keeps the file's layout.
     """
 
     xyz: np.ndarray
@@ -43,6 +47,7 @@ class PointCloud:
     width: int | None = None
     height: int | None = None
     viewpoint: np.ndarray | None = None
+    metadata: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         self.xyz = np.asarray(self.xyz)
@@ -92,11 +97,12 @@ class PointCloud:
             normals=None if self.normals is None else self.normals[index],
             fields={name: values[index] for name, values in self.fields.items()},
             viewpoint=self.viewpoint,
+            metadata=dict(self.metadata),
         )
 
     def with_fields(self, **fields: np.ndarray) -> "PointCloud":
         """A copy with the given per-point fields added or replaced."""
-        return replace(self, fields={**self.fields, **fields})
+        return replace(self, fields={**self.fields, **fields}, metadata=dict(self.metadata))
 
     def to_array(self) -> np.ndarray:
         """The points as a plain array: (N, 3) ``x y z``, or (N, 6) ``x y z r g b`` (0-255) with colour.

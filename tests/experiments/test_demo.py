@@ -34,8 +34,9 @@ def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
     # The lambda chosen on the validation scenes is stored with the model and used by `label`.
     from scenelabel.learn.model import SceneModel
 
-    mrf = SceneModel.load(out / "model").params["mrf"]
-    assert mrf["lambda"] == report["evaluation"]["lambda"] and len(mrf["sweep"]) == 8
+    saved = SceneModel.load(out / "model")
+    assert saved.mrf_lambda == report["evaluation"]["lambda"] and len(saved.mrf_selection["sweep"]) == 8
+    assert "mrf" not in saved.params
 
 
 def test_paper_row_is_consistent_with_its_macro_average():

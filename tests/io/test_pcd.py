@@ -216,6 +216,11 @@ def test_read_write_keeps_file_field_order_and_packing(tmp_path):
         assert header.counts == (1, 1, 1, 1, 1, 3, 2)
         assert_same_cloud(cloud, read_pcd(out))
     assert (tmp_path / "out_binary.pcd").read_bytes().endswith(body.tobytes())  # padding written as zeros
+    # The header rides in the metadata, which selections and added fields keep.
+    part = cloud.select(np.array([True, False, True, True])).with_fields(extra=np.ones(3, np.float32))
+    assert part.metadata["pcd_header"] is cloud.metadata["pcd_header"]
+    write_pcd(tmp_path / "part.pcd", part, data="binary")
+    assert read_pcd_header(tmp_path / "part.pcd").fields == ("label", "x", "y", "z", "rgb", "_", "h", "extra")
 
 
 def test_ascii_packed_colour_as_integer_and_as_float(tmp_path):

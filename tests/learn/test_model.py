@@ -6,6 +6,7 @@ import hashlib
 import io
 import json
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -242,6 +243,8 @@ def _tamper(folder: Path, case: str) -> None:
         return
     elif case == "lambda_str":
         top["params"]["params"]["mrf"] = {"lambda": "fifty"}
+    elif case == "mrf_lambda_str":
+        top["params"]["mrf"] = {"lambda": "fifty"}
     _write_manifest(folder, top)
     _write_manifest(folder / "hmp3d", hmp)  # after the top: re-signing it updates the top's hash
 
@@ -261,6 +264,7 @@ TAMPERINGS = [
     "escaping_hmp3d_folder",
     "symlinked_hmp3d_folder",
     "lambda_str",
+    "mrf_lambda_str",
 ]
 
 
@@ -282,6 +286,22 @@ def test_unsigned_edits_fail_the_checksums(model, tmp_path):
     top["files"]["hmp3d/manifest.json"] = "0" * 64
     _write_manifest(folder, top, resign=False)
     _refused(folder, "manifest.json is corrupt")
+
+
+def test_the_mrf_lambda_is_saved_and_version_1_models_bring_theirs(model, tmp_path):
+    scene_model, _ = model
+    assert SceneModel.load(scene_model.save(tmp_path / "plain")).mrf_lambda is None
+    chosen = replace(scene_model, mrf_lambda=1.5, mrf_selection={"chosen_on": "2 scenes", "sweep": {"1.5": {}}})
+    back = SceneModel.load(chosen.save(tmp_path / "model"))
+    assert back.mrf_lambda == 1.5 and back.mrf_selection == {"chosen_on": "2 scenes", "sweep": {"1.5": {}}}
+    assert back.params == {"note": "test"}
+    # Version 1 kept it among the training parameters.
+    top = _manifest(tmp_path / "model")
+    top["kind_version"] = 1
+    top["params"]["params"]["mrf"] = {**top["params"].pop("mrf"), "lambda": 3.0, "epsilon": 0.25}
+    _write_manifest(tmp_path / "model", top)
+    old = SceneModel.load(tmp_path / "model")
+    assert old.mrf_lambda == 3.0 and old.mrf_selection["epsilon"] == 0.25 and old.params == {"note": "test"}
 
 
 def test_format_1_models_still_load(model, tmp_path):

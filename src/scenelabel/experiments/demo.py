@@ -206,7 +206,7 @@ def run_demo(
     started = time.perf_counter()
 
     model = build_demo_model(out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=6, seconds=seconds)
-    lam = model.params["mrf"]["lambda"]
+    lam = model.mrf_lambda
     t = time.perf_counter()
     model_path = model.save(out / "model")
     seconds["validation"] += time.perf_counter() - t
@@ -252,7 +252,7 @@ def run_demo(
         "hmp3d_mrf_paper_lambda": with_paper_mrf.to_dict(),
         "objects_and_scenes": {m: {k: v for k, v in r.items() if k != "points"} for m, r in scores["methods"].items()},
         "lambda": lam,
-        "lambda_sweep_on_validation": model.params["mrf"]["sweep"],
+        "lambda_sweep_on_validation": model.mrf_selection["sweep"],
         "paper_lambda": PAPER_LAMBDA,
         "paper_hmp3d_table_i": {k: {"precision": p, "recall": r} for k, (p, r) in PAPER_HMP3D.items()},
     }
@@ -302,7 +302,8 @@ def build_demo_model(
     Returns
     -------
     SceneModel
-        Unsaved; ``params["mrf"]`` holds the lambda chosen on validation scenes and the sweep.
+        Unsaved; ``mrf_lambda`` is the lambda chosen on validation scenes, ``mrf_selection``
+        records the sweep.
     """
     cfg = _config(config)
     say = log or (lambda message: None)
@@ -334,8 +335,8 @@ def build_demo_model(
             f"  lambda {value:g}: macro precision {100 * p:.1f} %, recall {100 * r:.1f} %"
             + ("  <- chosen" if value == lam else "")
         )
-    model.params["mrf"] = {
-        "lambda": lam,
+    model.mrf_lambda = lam
+    model.mrf_selection = {
         "epsilon": PAPER_EPSILON,
         "chosen_on": f"{len(validation)} validation scenes",
         "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()},

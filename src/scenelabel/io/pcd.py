@@ -48,9 +48,9 @@ _KINDS = {"i": "I", "u": "U", "f": "F", "b": "U"}
 _DEFAULT_VIEWPOINT = (0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0)
 _NORMALS = ("normal_x", "normal_y", "normal_z")
 _COLOURS = ("rgb", "rgba")
-# The header of the file a cloud came from, kept on the cloud object (not a declared field of
-# PointCloud) so that writing it back restores the file's layout.
-_HEADER_ATTR = "_pcd_header"
+# The key of PointCloud.metadata under which a cloud keeps the header of the file it came from,
+# so that writing it back restores the file's layout.
+HEADER_KEY = "pcd_header"
 _MAX_HEADER = 1 << 20
 # LZF writes at most 264 bytes for a 3-byte back-reference, so no block expands more than 88-fold.
 _LZF_EXPANSION = 88
@@ -399,7 +399,7 @@ def read_pcd(path: str | os.PathLike, *, keep_nan: bool = True) -> PointCloud:
     -------
     PointCloud
         Coordinates in the file's units (metres for sensor data), organised ``width`` x ``height``
-        when the file is.
+        when the file is; ``metadata["pcd_header"]`` holds the file's :class:`PCDHeader`.
 
     Raises
     ------
@@ -430,7 +430,7 @@ def read_pcd(path: str | os.PathLike, *, keep_nan: bool = True) -> PointCloud:
             raise FormatError(path, "no point has finite coordinates")
         if not finite.all():
             cloud = cloud.select(finite)
-    setattr(cloud, _HEADER_ATTR, header)
+    cloud.metadata[HEADER_KEY] = header
     return cloud
 
 
@@ -543,7 +543,7 @@ def _ordered_columns(cloud: PointCloud) -> list[_Column | tuple[int, int]]:
 
     A padding field is given as ``(size, count)``.
     """
-    header = getattr(cloud, _HEADER_ATTR, None)
+    header = cloud.metadata.get(HEADER_KEY)
     columns = _natural_columns(cloud, header)
     if header is None:
         return list(columns.values())
@@ -570,9 +570,10 @@ def write_pcd(path: str | os.PathLike, cloud: PointCloud, *, data: str = "binary
 
     Notes
     -----
-    A cloud returned by :func:`read_pcd` carries its file's header; the fields then keep the
-    file's order, packed-colour type and ``_`` padding (written as zeros), so a read-write cycle
-    reproduces the file's layout and values exactly.
+    A cloud returned by :func:`read_pcd` carries its file's header in ``metadata["pcd_header"]``
+    (kept by ``select`` and ``with_fields``); the fields then keep the file's order, packed-colour
+    type and ``_`` padding (written as zeros), so a read-write cycle reproduces the file's layout
+    and values exactly.
     """
     if data not in DATA_KINDS:
         raise InvalidInputError(f"unknown PCD data kind {data!r}; expected one of {', '.join(DATA_KINDS)}")

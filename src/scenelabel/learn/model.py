@@ -1,10 +1,12 @@
 """The trained scene model: HMP3D dictionaries, one calibrated voxel classifier per class, and
-everything the scene pipeline needs to use them (label set, window sizes, resolution).
+everything the scene pipeline needs to use them (label set, window sizes, resolution, the MRF's
+lambda).
 
 Saved as one model folder (:mod:`scenelabel.io.modelfile`): its manifest holds the label set,
-the class groups, the window sizes, the training parameters and the classifiers' arrays; the
-HMP3D dictionaries sit in the sub-folder ``hmp3d/`` in their own model format. The whole folder
-is written atomically.
+the class groups, the window sizes, the MRF's lambda and how it was chosen, the training
+parameters and the classifiers' arrays; the HMP3D dictionaries sit in the sub-folder ``hmp3d/``
+in their own model format. The whole folder is written atomically. Version 1 folders kept the
+lambda among the training parameters (``params["mrf"]``); they load into the same field.
 """
 
 from __future__ import annotations
@@ -17,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
+from scenelabel.features.hmp import HMP3D
 from scenelabel.geometry.voxelize import ATTRIBUTES
 from scenelabel.io.modelfile import load_model, save_model
 from scenelabel.learn.voxel_classifier import VoxelClassifier
@@ -24,12 +27,16 @@ from scenelabel.schema import Int, List, MapOf, Null, Num, Obj, OneOf, Optional,
 from scenelabel.types import LABEL_SET_SCHEMA, LabelSet, VoxelGrid
 
 KIND = "SceneModel"
-KIND_VERSION = 1
+# Version 2 keeps the MRF's lambda in an entry of its own instead of the training parameters.
+KIND_VERSION = 2
 HMP_FOLDER = "hmp3d"
 
 # HMP3D section V.A: furniture stands on the ground; tabletop objects lie on a table or coffee table.
 GROUPS = ("furniture", "tabletop")
 SUPPORT_CLASSES = ("table", "coffee_table")
+
+# The MRF's lambda and the record of how it was chosen (free-form beyond the numbers).
+_MRF_SCHEMA = Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)
 
 # The manifest's parameters, checked before a model is built from them. Cross-field rules (the
 # same classes everywhere, one feature length) are checked by SceneModel itself and by load.
@@ -40,12 +47,8 @@ PARAMS_SCHEMA = Obj(
         "groups": MapOf(Str(choices=GROUPS)),
         "resolution": Int(1, 4096),
         "voxel_attributes": List(Str(choices=tuple(ATTRIBUTES)), 1, len(ATTRIBUTES)),
-        # Training provenance is free-form; the one entry the pipeline reads back is typed.
-        "params": Obj(
-            {},
-            optional={"mrf": Obj({}, optional={"lambda": Num(0.0, 1e6), "epsilon": Num(0.0, 1e6)}, extra=True)},
-            extra=True,
-        ),
+        # Training provenance is free-form, but for where version 1 kept the MRF's lambda.
+        "params": Obj({}, optional={"mrf": _MRF_SCHEMA}, extra=True),
         "classifier_params": MapOf(
             Obj(
                 {
@@ -58,7 +61,8 @@ PARAMS_SCHEMA = Obj(
             )
         ),
         "hmp3d_folder": Str(min_len=1, max_len=255),
-    }
+    },
+    optional={"mrf": _MRF_SCHEMA},
 )
 
 
@@ -85,9 +89,16 @@ class SceneModel:
         The voxel attributes the windows need (what HMP3D codes).
     params : dict
         Training parameters and provenance, recorded in the model file.
+    mrf_lambda : float, optional
+        The MRF smoothness weight chosen for this model (the demo chooses it on validation
+        scenes); :func:`~scenelabel.scene.pipeline.label_scene` uses it unless given another.
+        None: the pipeline's default.
+    mrf_selection : dict
+        How ``mrf_lambda`` was chosen (``epsilon``, ``chosen_on``, ``sweep``: the macro precision
+        and recall of each lambda tried), recorded in the model file.
     """
 
-    hmp: Any
+    hmp: HMP3D
     classifiers: dict[str, VoxelClassifier]
     label_set: LabelSet
     window_sizes: dict[str, np.ndarray]
@@ -95,6 +106,8 @@ class SceneModel:
     resolution: int
     voxel_attributes: tuple[str, ...]
     params: dict[str, Any] = field(default_factory=dict)
+    mrf_lambda: float | None = None
+    mrf_selection: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         classes = tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
@@ -148,6 +161,7 @@ class SceneModel:
             "resolution": int(self.resolution),
             "voxel_attributes": list(self.voxel_attributes),
             "params": self.params,
+            **({} if self.mrf_lambda is None else {"mrf": {"lambda": float(self.mrf_lambda), **self.mrf_selection}}),
         }
 
     def save(self, path: str | os.PathLike) -> Path:
@@ -177,8 +191,6 @@ class SceneModel:
             (checksums, a manifest that breaks :data:`PARAMS_SCHEMA`, missing pieces, arrays
             that are not finite or do not fit the label set or the HMP3D features).
         """
-        from scenelabel.features.hmp import HMP3D
-
         data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
         p = data.params
         try:
@@ -204,6 +216,8 @@ class SceneModel:
                 "platt": data.array(f"classifier{i}.platt", (2,), np.float64),
             }
             classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
+        params = dict(p["params"])
+        mrf = dict(p.get("mrf") or params.pop("mrf", None) or {})  # version 1: among the training parameters
         try:
             return cls(
                 hmp,
@@ -213,7 +227,9 @@ class SceneModel:
                 p["groups"],
                 p["resolution"],
                 tuple(p["voxel_attributes"]),
-                p["params"],
+                params,
+                mrf_lambda=mrf.pop("lambda", None),
+                mrf_selection=mrf,
             )
         except InvalidInputError as exc:
             raise data.error(f"inconsistent scene model ({exc})") from None

@@ -429,7 +429,7 @@ def label_scene(
         MRF parameters, the paper's 1/6 and 1/4. ``alpha`` weighs the voxel classifiers
         against the image detectors and is used only with ``image_log_probabilities``.
     lam : float, optional
-        MRF smoothness weight: by default the one stored with the model (chosen on validation
+        MRF smoothness weight: by default the model's ``mrf_lambda`` (chosen on validation
         scenes, see :func:`scenelabel.experiments.demo.choose_lambda`), else
         :data:`DEFAULT_LAMBDA`. The paper's is 50 (:data:`~scenelabel.scene.mrf.PAPER_LAMBDA`); see Notes.
     ground_tolerance : float, default 0.02
@@ -482,7 +482,7 @@ def label_scene(
     """
     cloud = as_point_cloud(cloud)
     if lam is None:
-        lam = float(model.params.get("mrf", {}).get("lambda", DEFAULT_LAMBDA))
+        lam = DEFAULT_LAMBDA if model.mrf_lambda is None else float(model.mrf_lambda)
     mode, up_hint = resolve_mode(cloud, mode, up_hint)
     if len(cloud) == 0:
         raise InvalidInputError("cannot label an empty cloud")
