@@ -298,3 +298,39 @@ def test_table_top_is_the_highest_large_surface():
     # One thin layer (a single histogram bin) works too; too few flat points give None.
     assert _table_top(xyz[:30] * [1, 1, 0], up[:30])[0] == pytest.approx(0.0, abs=1e-9)
     assert _table_top(xyz[:10], up[:10]) is None
+
+
+def test_stages_level_the_scene_keep_given_normals_and_voxelize_above_the_ground():
+    from scenelabel.scene.pipeline import level_scene, scene_normals, voxelize_scene
+
+    room, rot = _tilt(make_room(np.random.default_rng(2)), 12.0)
+    normals = room.normals.copy()
+    normals[:100] = np.nan  # rows without a normal are estimated, the others are kept
+    cloud = PointCloud(room.xyz, normals=normals, fields=dict(room.fields))
+    scene = level_scene(cloud, "floor")
+    floor = cloud.fields["label"] == 0
+    assert scene.valid.all() and scene.viewpoint is None
+    assert abs(np.median(scene.xyz[floor, 2])) < 0.01 and np.abs(scene.xyz[floor, 2]).max() < 0.03
+    assert scene.xyz[~floor, 2].max() > 0.7
+    levelled, estimated = scene_normals(scene, cloud)
+    assert estimated and levelled.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(levelled, axis=1), 1.0, atol=1e-5)
+    turned = room.normals[100:].astype(np.float64) @ scene.transform[:3, :3].T
+    np.testing.assert_allclose(levelled[100:], turned, atol=1e-5)
+    grid = voxelize_scene(scene, levelled, 0.03)
+    assert len(grid.voxels.point_voxel) == len(cloud) and grid.cloud.normals is levelled
+    standing = grid.standing[grid.voxels.point_voxel]
+    assert standing[floor].mean() < 0.01 and standing[~floor].mean() > 0.9
+
+
+def test_data_term_is_the_log_of_the_voxel_distribution_without_image_evidence():
+    from scenelabel.scene.pipeline import voxel_data_term
+
+    probs = np.array([[0.7, 0.2, 0.1], [0.1, 0.1, 0.8]])
+    point_voxel, valid = np.array([0, 1, 1]), np.array([True, False, True, True])
+    np.testing.assert_allclose(voxel_data_term(probs, point_voxel, valid), -np.log(probs))
+    uniform = np.log(np.full((4, 3), 1 / 3))
+    with_images = voxel_data_term(probs, point_voxel, valid, uniform, alpha=0.5)
+    np.testing.assert_allclose(with_images, -(0.5 * np.log(probs) + 0.5 * np.log(1 / 3)))
+    with pytest.raises(InvalidInputError, match=r"shape \(4, 3\)"):
+        voxel_data_term(probs, point_voxel, valid, uniform[:3])

@@ -20,6 +20,11 @@ A second mode, ``"tabletop"``, is for a view of a table top without a floor (a s
 frame such as those of mOSD): the dominant plane is the support, its points are ``table``, and
 the blobs above it get the tabletop classifiers.
 
+:func:`label_scene` runs the steps as stage functions, each of which can be called alone:
+:func:`level_scene` (2), :func:`scene_normals` (1), :func:`voxelize_scene` and
+:func:`~scenelabel.geometry.segment.blobs` (3), :func:`classify_blobs` (4, 5),
+:func:`voxel_data_term` and the MRF (6); the seconds of each are in the labelling's ``timings``.
+
 Memory stays proportional to the number of points: per-point arrays are a few columns wide and
 the windows are voxelised and coded a few at a time.
 """
@@ -43,7 +48,7 @@ from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_voxels_mrf
-from scenelabel.types import LabelSet, PointCloud, as_point_cloud
+from scenelabel.types import LabelSet, PointCloud, VoxelGrid, as_point_cloud
 
 MODES = ("floor", "tabletop")
 # Up in the input when no hint is given: +z, or the camera's -y for a single organised frame in
@@ -484,20 +489,98 @@ def label_scene(
     if lam is None:
         lam = DEFAULT_LAMBDA if model.mrf_lambda is None else float(model.mrf_lambda)
     mode, up_hint = resolve_mode(cloud, mode, up_hint)
+    timer = _StageTimer(log)
+    voxel_size = _checked_voxel_size(cloud, mode, voxel_size)
+    # Level first: estimated normals are then oriented in the levelled frame.
+    scene = level_scene(cloud, mode, ground=ground, up_hint=up_hint, tolerance=ground_tolerance, rng=random_state)
+    timer.lap("level")
+    normals, estimated = scene_normals(scene, cloud, method=normals_method, k=normals_k)
+    timer.lap("normals")
+    grid = voxelize_scene(scene, normals, voxel_size, tolerance=ground_tolerance)
+    timer.lap("voxelize")
+    found = segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=grid.standing)
+    timer.lap("segment")
+    labels = with_object_label(model.label_set) if other_objects else model.label_set
+    # Without a sensor position the estimated normals' signs are arbitrary off the horizontal;
+    # the MRF's convexity term needs them outward, so each blob turns its own (see orient_outward).
+    outward = scene.viewpoint is None and estimated
+    probs, results = classify_blobs(
+        model,
+        scene,
+        grid,
+        found,
+        labels,
+        mode,
+        tolerance=ground_tolerance,
+        min_blob_voxels=min_blob_voxels,
+        turn_normals=outward,
+    )
+    timer.lap("classify")
+    probs = _floored(probs)
+    unary = voxel_data_term(probs, grid.voxels.point_voxel, scene.valid, image_log_probabilities, alpha=alpha)
+    initial = np.argmin(unary, axis=1).astype(np.int32)
+    # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
+    # background and take no part in the MRF (in tabletop mode the support is the table and does).
+    nodes = np.flatnonzero(grid.standing) if mode == "floor" else np.arange(len(grid.voxels))
+    # The blobs turned their normals in place (grid.cloud holds them): average the turned ones.
+    voxel_normals = (
+        _mean_normals(grid.cloud.normals, grid.voxels.point_voxel, len(grid.voxels)) if outward else grid.normals
+    )
+    final, energy_initial, energy_final = initial, None, None
+    if use_mrf:
+        final, energy_initial, energy_final = _solve(
+            grid.voxels.coords, voxel_normals, unary, nodes, initial, lam, epsilon
+        )
+        timer.lap("mrf")
+
+    full_voxel = np.full(len(cloud), -1, dtype=np.int64)
+    full_voxel[scene.valid] = grid.voxels.point_voxel
+    return SceneLabeling(
+        labels=_to_points(final, full_voxel, labels.background),
+        labels_unary=_to_points(initial, full_voxel, labels.background),
+        label_set=labels,
+        point_voxel=full_voxel,
+        voxel_probabilities=probs.astype(np.float32),
+        voxel_labels_initial=initial,
+        voxel_labels=final,
+        voxel_coords=grid.voxels.coords,
+        voxel_normals=voxel_normals,
+        voxel_unary=unary.astype(np.float32),
+        mrf_nodes=nodes,
+        voxel_size=float(voxel_size),
+        transform=scene.transform,
+        energy_initial=energy_initial,
+        energy_final=energy_final,
+        blobs=results,
+        timings=timer.finish(),
+        mode=mode,
+    )
+
+
+class _StageTimer:
+    """Seconds per pipeline stage since the previous one, each also reported to ``log``."""
+
+    def __init__(self, log: Callable[[str], None] | None) -> None:
+        self.say = log or (lambda message: None)
+        self.timings: dict[str, float] = {}
+        self.start = self.clock = time.perf_counter()
+
+    def lap(self, stage: str) -> None:
+        now = time.perf_counter()
+        self.timings[stage] = now - self.clock
+        self.clock = now
+        self.say(f"  {stage}: {self.timings[stage]:.2f} s")
+
+    def finish(self) -> dict[str, float]:
+        """The stages' seconds and ``total``."""
+        self.timings["total"] = time.perf_counter() - self.start
+        return self.timings
+
+
+def _checked_voxel_size(cloud: PointCloud, mode: str, voxel_size: float | None) -> float:
+    """The scene grid's voxel edge (the mode's default when None), refusing clouds it cannot label."""
     if len(cloud) == 0:
         raise InvalidInputError("cannot label an empty cloud")
-    say = log or (lambda message: None)
-    timings: dict[str, float] = {}
-    clock = time.perf_counter()
-    start = clock
-
-    def lap(stage: str) -> None:
-        nonlocal clock
-        now = time.perf_counter()
-        timings[stage] = now - clock
-        clock = now
-        say(f"  {stage}: {timings[stage]:.2f} s")
-
     valid = cloud.finite_mask()
     n_valid = int(valid.sum())
     if n_valid < 3:
@@ -506,76 +589,202 @@ def label_scene(
         voxel_size = 0.02 if mode == "floor" else 0.01
     if not voxel_size > 0:
         raise InvalidInputError(f"voxel_size must be positive metres, got {voxel_size}")
+    _check_extent(cloud.xyz[valid].astype(np.float64), voxel_size)
+    return voxel_size
+
+
+@dataclass
+class LevelledScene:
+    """The finite points of a scene in the levelled frame: the ground (or support) at z = 0, up +z.
+
+    Attributes
+    ----------
+    valid : ndarray, shape (N,), bool
+        The input points with finite coordinates.
+    xyz : ndarray, shape (M, 3), float64
+        Those points, levelled.
+    rgb : ndarray, shape (M, 3), uint8, or None
+    transform : ndarray, shape (4, 4)
+        Input frame -> levelled frame.
+    viewpoint : ndarray, shape (3,), or None
+        The sensor position in the levelled frame, when the input gives one.
+    """
+
+    valid: np.ndarray
+    xyz: np.ndarray
+    rgb: np.ndarray | None
+    transform: np.ndarray
+    viewpoint: np.ndarray | None
+
+
+def level_scene(
+    cloud: PointCloud,
+    mode: str,
+    *,
+    ground: str | Plane | None = None,
+    up_hint: Sequence[float] = _UP,
+    tolerance: float = 0.02,
+    rng: int | None = 0,
+) -> LevelledScene:
+    """The ``level`` stage of :func:`label_scene`: the finite points moved so that the ground
+    (floor mode) or the support (tabletop mode) is z = 0 with up along +z.
+
+    ``ground`` is as :func:`label_scene`'s; ``rng`` seeds RANSAC.
+    """
+    valid = cloud.finite_mask()
     xyz = cloud.xyz[valid].astype(np.float64)
-    _check_extent(xyz, voxel_size)
     sensor = None
     if cloud.viewpoint is not None and np.isfinite(np.asarray(cloud.viewpoint, dtype=np.float64)[:3]).all():
         sensor = np.asarray(cloud.viewpoint, dtype=np.float64)[:3]
-
-    # Level first: estimated normals are then oriented in the levelled frame.
-    transform = _levelling(xyz, mode, ground, up_hint, sensor, ground_tolerance, random_state)
+    transform = _levelling(xyz, mode, ground, up_hint, sensor, tolerance, rng)
     rotation, shift = transform[:3, :3], transform[:3, 3]
-    xyz = xyz @ rotation.T + shift
-    lap("level")
+    return LevelledScene(
+        valid=valid,
+        xyz=xyz @ rotation.T + shift,
+        rgb=None if cloud.rgb is None else cloud.rgb[valid],
+        transform=transform,
+        viewpoint=None if sensor is None else rotation @ sensor + shift,
+    )
 
-    normals = None if cloud.normals is None else cloud.normals[valid].astype(np.float64) @ rotation.T
-    missing = np.ones(len(xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
+
+def scene_normals(
+    scene: LevelledScene, cloud: PointCloud, *, method: str = "auto", k: int = SCENE_NORMALS_K
+) -> tuple[np.ndarray, bool]:
+    """The ``normals`` stage: unit normals of the levelled points, (M, 3) float32, and whether
+    any were estimated.
+
+    The cloud's own normals are turned into the levelled frame; rows without one (all, when it
+    has none) are estimated (:func:`~scenelabel.geometry.normals.surface_normals`, oriented toward
+    the sensor when the scene has one).
+    """
+    rotation = scene.transform[:3, :3]
+    normals = None if cloud.normals is None else cloud.normals[scene.valid].astype(np.float64) @ rotation.T
+    missing = np.ones(len(scene.xyz), dtype=bool) if normals is None else ~np.isfinite(normals).all(axis=1)
     if missing.any():
-        view = None if sensor is None else rotation @ sensor + shift
         organised = (
-            dict(pixels=np.flatnonzero(valid), image_shape=(cloud.height, cloud.width)) if cloud.is_organized else {}
+            dict(pixels=np.flatnonzero(scene.valid), image_shape=(cloud.height, cloud.width))
+            if cloud.is_organized
+            else {}
         )
         estimated = surface_normals(
-            xyz, method=normals_method, k=normals_k, viewpoint=view, spacing=SCENE_NORMALS_SPACING, **organised
+            scene.xyz, method=method, k=k, viewpoint=scene.viewpoint, spacing=SCENE_NORMALS_SPACING, **organised
         )
         normals = estimated if normals is None else np.where(missing[:, None], estimated, normals)
-    normals = np.nan_to_num(normals).astype(np.float32)
-    lap("normals")
+    return np.nan_to_num(normals).astype(np.float32), bool(missing.any())
 
-    scene = PointCloud(xyz.astype(np.float32), rgb=None if cloud.rgb is None else cloud.rgb[valid], normals=normals)
-    grid = voxelize(scene, voxel_size=voxel_size, attributes=("normal", "count"))
-    point_voxel = grid.point_voxel
-    n_vox = len(grid)
+
+@dataclass
+class SceneGrid:
+    """The levelled scene on its voxel grid.
+
+    Attributes
+    ----------
+    voxels : VoxelGrid
+        Occupied voxels with mean ``normal`` and ``count``; ``point_voxel`` maps the levelled points.
+    cloud : PointCloud
+        The levelled points with colour and normals, which the classifier windows are cut from.
+        Its normals are the array :func:`scene_normals` returned, not a copy: where the blobs turn
+        their normals outward, windows cut afterwards see them turned.
+    above : ndarray, shape (V,), float
+        Share of each voxel's points higher than the ground tolerance.
+    on_support : ndarray, shape (V,), float
+        Share of each voxel's points within the tolerance of z = 0.
+    """
+
+    voxels: VoxelGrid
+    cloud: PointCloud
+    above: np.ndarray
+    on_support: np.ndarray
+
+    @property
+    def standing(self) -> np.ndarray:
+        """Mask of the voxels that stand on the ground or support (mostly above it), shape (V,)."""
+        return self.above >= 0.5
+
+    @property
+    def normals(self) -> np.ndarray:
+        """Mean normal per voxel, shape (V, 3), float32."""
+        return self.voxels.attributes["normal"]
+
+
+def voxelize_scene(
+    scene: LevelledScene, normals: np.ndarray, voxel_size: float, *, tolerance: float = 0.02
+) -> SceneGrid:
+    """The ``voxelize`` stage: the levelled points on a ``voxel_size`` grid, and which voxels lie above
+    the ground (the ``segment`` stage then cuts those into blobs, :func:`~scenelabel.geometry.segment.blobs`)."""
+    xyz = scene.xyz
+    cloud = PointCloud(xyz.astype(np.float32), rgb=scene.rgb, normals=normals)
+    grid = voxelize(cloud, voxel_size=voxel_size, attributes=("normal", "count"))
+    point_voxel, n_vox = grid.point_voxel, len(grid)
     counts = np.bincount(point_voxel, minlength=n_vox).astype(np.float64)
-    above = np.bincount(point_voxel, weights=(xyz[:, 2] > ground_tolerance), minlength=n_vox) / counts
-    on_support = np.bincount(point_voxel, weights=(np.abs(xyz[:, 2]) <= ground_tolerance), minlength=n_vox) / counts
-    lap("voxelize")
+    above = np.bincount(point_voxel, weights=(xyz[:, 2] > tolerance), minlength=n_vox) / counts
+    on_support = np.bincount(point_voxel, weights=(np.abs(xyz[:, 2]) <= tolerance), minlength=n_vox) / counts
+    return SceneGrid(grid, cloud, above, on_support)
 
-    labels = with_object_label(model.label_set) if other_objects else model.label_set
-    n_labels = len(labels)
+
+def classify_blobs(
+    model: SceneModel,
+    scene: LevelledScene,
+    grid: SceneGrid,
+    found: Sequence[np.ndarray],
+    labels: LabelSet,
+    mode: str = "floor",
+    *,
+    tolerance: float = 0.02,
+    min_blob_voxels: int = 15,
+    turn_normals: bool = False,
+) -> tuple[np.ndarray, list[BlobResult]]:
+    """The ``classify`` stage: the classifiers' distribution over ``labels`` of every voxel, and the blobs they saw.
+
+    Every blob of ``found`` gets the furniture classifiers (floor mode) or the tabletop ones
+    (tabletop mode), standing on z = 0; a blob that comes out a table has the tabletop
+    classifiers look at what stands on its top (see the module docstring). In tabletop mode the
+    support's voxels are ``table``. Voxels of no blob are background.
+
+    Parameters
+    ----------
+    found : sequence of ndarray
+        The blobs, as rows of ``grid.voxels``'s occupied voxels.
+    labels : LabelSet
+        The model's label set; with :data:`OBJECT_LABEL` in it, what fits no class is labelled
+        that instead of background.
+    turn_normals : bool
+        Turn each blob's normals outward first (normals estimated without a sensor position);
+        they are turned in place in ``grid.cloud.normals``.
+
+    Returns
+    -------
+    probs : ndarray, shape (V, L), float64
+    blobs : list of BlobResult
+    """
+    xyz, normals, n_vox = scene.xyz, grid.cloud.normals, len(grid.voxels)
     background = labels.background
     # What stands above the ground or the support and fits no class: background, or "object".
-    rest = labels.id_of(OBJECT_LABEL) if other_objects else background
-    probs = _one_hot(n_vox, n_labels, background)
+    rest = labels.id_of(OBJECT_LABEL) if OBJECT_LABEL in labels.names else background
+    probs = _one_hot(n_vox, len(labels), background)
     group = "furniture" if mode == "floor" else "tabletop"
-    found = segment_blobs(grid, min_voxels=min_blob_voxels, mask=above >= 0.5)
-    lap("segment")
-
-    index = _PointIndex(xyz, point_voxel, n_vox)
+    index = _PointIndex(xyz, grid.voxels.point_voxel, n_vox)
     results: list[BlobResult] = []
-    sampler = _Windows(model, scene, model.classes_of(group))
+    sampler = _Windows(model, grid.cloud, model.classes_of(group))
     tabletop = model.classes_of("tabletop")
     objects: _Windows | None = None  # the tabletop classifiers' windows, made when a table is found
     tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
-    centres = grid.centers()
-    # Without a sensor position the estimated normals' signs are arbitrary off the horizontal;
-    # the MRF's convexity term needs them outward, so each blob turns its own (see orient_outward).
-    outward = sensor is None and bool(missing.any())
+    centres = grid.voxels.centers()
     for voxels in found:
         points = index.points_of(voxels)
-        if outward:
+        if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
         p = sampler.probabilities(xyz[points], 0.0)
         top = _table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
         if top is not None:
             height, lo, hi = top
-            on_top = _above_top(centres[voxels], height + ground_tolerance, lo, hi)
+            on_top = _above_top(centres[voxels], height + tolerance, lo, hi)
             if on_top.any() and not on_top.all():
                 # Table classifiers learned bare tables: look again with what stands on the top
                 # taken away, and keep the better response.
                 below = index.points_of(voxels[~on_top])
-                hidden = _above_top(sampler.xyz, height + ground_tolerance, lo, hi)
+                hidden = _above_top(sampler.xyz, height + tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
         result = _assign(
@@ -585,63 +794,46 @@ def label_scene(
         if result.label in tables and on_top.any():
             mask = np.zeros(n_vox, dtype=bool)
             mask[voxels[on_top]] = True
-            objects = objects or _Windows(model, scene, tabletop)
-            for part in segment_blobs(grid, min_voxels=min_blob_voxels, mask=mask):
+            objects = objects or _Windows(model, grid.cloud, tabletop)
+            for part in segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=mask):
                 points = index.points_of(part)
-                if outward:
+                if turn_normals:
                     normals[points] = _turned_outward(xyz[points], normals[points], height)
                 q = objects.probabilities(xyz[points], height)
                 slid = objects.slide(xyz[points], centres[part, :2], height)
                 results.append(_assign(probs, part, q, "tabletop", height, labels, slid, rest))
     if mode == "tabletop" and "table" in labels.names:
-        support = (on_support >= 0.5) & (above < 0.5)
-        probs[support] = _one_hot(int(support.sum()), n_labels, labels.id_of("table"))
-    lap("classify")
+        support = (grid.on_support >= 0.5) & ~grid.standing
+        probs[support] = _one_hot(int(support.sum()), len(labels), labels.id_of("table"))
+    return probs, results
 
-    probs = _floored(probs)
+
+def voxel_data_term(
+    probs: np.ndarray,
+    point_voxel: np.ndarray,
+    valid: np.ndarray,
+    image_log_probabilities: np.ndarray | None = None,
+    *,
+    alpha: float = PAPER_ALPHA,
+) -> np.ndarray:
+    """The MRF's data term (eq. 2) per voxel, shape (V, L), float64.
+
+    ``probs`` is the voxels' distribution (floored, so that its log is finite); ``point_voxel``
+    maps the valid points (``valid``, over the N input points) to voxels. Without image evidence
+    the term is ``-ln probs`` (``p_im`` uniform, ``alpha`` taken as 1: see :func:`label_scene`'s
+    Notes); with ``image_log_probabilities`` (N, L) each voxel averages the mixture over its points.
+    """
+    n_vox = len(probs)
     if image_log_probabilities is None:
         unary = data_term(np.arange(n_vox), n_vox, np.log(probs))
     else:
         log_p_im = np.asarray(image_log_probabilities, dtype=np.float64)
-        if log_p_im.shape != (len(cloud), n_labels):
+        if log_p_im.shape != (len(valid), probs.shape[1]):
             raise InvalidInputError(
-                f"image_log_probabilities must have shape ({len(cloud)}, {n_labels}), got {log_p_im.shape}"
+                f"image_log_probabilities must have shape ({len(valid)}, {probs.shape[1]}), got {log_p_im.shape}"
             )
         unary = data_term(point_voxel, n_vox, np.log(probs)[point_voxel], log_p_im[valid], alpha=alpha)
-    unary = np.asarray(unary, dtype=np.float64)
-    initial = np.argmin(unary, axis=1).astype(np.int32)
-    # Section V.A.1: "The ground plane is removed": in floor mode the ground's voxels keep the
-    # background and take no part in the MRF (in tabletop mode the support is the table and does).
-    nodes = np.flatnonzero(above >= 0.5) if mode == "floor" else np.arange(n_vox)
-    voxel_normals = _mean_normals(normals, point_voxel, n_vox) if outward else grid.attributes["normal"]
-    final, energy_initial, energy_final = initial, None, None
-    if use_mrf:
-        final, energy_initial, energy_final = _solve(grid.coords, voxel_normals, unary, nodes, initial, lam, epsilon)
-        lap("mrf")
-
-    full_voxel = np.full(len(cloud), -1, dtype=np.int64)
-    full_voxel[valid] = point_voxel
-    timings["total"] = time.perf_counter() - start
-    return SceneLabeling(
-        labels=_to_points(final, full_voxel, background),
-        labels_unary=_to_points(initial, full_voxel, background),
-        label_set=labels,
-        point_voxel=full_voxel,
-        voxel_probabilities=probs.astype(np.float32),
-        voxel_labels_initial=initial,
-        voxel_labels=final,
-        voxel_coords=grid.coords,
-        voxel_normals=voxel_normals,
-        voxel_unary=unary.astype(np.float32),
-        mrf_nodes=nodes,
-        voxel_size=float(voxel_size),
-        transform=transform,
-        energy_initial=energy_initial,
-        energy_final=energy_final,
-        blobs=results,
-        timings=timings,
-        mode=mode,
-    )
+    return np.asarray(unary, dtype=np.float64)
 
 
 def _solve(coords, normals, unary, nodes, initial, lam, epsilon):
