@@ -1,8 +1,8 @@
 """The ``scenelabel`` command: parses arguments, calls the library, prints.
 
 Each area of the toolkit has one module here with a ``register(commands, group)`` function
-that adds its subcommands; ``group(name, help)`` returns the subparsers of a command group
-(``bench``, ``synth``, ``segments``) shared by several modules. A handler returns the exit
+that adds its subcommands; ``group(name)`` returns the subparsers of a command group
+(``bench``, ``synth``, ``segments``: :data:`GROUPS`), which several modules may share. A handler returns the exit
 code. A :class:`~scenelabel.errors.ScenelabelError` becomes one line on stderr and exit
 code 2; no user mistake shows a traceback.
 
@@ -31,6 +31,12 @@ COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "scene": ("train", "label", "evaluate", "model", "demo", "bench"),
     "segments": ("segments",),
 }
+# Command groups and their help.
+GROUPS: dict[str, str] = {
+    "bench": "benchmarks that reproduce the papers' tables",
+    "synth": "synthetic training data from CAD and procedural models",
+    "segments": "segment classification (RGB, shape, context, SIFT bag-of-words)",
+}
 _HELP = ("-h", "--help")
 
 
@@ -42,9 +48,9 @@ def build_parser(modules: Sequence[str] | None = None) -> argparse.ArgumentParse
     commands = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     groups: dict[str, argparse._SubParsersAction] = {}
 
-    def group(name: str, help: str) -> argparse._SubParsersAction:
+    def group(name: str) -> argparse._SubParsersAction:
         if name not in groups:
-            sub = commands.add_parser(name, help=help, description=help)
+            sub = commands.add_parser(name, help=GROUPS[name], description=GROUPS[name])
             groups[name] = sub.add_subparsers(dest=f"{name}_command", metavar="SUBCOMMAND", required=True)
         return groups[name]
 

@@ -171,7 +171,7 @@ def register(commands, group) -> None:
     add_jobs(p)
     p.set_defaults(handler=_demo)
 
-    bench = group("bench", "benchmarks that reproduce the papers' tables")
+    bench = group("bench")
     p = bench.add_parser(
         "scenes",
         help="label real scenes with the synthetic-only model and score them",

@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from scenelabel.cli._options import add_jobs, add_scheduler
+from scenelabel.cli._options import add_jobs, add_scheduler, given
 from scenelabel.errors import InvalidInputError
 from scenelabel.eval.folds import SPLITS
 from scenelabel.eval.report import format_table, plot_confusion_matrix, write_json
@@ -22,9 +22,12 @@ from scenelabel.experiments.segments import (
 from scenelabel.io.cornell import SETTINGS
 from scenelabel.io.segments import DATASETS, MOSD_TASKS, load_segment_dataset
 
+# The options that reach the dataset loaders (each loader takes those that concern it).
+_DATASET_OPTIONS = ("setting", "labelmaps", "mosd_task", "segment_field", "label_field", "min_points")
+
 
 def register(commands, group) -> None:
-    segments = group("segments", "segment classification (RGB, shape, context, SIFT bag-of-words)")
+    segments = group("segments")
     p = segments.add_parser(
         "evaluate",
         help="cross-validate segment classifiers and print P/R/F beside the controls",
@@ -105,16 +108,7 @@ def _runs(args) -> list[tuple[tuple[str, ...], str, int]]:
 
 def _evaluate(args) -> int:
     runs = _runs(args)
-    dataset = load_segment_dataset(
-        args.dataset,
-        args.data,
-        setting=args.setting,
-        labelmaps=args.labelmaps,
-        mosd_task=args.mosd_task,
-        segment_field=args.segment_field,
-        label_field=args.label_field,
-        min_points=args.min_points,
-    )
+    dataset = load_segment_dataset(args.dataset, args.data, **given(args, *_DATASET_OPTIONS))
     print(dataset.summary())
     raw = RawFeatures()
     results = []

@@ -17,7 +17,7 @@ _HMP3D = "scenelabel.features.hmp:HMP3D"
 
 
 def register(commands, group) -> None:
-    bench = group("bench", "benchmarks that reproduce the papers' tables")
+    bench = group("bench")
     p = bench.add_parser(
         "shapes",
         help="HMP3D shape recognition (PSB leave-one-out or ModelNet train/test) beside the paper's Table II",

@@ -140,7 +140,7 @@ def _samples(args: argparse.Namespace) -> int:
 
 def register(commands, group) -> None:
     """Add ``scenelabel synth gallery|scenes|samples``."""
-    synth = group("synth", "synthetic training data from CAD and procedural models")
+    synth = group("synth")
 
     gallery = synth.add_parser("gallery", help="PNG sheets of sampled models, one per class")
     gallery.add_argument("-o", "--output", required=True, help="output folder")

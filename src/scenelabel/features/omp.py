@@ -437,19 +437,8 @@ def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indi
                     if stop:
                         live[g] = False
                         n_live -= 1
-                        _emit(
-                            i0 + g,
-                            g,
-                            m,
-                            max(res[g], 0.0) if m else x2[g],
-                            sel,
-                            gamma,
-                            indices,
-                            values,
-                            counts,
-                            residuals,
-                            dense,
-                        )
+                        left = max(res[g], 0.0) if m else x2[g]  # the residual energy after m atoms
+                        _emit(i0 + g, g, m, left, sel, gamma, indices, values, counts, residuals, dense)
             if n_live == 0:
                 break
             # New Cholesky row: solve L w = G[support, lam], w written straight into row m.
@@ -473,19 +462,8 @@ def _omp_steps_grouped(Xb, alpha0, gram64, gram32, max_atoms, tol, use_tol, indi
                 if live[g] and not lkk > _EPS * d:
                     live[g] = False
                     n_live -= 1
-                    _emit(
-                        i0 + g,
-                        g,
-                        m,
-                        max(res[g], 0.0) if m else x2[g],
-                        sel,
-                        gamma,
-                        indices,
-                        values,
-                        counts,
-                        residuals,
-                        dense,
-                    )
+                    left = max(res[g], 0.0) if m else x2[g]
+                    _emit(i0 + g, g, m, left, sel, gamma, indices, values, counts, residuals, dense)
                 root = np.sqrt(lkk) if live[g] else 1.0
                 chol[base + m, g] = root
                 inv[m, g] = 1.0 / root
