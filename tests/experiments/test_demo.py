@@ -36,11 +36,11 @@ def test_tiny_demo_trains_labels_evaluates_and_reports(tmp_path, capsys):
     # The lambda chosen on the validation scenes is stored with the model and used by `label`.
     from scenelabel.learn.model import SceneModel
 
-    model = SceneModel.load(out / "model")
-    mrf = model.params["mrf"]
-    assert mrf["lambda"] == report["evaluation"]["lambda"] and len(mrf["sweep"]) == 8
-    assert mrf["alpha"] == report["evaluation"]["alpha"] and len(mrf["alpha_sweep"]) == 6
-    assert model.detectors is not None and model.detectors.kind == "hmp2d"
+    saved = SceneModel.load(out / "model")
+    assert saved.mrf_lambda == report["evaluation"]["lambda"] and len(saved.mrf_selection["sweep"]) == 8
+    assert saved.mrf_alpha == report["evaluation"]["alpha"] and len(saved.mrf_selection["alpha_sweep"]) == 6
+    assert "mrf" not in saved.params
+    assert saved.detectors is not None and saved.detectors.kind == "hmp2d"
 
 
 @pytest.mark.parametrize("row", ["Det3DMRF", "HMP2D", "HMP3D", "HMP2D+3D"])

@@ -261,6 +261,20 @@ def test_combination_is_a_distribution_favouring_confident_classes():
     assert np.argmax(combine_probabilities({"can": 0.1, "box": 0.2}, LABELS)) == 0
 
 
+def test_auto_mode_is_tabletop_for_an_organised_frame_with_the_camera_up():
+    from scenelabel.scene.pipeline import resolve_mode
+
+    frame = PointCloud(np.zeros((6, 3)), width=3, height=2)
+    scan = PointCloud(np.zeros((6, 3)))
+    assert resolve_mode(frame) == ("tabletop", (0.0, -1.0, 0.0))
+    assert resolve_mode(scan) == ("floor", (0.0, 0.0, 1.0))
+    assert resolve_mode(frame, "floor") == ("floor", (0.0, 0.0, 1.0))
+    assert resolve_mode(scan, "tabletop") == ("tabletop", (0.0, 0.0, 1.0))
+    assert resolve_mode(frame, "auto", (1, 0, 0)) == ("tabletop", (1, 0, 0))
+    with pytest.raises(InvalidInputError, match="modes are auto, floor, tabletop"):
+        resolve_mode(scan, "outdoor")
+
+
 def test_bad_inputs_are_refused(model):
     with pytest.raises(InvalidInputError):
         label_scene(PointCloud(np.zeros((0, 3))), model)
@@ -284,3 +298,88 @@ def test_table_top_is_the_highest_large_surface():
     # One thin layer (a single histogram bin) works too; too few flat points give None.
     assert _table_top(xyz[:30] * [1, 1, 0], up[:30])[0] == pytest.approx(0.0, abs=1e-9)
     assert _table_top(xyz[:10], up[:10]) is None
+
+
+def test_stages_level_the_scene_keep_given_normals_and_voxelize_above_the_ground():
+    from scenelabel.scene.pipeline import level_scene, scene_normals, voxelize_scene
+
+    room, rot = _tilt(make_room(np.random.default_rng(2)), 12.0)
+    normals = room.normals.copy()
+    normals[:100] = np.nan  # rows without a normal are estimated, the others are kept
+    cloud = PointCloud(room.xyz, normals=normals, fields=dict(room.fields))
+    scene = level_scene(cloud, "floor")
+    floor = cloud.fields["label"] == 0
+    assert scene.valid.all() and scene.viewpoint is None
+    assert abs(np.median(scene.xyz[floor, 2])) < 0.01 and np.abs(scene.xyz[floor, 2]).max() < 0.03
+    assert scene.xyz[~floor, 2].max() > 0.7
+    levelled, estimated = scene_normals(scene, cloud)
+    assert estimated and levelled.dtype == np.float32
+    np.testing.assert_allclose(np.linalg.norm(levelled, axis=1), 1.0, atol=1e-5)
+    turned = room.normals[100:].astype(np.float64) @ scene.transform[:3, :3].T
+    np.testing.assert_allclose(levelled[100:], turned, atol=1e-5)
+    grid = voxelize_scene(scene, levelled, 0.03)
+    assert len(grid.voxels.point_voxel) == len(cloud) and grid.cloud.normals is levelled
+    standing = grid.standing[grid.voxels.point_voxel]
+    assert standing[floor].mean() < 0.01 and standing[~floor].mean() > 0.9
+
+
+def test_data_term_is_the_log_of_the_voxel_distribution_without_image_evidence():
+    from scenelabel.scene.pipeline import voxel_data_term
+
+    probs = np.array([[0.7, 0.2, 0.1], [0.1, 0.1, 0.8]])
+    point_voxel, valid = np.array([0, 1, 1]), np.array([True, False, True, True])
+    unary, image_part = voxel_data_term(probs, point_voxel, valid)
+    np.testing.assert_allclose(unary, -np.log(probs))
+    assert image_part is None
+    uniform = np.log(np.full((4, 3), 1 / 3))
+    with_images, image_part = voxel_data_term(probs, point_voxel, valid, uniform, alpha=0.5)
+    np.testing.assert_allclose(with_images, -(0.5 * np.log(probs) + 0.5 * np.log(1 / 3)))
+    np.testing.assert_allclose(image_part, -np.log(1 / 3) * np.ones((2, 3)))
+    with pytest.raises(InvalidInputError, match=r"shape \(4, 3\)"):
+        voxel_data_term(probs, point_voxel, valid, uniform[:3])
+
+
+def _seen_from(cloud, eye, intrinsics):
+    """A colour frame of ``cloud``'s points seen from ``eye`` (a z-buffer of the projected points)."""
+    from scenelabel.synth.capture import look_at
+    from scenelabel.types import RGBDFrame
+
+    pose = look_at(np.asarray(eye, float), np.zeros(3))
+    cam = (cloud.xyz.astype(np.float64) - pose[:3, 3]) @ pose[:3, :3]
+    u = np.rint(intrinsics.fx * cam[:, 0] / cam[:, 2] + intrinsics.cx).astype(int)
+    v = np.rint(intrinsics.fy * cam[:, 1] / cam[:, 2] + intrinsics.cy).astype(int)
+    inside = (cam[:, 2] > 0) & (u >= 0) & (u < intrinsics.width) & (v >= 0) & (v < intrinsics.height)
+    depth = np.full((intrinsics.height, intrinsics.width), np.inf)
+    np.minimum.at(depth, (v[inside], u[inside]), cam[inside, 2])
+    depth[np.isinf(depth)] = 0.0
+    color = np.full(depth.shape + (3,), 128, np.uint8)
+    return RGBDFrame(depth.astype(np.float32), intrinsics, color, pose)
+
+
+def test_image_evidence_from_frames_joins_the_data_term(model):
+    from dataclasses import replace
+
+    from scenelabel.learn.image_detectors import ImageDetectors
+    from scenelabel.types import CameraIntrinsics
+
+    room = make_room(np.random.default_rng(3))
+    frame = _seen_from(room, (0.5, -2.5, 1.6), CameraIntrinsics(160, 120, 150.0, 150.0, 79.5, 59.5))
+    coef = np.zeros(4 * 4 * 18, np.float32)  # a HOG detector that says "can" with p = 0.9 everywhere
+    can = VoxelClassifier.from_arrays(
+        {"coef": coef, "intercept": np.zeros(1), "platt": np.array([-1.0, -np.log(9.0)])}
+    )
+    detectors = ImageDetectors("hog", {"can": can}, {"can": np.array([0.1, 0.14])})
+    with_detectors = replace(model, detectors=detectors, mrf_alpha=0.5)
+    fused = label_scene(room, with_detectors, voxel_size=0.03, ground="min-z", frames=[frame])
+    plain = label_scene(room, model, voxel_size=0.03, ground="min-z")
+    summary = fused.summary()
+    assert summary["image_evidence"]["frames"] == 1 and summary["image_evidence"]["alpha"] == 0.5
+    assert summary["image_evidence"]["points_seen"] > 0 and "image detectors" in summary["seconds"]
+    # alpha = 1 gives back the voxel classifiers' labelling; alpha = 0 the image's (can wherever seen).
+    np.testing.assert_array_equal(fused.with_image_weight(1.0).labels, plain.labels)
+    image_only = fused.with_image_weight(0.0, use_mrf=False).labels_unary
+    seen = fused.point_voxel >= 0
+    assert (image_only[seen] == LABELS.id_of("can")).mean() > 0.2
+    assert plain.summary()["image_evidence"] is None
+    ignored = label_scene(room, with_detectors, voxel_size=0.03, ground="min-z", frames=[frame], use_images=False)
+    np.testing.assert_array_equal(ignored.labels, plain.labels)
