@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import os
 import time
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Callable
 
@@ -405,10 +405,11 @@ def build_demo_model(
         stride_factor=cfg.stride_factor,
         with_frames=True,
     )
-    lam, sweep = choose_lambda(model, validation, cfg.voxel_size)
+    labelings = label_validation_scenes(model, validation, cfg.voxel_size)
+    lam, sweep = choose_lambda(model, validation, labelings)
     _say_sweep(say, "lambda", sweep, lam)
     model.mrf_lambda = lam
-    alpha, alpha_sweep = choose_alpha(model, validation, cfg.voxel_size)
+    alpha, alpha_sweep = choose_alpha(model, validation, labelings, lam)
     _say_sweep(say, "alpha", alpha_sweep, alpha)
     model.mrf_alpha = alpha
     model.mrf_selection = {
@@ -490,16 +491,27 @@ ALPHA_GRID = (1 / 6, 1 / 3, 1 / 2, 2 / 3, 5 / 6, 1.0)
 VALIDATION_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
 
 
+def label_validation_scenes(model: SceneModel, scenes: list[BenchScene], voxel_size: float) -> list[SceneLabeling]:
+    """Each validation scene labelled once, without the MRF, with its frames' image evidence when it has any."""
+    return [
+        label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False, frames=scene.frames or None)
+        for scene in scenes
+    ]
+
+
 def choose_lambda(
-    model: SceneModel, scenes: list[BenchScene], voxel_size: float, grid: tuple[float, ...] = LAMBDA_GRID
+    model: SceneModel,
+    scenes: list[BenchScene],
+    labelings: list[SceneLabeling],
+    grid: tuple[float, ...] = LAMBDA_GRID,
 ) -> tuple[float, dict[float, tuple[float, float]]]:
     """The MRF lambda of ``grid`` that does best on labelled validation scenes (voxel classifiers only).
 
-    Each scene is labelled once; the MRF is then re-solved for every lambda on the same evidence,
-    and the values are scored by :func:`choose_on_validation`. The smallest lambda within
-    :data:`VALIDATION_MARGIN` of the best score is taken: the sweep is often flat over a wide
-    range, and a larger lambda than the validation scenes need is what erases small objects
-    elsewhere.
+    The MRF is re-solved for every lambda on each scene's evidence (:func:`label_validation_scenes`,
+    the image term weighed zero), and the values are scored by :func:`choose_on_validation`. The
+    smallest lambda within :data:`VALIDATION_MARGIN` of the best score is taken: the sweep is
+    often flat over a wide range, and a larger lambda than the validation scenes need is what
+    erases small objects elsewhere.
 
     Returns
     -------
@@ -507,30 +519,33 @@ def choose_lambda(
     sweep : dict of float -> (precision, recall)
         The pooled macro figures of each lambda.
     """
-    labels = {lam: [] for lam in grid}
-    for scene in scenes:
-        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False, use_images=False)
-        for lam in grid:
-            labels[lam].append(known_classes(labeling.with_mrf(lam=lam).labels, labeling.label_set))
+    voxels_only = [
+        lab.with_image_weight(1.0, use_mrf=False) if lab.voxel_image_unary is not None else lab for lab in labelings
+    ]
+    labels = {lam: [known_classes(lab.with_mrf(lam=lam).labels, lab.label_set) for lab in voxels_only] for lam in grid}
     return choose_on_validation(model, scenes, labels)
 
 
 def choose_alpha(
-    model: SceneModel, scenes: list[BenchScene], voxel_size: float, grid: tuple[float, ...] = ALPHA_GRID
+    model: SceneModel,
+    scenes: list[BenchScene],
+    labelings: list[SceneLabeling],
+    lam: float,
+    grid: tuple[float, ...] = ALPHA_GRID,
 ) -> tuple[float, dict[float, tuple[float, float]]]:
     """The weight alpha of the voxel term against the image term (eq. 2) that does best on validation.
 
-    Each scene is labelled once with its frames (and the model's lambda), then re-weighed for
-    every alpha of ``grid``; scored as :func:`choose_lambda`, the smallest alpha (the most image
-    weight, toward the paper's 1/6) within :data:`VALIDATION_MARGIN` of the best is taken.
+    Each scene's evidence (with its frames') is re-weighed for every alpha of ``grid`` and put
+    through the MRF with ``lam``; scored as :func:`choose_lambda`, the smallest alpha (the most
+    image weight, toward the paper's 1/6) within :data:`VALIDATION_MARGIN` of the best is taken.
     """
-    if model.detectors is None or not all(s.frames for s in scenes):
+    if any(lab.voxel_image_unary is None for lab in labelings):
         raise InvalidInputError("choosing alpha needs a model with image detectors and scenes with frames")
-    labels = {alpha: [] for alpha in grid}
-    for scene in scenes:
-        labeling = label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, frames=scene.frames)
-        for alpha in grid:
-            labels[alpha].append(known_classes(labeling.with_image_weight(alpha).labels, labeling.label_set))
+    at_lambda = [replace(lab, mrf_params=(lam, PAPER_EPSILON)) for lab in labelings]
+    labels = {
+        alpha: [known_classes(lab.with_image_weight(alpha).labels, lab.label_set) for lab in at_lambda]
+        for alpha in grid
+    }
     return choose_on_validation(model, scenes, labels)
 
 

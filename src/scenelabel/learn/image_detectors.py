@@ -53,8 +53,9 @@ CELLS = 4  # a window is CELLS x CELLS pooled cells
 _STEP = 4  # pixels between window centres
 _MAX_LEVEL = 6  # cells of at most 2^6 pixels
 _HOG_BINS = 9
-# Windows below this calibrated probability paint nothing (pixels keep the floor).
-_PAINT_MIN = 0.02
+# Pixels start at this probability and only better windows paint over it: below it a
+# detector's say is not told apart (and no pixel's image term rules a class out for good).
+_PAINT_MIN = 0.05
 _FLOOR = 1e-3
 
 
@@ -354,9 +355,9 @@ def cell_maps(view: FrameView, kind: str, hmp: HMP2D | None) -> _CellMaps:
 def _paint(view: FrameView, windows: _Windows, p: np.ndarray, extent: float) -> np.ndarray:
     """Each pixel's best ``p`` over the windows that hold it at a depth near the window's."""
     h, w = view.stack.shape
-    out = np.zeros((h, w), np.float32)
+    out = np.full((h, w), _PAINT_MIN, np.float32)
     depth = view.depth
-    for i in np.flatnonzero(p >= _PAINT_MIN)[np.argsort(p[p >= _PAINT_MIN])]:  # best last
+    for i in np.flatnonzero(p > _PAINT_MIN)[np.argsort(p[p > _PAINT_MIN])]:  # best last
         r0 = max(0, int(windows.rows[i] - windows.height[i] / 2))
         r1 = min(h, int(windows.rows[i] + windows.height[i] / 2) + 1)
         c0 = max(0, int(windows.cols[i] - windows.width[i] / 2))
@@ -503,9 +504,11 @@ def train_detectors(
         clf = VoxelClassifier(C=C, random_state=random_state).fit(x, y)
         hard_x, hard_y = _examples(views, maps, label_set, name, size, rng, negatives_per_view, scorer=clf)
         hard_x, hard_y = hard_x[hard_y == 0], hard_y[hard_y == 0]
-        clf = VoxelClassifier(C=C, random_state=random_state).fit(
-            np.concatenate([x, hard_x]), np.concatenate([y, hard_y])
-        )
+        y_all = np.concatenate([y, hard_y])
+        clf = VoxelClassifier(C=C, random_state=random_state).fit(np.concatenate([x, hard_x]), y_all)
+        # Calibrated at equal priors, as the voxel classifiers' half-positive windows are: a
+        # window's probability then says how much it looks like the class, not how rare the class is.
+        clf.shift_prior(np.log((y_all == 0).sum() / y_all.sum()))
         say(f"  {name}: {int(y.sum())} positive windows, {int((y == 0).sum()) + len(hard_y)} negatives")
         classifiers[name] = clf
         sizes[name] = size

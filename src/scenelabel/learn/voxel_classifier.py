@@ -120,6 +120,15 @@ class VoxelClassifier:
         """Calibrated ``p(class | window)``, shape (n,), strictly inside (0, 1)."""
         return self.probability(self.decision_function(X))
 
+    def shift_prior(self, log_odds: float) -> "VoxelClassifier":
+        """Move the calibrated probabilities to other class priors: every logit gains ``log_odds``.
+
+        A sigmoid fitted on ``n_pos`` positives and ``n_neg`` negatives gives posteriors at that
+        prior; ``shift_prior(np.log(n_neg / n_pos))`` makes them those of equal priors.
+        """
+        self.platt_b_ = float(self.platt_b_) - float(log_odds)
+        return self
+
     def probability(self, scores: np.ndarray) -> np.ndarray:
         """The calibrated probability of decision values ``scores`` (the sigmoid alone)."""
         p = expit(-(self.platt_a_ * np.asarray(scores, dtype=np.float64) + self.platt_b_))
