@@ -67,8 +67,12 @@ class ImageStack:
         """The stack inside a pixel rectangle, resized to ``size`` (height, width) when given."""
         channels = {n: c[rows, cols] for n, c in self.channels.items()}
         valid = self.valid[rows, cols]
+        if not valid.size:
+            raise InvalidInputError(f"the crop rows {rows}, columns {cols} of a {self.shape} image stack is empty")
         if size is None:
             return ImageStack(channels, valid)
+        if len(size) != 2 or min(int(s) for s in size) < 1:
+            raise InvalidInputError(f"a resize needs a (height, width) size of positive pixels, got {size}")
         hw = (int(size[1]), int(size[0]))
         valid_out = cv2.resize(valid.astype(np.uint8), hw, interpolation=cv2.INTER_NEAREST).astype(bool)
         out = {}
@@ -115,7 +119,9 @@ def image_stack(
         if "rgb" in names:
             channels["rgb"] = rgb
         if "gray" in names:
-            channels["gray"] = (rgb @ np.array([0.299, 0.587, 0.114], np.float32))[..., None]
+            # Elementwise, not a matrix product: BLAS rounds pixels of one colour differently.
+            gray = 0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]
+            channels["gray"] = gray.astype(np.float32)[..., None]
     if "depth" in names:
         channels["depth"] = depth[..., None]
     if "normal" in names:
@@ -136,13 +142,31 @@ def _normal_image(depth: np.ndarray, valid: np.ndarray, intrinsics: CameraIntrin
     x = (u[None, :] - intrinsics.cx) / intrinsics.fx * depth
     y = (v[:, None] - intrinsics.cy) / intrinsics.fy * depth
     xyz = np.stack([x, y, depth], axis=-1)
-    du = np.gradient(xyz, axis=1)
-    dv = np.gradient(xyz, axis=0)
-    n = np.cross(du, dv)
+    n = np.cross(_slopes(xyz, valid, axis=1), _slopes(xyz, valid, axis=0))
     n /= np.maximum(np.linalg.norm(n, axis=-1, keepdims=True), 1e-12)
     n[n[..., 2] > 0] *= -1  # toward the camera
     n[~valid] = 0.0
     return n.astype(np.float32)
+
+
+def _slopes(xyz: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarray:
+    """Point differences along an image axis between valid pixels only (zero where there is none).
+
+    Central where both neighbours have a depth, one-sided where one has: an invalid pixel
+    back-projects to the camera centre, and a difference to it would tilt the normal.
+    """
+
+    def part(start, stop) -> tuple[slice, ...]:
+        return tuple(slice(start, stop) if k == axis else slice(None) for k in range(2))
+
+    ok = valid[part(1, None)] & valid[part(None, -1)]
+    step = np.where(ok[..., None], xyz[part(1, None)] - xyz[part(None, -1)], 0.0)
+    forward, backward = np.zeros_like(xyz), np.zeros_like(xyz)
+    has_forward, has_backward = np.zeros(valid.shape, bool), np.zeros(valid.shape, bool)
+    forward[part(None, -1)], has_forward[part(None, -1)] = step, ok
+    backward[part(1, None)], has_backward[part(1, None)] = step, ok
+    both = (has_forward & has_backward)[..., None]
+    return np.where(both, (forward + backward) / 2, forward + backward)
 
 
 def _layer_list(hi: int) -> List:
@@ -197,12 +221,13 @@ class _AttributeSet:
             )
             windows = np.ascontiguousarray(windows.transpose(0, 2, 3, 1), dtype=np.float32)  # (P, p, p, C)
             if name in _MEAN_REMOVED:
-                inside = windows[..., -1:]
-                windows = windows[..., :-1]
-                mean = (windows * inside).sum(axis=(1, 2), keepdims=True) / np.maximum(
+                # float64, so that a constant patch loses its mean exactly and codes to zero.
+                inside = windows[..., -1:].astype(np.float64)
+                values = windows[..., :-1].astype(np.float64)
+                mean = (values * inside).sum(axis=(1, 2), keepdims=True) / np.maximum(
                     inside.sum(axis=(1, 2), keepdims=True), 1.0
                 )
-                windows = windows - mean * inside  # invalid pixels stay zero
+                windows = (values - mean * inside).astype(np.float32)  # invalid pixels stay zero
             parts.append(windows.reshape(len(windows), -1))
         return np.concatenate(parts, axis=1) if len(parts) > 1 else parts[0]
 
@@ -222,7 +247,6 @@ class _AttributeSet:
     def features(self, stack: ImageStack, pyramid: Sequence[int]) -> np.ndarray:
         """L2-normalised pyramid vectors of each layer's codes, concatenated."""
         codes = self.code_map(stack)
-        h, w = stack.shape
         parts = [l2_normalize(_pyramid_pool(codes, pyramid))]
         if len(self.codebooks) > 1:
             parts.append(l2_normalize(_pyramid_pool(self.layer2_codes(codes), pyramid)))
