@@ -36,7 +36,17 @@ from scenelabel.parallel import parallel_map
 from scenelabel.progress import progress
 from scenelabel.types import PointCloud, VoxelGrid
 
-__all__ = ["run_shape_benchmark", "ShapeItem", "DATASETS", "ANCHORS", "PAPER_TABLE_II", "read_cla", "mesh_to_grid"]
+__all__ = [
+    "run_shape_benchmark",
+    "ShapeItem",
+    "DATASETS",
+    "ANCHORS",
+    "PAPER_TABLE_II",
+    "read_cla",
+    "mesh_to_grid",
+    "cube_grid",
+    "gram_embedding",
+]
 
 # Table II of the paper (PSB base test classification, full 907-model test set): NN, SVM in %.
 PAPER_TABLE_II = {"SHD": (55.6, 55.4), "HSH": (59.8, 68.4), "HSH+SHD": (63.5, 72.9), "HMP3D": (65.4, 71.0)}
@@ -167,10 +177,40 @@ def mesh_to_grid(
     flip = np.einsum("ij,ij->i", normals, cloud.xyz.astype(np.float32)) < 0
     normals[flip] *= -1
     cloud = PointCloud(cloud.xyz, normals=normals)
-    # A hair over 1/resolution per voxel, so the far faces fall inside the cube.
-    voxel_size = (1.0 + 1e-6) / resolution
-    origin = np.full(3, -0.5 * voxel_size * resolution)
-    return voxelize(cloud, voxel_size=voxel_size, origin=origin, shape=(resolution,) * 3, attributes=("normal",))
+    return cube_grid(cloud, resolution, ("normal",), center=np.zeros(3), extent=1.0)
+
+
+def cube_grid(
+    cloud: PointCloud,
+    resolution: int,
+    attributes: Sequence[str],
+    *,
+    center: np.ndarray | None = None,
+    extent: float | None = None,
+) -> VoxelGrid:
+    """Points in a cube of ``resolution`` voxels per side whose side spans their longest extent.
+
+    Parameters
+    ----------
+    cloud : PointCloud
+    resolution : int
+        Voxels along each side.
+    attributes : sequence of str
+        Voxel attributes (see :func:`~scenelabel.geometry.voxelize.voxelize`).
+    center, extent : optional
+        Centre and side (metres) of the cube; default the centre and the longest edge of the
+        points' bounding box.
+    """
+    if center is None or extent is None:
+        lo, hi = cloud.xyz.min(axis=0).astype(np.float64), cloud.xyz.max(axis=0).astype(np.float64)
+        center = (lo + hi) / 2 if center is None else center
+        extent = float((hi - lo).max()) if extent is None else extent
+    if not extent > 0:
+        raise InvalidInputError(f"cannot fit {len(cloud)} points without extent into a voxel cube")
+    # A hair over extent/resolution per voxel, so the farthest points fall inside the cube.
+    voxel_size = extent * (1.0 + 1e-6) / resolution
+    origin = np.asarray(center, dtype=np.float64) - 0.5 * voxel_size * resolution
+    return voxelize(cloud, voxel_size=voxel_size, origin=origin, shape=(resolution,) * 3, attributes=attributes)
 
 
 def _hash(*parts: Any) -> str:
@@ -227,7 +267,7 @@ def _linear_svc(c: float, random_state: int):
     return LinearSVC(C=c, dual=True, max_iter=20_000, random_state=random_state)
 
 
-def _gram_embedding(features: np.ndarray) -> np.ndarray:
+def gram_embedding(features: np.ndarray) -> np.ndarray:
     """Rows with the same inner products as ``features`` in ``rank`` dimensions (U S of the SVD).
 
     A linear SVM's dual, its solution's span and its decisions depend only on inner products,
@@ -263,7 +303,7 @@ def _evaluate(
     if loo:
         x, y = features["test"], labels["test"]
         nn = y[_nearest(x, x, exclude_self=True)]
-        z = _gram_embedding(x)
+        z = gram_embedding(x)
         svm = np.array(
             parallel_map(
                 partial(_loo_fold, z=z, y=y, c=c, random_state=random_state),
@@ -280,7 +320,7 @@ def _evaluate(
         }
     xtr, ytr, xte, yte = features["train"], labels["train"], features["test"], labels["test"]
     nn = ytr[_nearest(xtr, xte, exclude_self=False)]
-    z = _gram_embedding(np.concatenate([xtr, xte]))
+    z = gram_embedding(np.concatenate([xtr, xte]))
     svm = _linear_svc(c, random_state).fit(z[: len(ytr)], ytr).predict(z[len(ytr) :])
     return {
         "nn": 100.0 * float(np.mean(nn == yte)),
