@@ -27,6 +27,7 @@ from scenelabel.progress import set_quiet
 COMMAND_MODULES: dict[str, tuple[str, ...]] = {
     "files": ("info", "convert", "voxelize"),
     "shapes": ("bench",),
+    "views": ("bench",),
     "synth": ("synth",),
     "scene": ("train", "label", "evaluate", "model", "demo", "bench"),
     "segments": ("segments",),
