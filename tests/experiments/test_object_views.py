@@ -111,6 +111,7 @@ def test_quick_synthetic_run(quick):
     assert "HMP2D (paper)  82.4 ± 3.1" in text and "HMP3D (paper)  77.8 ± 2.5" in text
     mean = quick["accuracy"]["HMP3D"]["depth"]["mean"]
     assert f"{mean:.1f}" in text and "cereal_box" in text
+    assert f"seconds: {quick['seconds']['total']:.0f} in all" in text
     assert quick["paper"]["accuracy"]["HMP2D"]["rgbd"] == {"mean": 87.5, "std": 2.9}
     assert PAPER_TABLE_III["HMP3D"]["rgbd"] == (82.1, 3.5)
 

@@ -493,7 +493,7 @@ def run_object_views(
         "counts": counts,
         "accuracy": accuracy,
         "paper": {
-            "source": "paper 000, Table III: RGB-D Object Dataset, its 10 instance splits",
+            "source": "Table III of the HMP3D paper, on the real RGB-D Object Dataset with its ten instance splits",
             "accuracy": {k: {m: {"mean": a, "std": s} for m, (a, s) in v.items()} for k, v in PAPER_TABLE_III.items()},
         },
         "n_features": n_features,
@@ -524,7 +524,7 @@ def table3_text(result: dict[str, Any]) -> str:
         rows.append([f"{kind} (ours)", *(cell(by_modality[m]["mean"], by_modality[m]["std"]) for m in MODALITIES)])
     for kind, by_modality in result["paper"]["accuracy"].items():
         rows.append([f"{kind} (paper)", *(cell(by_modality[m]["mean"], by_modality[m]["std"]) for m in MODALITIES)])
-    s, counts = result["settings"], result["counts"]
+    s, counts, t = result["settings"], result["counts"], result["seconds"]
     where = "synthetic CAD views" if s["dataset"] == "synth" else f"RGB-D Object Dataset at {s['root']}"
     note = (
         f"ours: {where}; {counts['categories']} categories, {counts['instances']} instances, {counts['views']} views; "
@@ -532,7 +532,9 @@ def table3_text(result: dict[str, Any]) -> str:
         f"HMP2D {s['image_size']}x{s['image_size']} px, M={_pair(s['hmp2d']['n_atoms'])}; "
         f"HMP3D {s['resolution']}^3 voxels, M={_pair(s['hmp3d']['n_atoms'])}; "
         f"dictionaries from {s['dictionaries_from']}; {s['svm']}.\n"
-        f"paper: {result['paper']['source']} (M=150,1000)."
+        f"paper: {result['paper']['source']} (M=150,1000).\n"
+        f"seconds: {t['total']:.0f} in all: views {t['views']:.0f}, inputs {t['inputs']:.0f}, dictionaries and "
+        f"features {t['features_wall']:.0f} ({s['n_jobs']} worker(s)), SVMs {t['classification']:.0f}."
     )
     columns = [(k, m) for k in result["accuracy"] for m in MODALITIES]
     names = sorted(next(iter(next(iter(result["accuracy"].values())).values()))["per_category"])
