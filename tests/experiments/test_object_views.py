@@ -34,11 +34,11 @@ def test_synthetic_views_are_object_crops(views):
         assert v.mask.sum() > 30 and (v.depth[v.mask] > 0).all()
         assert not v.mask[0].any() and not v.mask[:, 0].any()  # a margin of background around the object
         assert 0.3 < np.median(v.depth[v.mask]) < 1.5
-    again = synthetic_views(["soda_can"], 1, 2, seed=3)
-    for a, b in zip(again, views[:2]):  # the seed fixes models and views
+    again = synthetic_views(["cereal_box"], 1, 2, seed=3)
+    for a, b in zip(again, views[4:6]):  # the seed and the name fix models and views
         np.testing.assert_array_equal(a.depth, b.depth)
-    extra = synthetic_views(["soda_can"], 1, 2, seed=3, first_instance=3)[0]
-    assert extra.instance == "soda_can_3" and extra.depth.shape != again[0].depth.shape
+    extra = synthetic_views(["cereal_box"], 1, 2, seed=3, first_instance=3)[0]
+    assert extra.instance == "cereal_box_3" and extra.depth.shape != again[0].depth.shape
 
 
 def test_view_inputs(views):

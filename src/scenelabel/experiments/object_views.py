@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import os
 import time
+import zlib
 from typing import Any, Sequence
 
 import numpy as np
@@ -34,6 +35,9 @@ from scenelabel.features.hmp2d import HMP2D, ImageStack, image_stack
 from scenelabel.io.rgbd_objects import ObjectView, index_views, read_view
 from scenelabel.parallel import parallel_map
 from scenelabel.progress import progress
+from scenelabel.synth.capture import capture
+from scenelabel.synth.models import ModelLibrary
+from scenelabel.synth.scenes import PlacedObject, VirtualScene
 from scenelabel.types import CameraIntrinsics, LabelSet, PointCloud, VoxelGrid
 
 __all__ = [
@@ -181,19 +185,16 @@ def synthetic_views(
     list of ObjectView
         Crops around the object's pixels (the ``instance`` field of the capture), with margin.
     """
-    from scenelabel.synth.capture import capture
-    from scenelabel.synth.models import ModelLibrary
-    from scenelabel.synth.scenes import PlacedObject, VirtualScene
-
     library = ModelLibrary.builtin(seed)
     unknown = [c for c in categories if c not in library.classes]
     if unknown:
         raise InvalidInputError(f"unknown categories {unknown}; the CAD library has {', '.join(library.classes)}")
     labels = LabelSet.from_names(categories)
     views = []
-    for c, category in enumerate(categories):
+    for category in categories:
         for k in range(first_instance, first_instance + n_instances):
-            rng = np.random.default_rng([seed, c, k])
+            # Keyed by the name, so an instance is the same model whatever the other categories.
+            rng = np.random.default_rng([seed, zlib.crc32(category.encode()), k])
             model = library.sample(category, rng)
             yaw = rng.uniform(0, 2 * np.pi)
             pose = trimesh.transformations.rotation_matrix(yaw, [0, 0, 1])
