@@ -113,3 +113,16 @@ def test_large_frames_are_looked_at_at_the_working_width():
     view = frame_view(frame)
     assert view.stack.shape == (240, 320) and view.factor == 2
     assert view.intrinsics.fx == pytest.approx(k.fx / 2) and view.intrinsics.width == 320
+
+
+@pytest.mark.parametrize("reduce", ["max", "sum"])
+def test_cell_maps_pool_power_of_two_cells_with_empty_cells_past_the_edge(reduce):
+    rng = np.random.default_rng(0)
+    base = rng.normal(size=(7, 5, 3)).astype(np.float32)
+    maps = detectors._CellMaps(base, reduce)
+    padded = np.zeros((8, 8, 3), np.float32)
+    padded[:7, :5] = base
+    blocks = padded.reshape(2, 4, 2, 4, 3)
+    expected = blocks.max(axis=(1, 3)) if reduce == "max" else blocks.sum(axis=(1, 3))
+    np.testing.assert_allclose(maps.get(2, 2), expected, rtol=1e-6)
+    assert maps.get(0, 1).shape == (7, 3, 3) and maps.get(1, 0).shape == (4, 5, 3)

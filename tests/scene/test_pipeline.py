@@ -365,9 +365,7 @@ def test_image_evidence_from_frames_joins_the_data_term(model):
     room = make_room(np.random.default_rng(3))
     frame = _seen_from(room, (0.5, -2.5, 1.6), CameraIntrinsics(160, 120, 150.0, 150.0, 79.5, 59.5))
     coef = np.zeros(4 * 4 * 18, np.float32)  # a HOG detector that says "can" with p = 0.9 everywhere
-    can = VoxelClassifier.from_arrays(
-        {"coef": coef, "intercept": np.zeros(1), "platt": np.array([-1.0, -np.log(9.0)])}
-    )
+    can = VoxelClassifier.from_arrays({"coef": coef, "intercept": np.zeros(1), "platt": np.array([-1.0, -np.log(9.0)])})
     detectors = ImageDetectors("hog", {"can": can}, {"can": np.array([0.1, 0.14])})
     with_detectors = replace(model, detectors=detectors, mrf_alpha=0.5)
     fused = label_scene(room, with_detectors, voxel_size=0.03, ground="min-z", frames=[frame])

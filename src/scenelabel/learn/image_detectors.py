@@ -129,7 +129,9 @@ class _CellMaps:
 
     def __init__(self, base: np.ndarray, reduce: str):
         self.reduce = np.maximum if reduce == "max" else np.add
+        self.channels = base.shape[2]
         self._maps = {(0, 0): base}
+        self._energy: dict[tuple[int, int], np.ndarray] = {}
 
     def get(self, a: int, b: int) -> np.ndarray:
         if (a, b) not in self._maps:
@@ -139,14 +141,25 @@ class _CellMaps:
                 self._maps[(a, b)] = self._halve(self.get(a, b - 1), 1)
         return self._maps[(a, b)]
 
+    def energy(self, a: int, b: int) -> np.ndarray:
+        """The squared norm of every cell of level ``(a, b)``, float64."""
+        if (a, b) not in self._energy:
+            cells = self.get(a, b)
+            self._energy[(a, b)] = np.einsum("ijc,ijc->ij", cells, cells, dtype=np.float64)
+        return self._energy[(a, b)]
+
     def _halve(self, m: np.ndarray, axis: int) -> np.ndarray:
-        if m.shape[axis] % 2:
-            pad = [(0, 0)] * m.ndim
-            pad[axis] = (0, 1)
-            m = np.pad(m, pad)
-        even = np.take(m, np.arange(0, m.shape[axis], 2), axis=axis)
-        odd = np.take(m, np.arange(1, m.shape[axis], 2), axis=axis)
-        return self.reduce(even, odd)
+        """Pool pairs of cells along ``axis``; an odd last cell stands alone (its pair is empty)."""
+        even = m[0::2] if axis == 0 else m[:, 0::2]
+        odd = m[1::2] if axis == 0 else m[:, 1::2]
+        out = even.copy()
+        paired = out[: len(odd)] if axis == 0 else out[:, : odd.shape[1]]
+        self.reduce(paired, odd, out=paired)
+        if self.reduce is np.maximum and odd.shape[axis] < even.shape[axis]:
+            # The lone cell's empty partner counts as zero codes, as everywhere else.
+            lone = out[-1:] if axis == 0 else out[:, -1:]
+            np.maximum(lone, 0.0, out=lone)
+        return out
 
 
 @dataclass
@@ -184,26 +197,28 @@ def _levels(windows: _Windows) -> tuple[np.ndarray, np.ndarray]:
 
 
 def _by_cell_map(maps: _CellMaps, windows: _Windows):
-    """Per cell map in use: the windows on it, the map padded with CELLS empty cells, and the
-    rows and columns (n, CELLS) of each window's cells in the padded map."""
+    """Per cell map in use: the windows on it, the map and its cells' squared norms, the rows and
+    columns (n, CELLS) of each window's cells clipped into the map, and which cells lie inside
+    it (n, CELLS, CELLS): windows reach past the image, where cells count as empty."""
     level_r, level_c = _levels(windows)
     steps = np.arange(CELLS)
     for a, b in sorted(set(zip(level_r.tolist(), level_c.tolist()))):
         chosen = np.flatnonzero((level_r == a) & (level_c == b))
-        padded = np.pad(maps.get(a, b), ((CELLS, CELLS), (CELLS, CELLS), (0, 0)))
-        r0 = np.rint((windows.rows[chosen] - windows.height[chosen] / 2) / 2**a).astype(int)
-        c0 = np.rint((windows.cols[chosen] - windows.width[chosen] / 2) / 2**b).astype(int)
-        r = np.clip(r0[:, None] + steps + CELLS, 0, padded.shape[0] - 1)
-        c = np.clip(c0[:, None] + steps + CELLS, 0, padded.shape[1] - 1)
-        yield chosen, padded, r, c
+        cells = maps.get(a, b)
+        r = np.rint((windows.rows[chosen] - windows.height[chosen] / 2) / 2**a).astype(int)[:, None] + steps
+        c = np.rint((windows.cols[chosen] - windows.width[chosen] / 2) / 2**b).astype(int)[:, None] + steps
+        inside = ((r >= 0) & (r < cells.shape[0]))[:, :, None] & ((c >= 0) & (c < cells.shape[1]))[:, None, :]
+        r = np.clip(r, 0, cells.shape[0] - 1)
+        c = np.clip(c, 0, cells.shape[1] - 1)
+        yield chosen, cells, maps.energy(a, b), r, c, inside
 
 
 def _window_features(maps: _CellMaps, windows: _Windows) -> np.ndarray:
     """L2-normalised features (n, CELLS^2 * C) of windows: their cells read from their cell map."""
     n = len(windows.rows)
-    out = np.zeros((n, CELLS, CELLS, maps.get(0, 0).shape[2]), np.float32)
-    for chosen, padded, r, c in _by_cell_map(maps, windows):
-        out[chosen] = padded[r[:, :, None], c[:, None, :]]
+    out = np.zeros((n, CELLS, CELLS, maps.channels), np.float32)
+    for chosen, cells, _, r, c, inside in _by_cell_map(maps, windows):
+        out[chosen] = cells[r[:, :, None], c[:, None, :]] * inside[..., None]
     return l2_normalize(out.reshape(n, -1))
 
 
@@ -217,12 +232,11 @@ def _window_scores(maps: _CellMaps, windows: _Windows, clf: VoxelClassifier) -> 
     out = np.zeros(len(windows.rows))
     template = np.asarray(clf.coef_, np.float32).reshape(CELLS * CELLS, -1)
     k = np.arange(CELLS * CELLS).reshape(CELLS, CELLS)
-    for chosen, padded, r, c in _by_cell_map(maps, windows):
-        products = padded @ template.T  # (h, w, CELLS^2)
-        energy = np.einsum("ijc,ijc->ij", padded, padded, dtype=np.float64)
+    for chosen, cells, energy, r, c, inside in _by_cell_map(maps, windows):
+        products = cells @ template.T  # (h, w, CELLS^2)
         rr, cc = r[:, :, None], c[:, None, :]
-        dots = products[rr, cc, k].sum(axis=(1, 2), dtype=np.float64)
-        out[chosen] = dots / np.sqrt(energy[rr, cc].sum(axis=(1, 2)) + 1e-8)
+        dots = (products[rr, cc, k] * inside).sum(axis=(1, 2), dtype=np.float64)
+        out[chosen] = dots / np.sqrt((energy[rr, cc] * inside).sum(axis=(1, 2)) + 1e-8)
     return out + clf.intercept_
 
 
@@ -501,7 +515,8 @@ def train_detectors(
         if y.sum() < 2:
             say(f"  {name}: {int(y.sum())} instances seen in the frames, no detector")
             continue
-        clf = VoxelClassifier(C=C, random_state=random_state).fit(x, y)
+        # The first SVM only searches for hard negatives: no held-out calibration for it.
+        clf = VoxelClassifier(C=C, calibration_cv=0, random_state=random_state).fit(x, y)
         hard_x, hard_y = _examples(views, maps, label_set, name, size, rng, negatives_per_view, scorer=clf)
         hard_x, hard_y = hard_x[hard_y == 0], hard_y[hard_y == 0]
         y_all = np.concatenate([y, hard_y])
