@@ -281,3 +281,19 @@ class OneOf(Schema):
 def Optional(schema: Schema) -> OneOf:  # noqa: N802 - reads as a type, like typing.Optional
     """``schema`` or ``null``."""
     return OneOf((schema, Null()))
+
+
+def list_of(items: Any, kind: type, plural: str) -> list:
+    """``items`` as a non-empty list of ``kind`` instances, or an InvalidInputError naming the first misfit.
+
+    ``plural`` names the items in the messages (``"voxel grids"``).
+    """
+    if isinstance(items, kind):
+        raise InvalidInputError(f"give a list of {plural}, not a single {kind.__name__}")
+    items = list(items)
+    if not items:
+        raise InvalidInputError(f"no {plural} given")
+    for i, item in enumerate(items):
+        if not isinstance(item, kind):
+            raise InvalidInputError(f"item {i} is {type(item).__name__}, expected {kind.__name__}")
+    return items

@@ -36,6 +36,8 @@ TINY_TRAIN = [
     "2",
     "--dictionary-windows",
     "6",
+    "--detector-scenes",
+    "3,1",
 ]
 
 
@@ -64,6 +66,36 @@ def test_train_writes_a_model(model_dir):
     assert manifest["kind"] == "SceneModel"
     assert manifest["params"]["label_set"]["names"] == ["background", "soda_can", "cereal_box", "table"]
     assert (model_dir / "hmp3d" / "manifest.json").is_file()
+    assert (model_dir / "image_detectors" / "hmp2d" / "manifest.json").is_file()
+
+
+def test_label_uses_the_image_detectors_on_the_scene_frames(model_dir, tmp_path):
+    from scenelabel.synth.capture import write_capture
+    from scenelabel.synth.scenes import LABELS
+
+    rng = np.random.default_rng(11)
+    shot = capture(
+        make_scene("tabletop", ModelLibrary.builtin(5), rng), n_views=2, stride=8, random_state=1, return_frames=True
+    )
+    folder = write_capture(shot, tmp_path / "capture", LABELS)
+    out = tmp_path / "out"
+    scene = str(folder / "cloud.ply")
+    assert main(["-q", "label", scene, "--model", str(model_dir), "-o", str(out), "--frames", str(folder)]) == 0
+    summary = json.loads((out / "cloud.summary.json").read_text())
+    assert summary["image_evidence"]["frames"] == 2 and summary["image_evidence"]["points_seen"] > 0
+    assert "image detectors" in summary["seconds"]
+    plain = tmp_path / "plain"
+    assert (
+        main(
+            ["-q", "label", scene, "--model", str(model_dir), "-o", str(plain), "--frames", str(folder), "--no-images"]
+        )
+        == 0
+    )
+    assert json.loads((plain / "cloud.summary.json").read_text())["image_evidence"] is None
+    other = tmp_path / "other.ply"
+    other.write_bytes((folder / "cloud.ply").read_bytes())
+    two = ["-q", "label", scene, str(other), "--model", str(model_dir), "-o", str(plain), "--frames", str(folder)]
+    assert main(two) == 2
 
 
 def test_label_writes_ply_summary_png_and_html(model_dir, scene_ply, tmp_path, capsys):
@@ -340,7 +372,7 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
             main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
         )
     assert len(builds) == 1
-    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny"
+    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny-r2"
     assert (where / "manifest.json").is_file() and not list(where.parent.glob(".tiny-build-*"))
     capsys.readouterr()
     assert main(["model", "--where"]) == 0 and capsys.readouterr().out.strip() == str(where)

@@ -161,7 +161,7 @@ def test_bad_input_is_refused(model):
         HMP3D(attributes=(("colour",),)).fit([_shell("box", 10)])
     with pytest.raises(InvalidInputError, match="not fitted"):
         HMP3D().transform([_shell("box", 10)])
-    with pytest.raises(InvalidInputError, match="list of VoxelGrids"):
+    with pytest.raises(InvalidInputError, match="list of voxel grids"):
         model.transform(_shell("box", 10))
     with pytest.raises(InvalidInputError, match="n_atoms"):
         HMP3D(n_atoms=(8,)).fit([_shell("box", 10)])

@@ -185,11 +185,11 @@ def test_bad_parameters_are_refused(stacks, params, match):
 
 
 def test_bad_inputs_are_refused(one_layer, stacks):
-    with pytest.raises(InvalidInputError, match="single stack"):
+    with pytest.raises(InvalidInputError, match="single ImageStack"):
         one_layer.transform(stacks[0])
     with pytest.raises(InvalidInputError, match="no images"):
         one_layer.transform([])
-    with pytest.raises(InvalidInputError, match="expected an ImageStack"):
+    with pytest.raises(InvalidInputError, match="expected ImageStack"):
         one_layer.transform([np.zeros((SIZE, SIZE))])
     depth_only = image_stack(None, np.ones((SIZE, SIZE)), names=("depth",))
     with pytest.raises(InvalidInputError, match="no 'gray' image"):

@@ -35,6 +35,14 @@ def register(commands, group) -> None:
     p.add_argument("--classes", type=lambda s: s.split(","), default=None, help="comma-separated classes (default all)")
     p.add_argument("-C", type=float, default=1.0, help="SVM regularisation (default 1)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--detector-scenes",
+        type=int_pair,
+        default=(8, 8),
+        metavar="T,F",
+        help="tabletop and furniture scenes of the built-in library whose frames train the HMP2D image "
+        "detectors (default 8,8; 0,0: no detectors)",
+    )
     add_jobs(p)
     p.set_defaults(handler=_train)
 
@@ -105,6 +113,15 @@ def register(commands, group) -> None:
         action="store_true",
         help="also write each point's class probabilities into the PLY (prob_<class>, float32)",
     )
+    p.add_argument(
+        "--frames",
+        type=Path,
+        default=None,
+        metavar="DIR",
+        help="the scene's posed RGB-D frames (color/, depth/, intrinsics.json, trajectory.log, as `synth scenes "
+        "--frames` writes), for the model's image detectors; one scene only (an organised cloud is its own frame)",
+    )
+    p.add_argument("--no-images", action="store_true", help="ignore the model's image detectors")
     p.set_defaults(handler=_label)
 
     p = commands.add_parser(
@@ -227,7 +244,7 @@ def _vector(text: str) -> tuple[float, float, float]:
 
 def _train(args) -> int:
     from scenelabel.features.hmp import HMP3D
-    from scenelabel.scene.training import train_scene_model
+    from scenelabel.scene.training import train_image_detectors, train_scene_model
 
     check_outputs([args.output], directory=True)
     hmp = HMP3D(**given(args, *_HMP3D_OPTIONS), random_state=args.seed, n_jobs=args.jobs)
@@ -240,6 +257,9 @@ def _train(args) -> int:
         random_state=args.seed,
         log=stage,
     )
+    if sum(args.detector_scenes):
+        stage(f"image detectors on the frames of {sum(args.detector_scenes)} synthetic scenes")
+        model.detectors = train_image_detectors(model, args.detector_scenes, library_seed=args.seed, log=stage)
     model.save(args.output)
     print(f"model with {len(model.classes)} classes ({', '.join(model.classes)}) written to {args.output}")
     return 0
@@ -250,6 +270,14 @@ def _label(args) -> int:
     from scenelabel.scene.batch import find_scenes, label_files
 
     paths = find_scenes(args.scenes)
+    frames = None
+    if args.frames is not None:
+        from scenelabel.errors import InvalidInputError
+        from scenelabel.io.rgbd import read_sequence
+
+        if len(paths) != 1:
+            raise InvalidInputError(f"--frames belong to one scene; {len(paths)} scenes were given")
+        frames = read_sequence(args.frames)
 
     def load():
         model, folder = _load_model(args.model, args.jobs)
@@ -263,6 +291,8 @@ def _label(args) -> int:
         "lam": args.lam,
         "normals_method": args.normals,
         "other_objects": args.other_objects,
+        "frames": frames,
+        "use_images": not args.no_images,
     }
     rows = label_files(
         paths,

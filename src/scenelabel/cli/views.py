@@ -10,7 +10,7 @@ from scenelabel.errors import InvalidInputError
 
 
 def register(commands, group) -> None:
-    bench = group("bench", "benchmarks that reproduce the papers' tables")
+    bench = group("bench")
     p = bench.add_parser(
         "views",
         help="HMP2D vs HMP3D on single RGB-D object views (RGB / depth / RGB-D) beside the paper's Table III",

@@ -1,12 +1,14 @@
 """The default model: what ``scenelabel label`` uses without ``--model``.
 
 It is the demo's model (:func:`~scenelabel.experiments.demo.build_demo_model`: procedural
-training windows, HMP3D, calibrated voxel classifiers, lambda chosen on validation scenes),
-built once on first use and kept in the user's cache folder:
-``$XDG_CACHE_HOME/scenelabel/models/<config>`` (``~/.cache/scenelabel/models/<config>`` when
-the variable is unset). ``scenelabel model --where`` prints the folder, ``scenelabel model
---rebuild`` builds it again. The environment variable ``SCENELABEL_DEFAULT_MODEL`` picks the
-demo configuration (``default``, or ``tiny`` for a seconds-long build in tests).
+training windows, HMP3D, calibrated voxel classifiers, HMP2D image detectors, lambda and alpha
+chosen on validation scenes), built once on first use and kept in the user's cache folder:
+``$XDG_CACHE_HOME/scenelabel/models/<config>-<revision>`` (``~/.cache/...`` when the variable
+is unset). The revision (:data:`MODEL_REVISION`) changes whenever the default model's training
+does, so that an older cached model is not taken for the current one. ``scenelabel model
+--where`` prints the folder, ``scenelabel model --rebuild`` builds it again. The environment
+variable ``SCENELABEL_DEFAULT_MODEL`` picks the demo configuration (``default``, or ``tiny`` for
+a seconds-long build in tests).
 """
 
 from __future__ import annotations
@@ -20,6 +22,8 @@ from typing import Callable
 from scenelabel.learn.model import SceneModel
 
 CONFIG_VARIABLE = "SCENELABEL_DEFAULT_MODEL"
+# Bumped when the default model's training changes (2: image detectors and alpha).
+MODEL_REVISION = 2
 
 
 def default_config() -> str:
@@ -30,7 +34,7 @@ def default_config() -> str:
 def default_model_dir(config: str | None = None) -> Path:
     """The cache folder of the default model built with ``config`` (it may not exist yet)."""
     cache = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
-    return Path(cache) / "scenelabel" / "models" / (config or default_config())
+    return Path(cache) / "scenelabel" / "models" / f"{config or default_config()}-r{MODEL_REVISION}"
 
 
 def is_built(folder: str | os.PathLike) -> bool:

@@ -39,7 +39,7 @@ from scenelabel.features.hmp import HMP3D
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.mrf import PAPER_EPSILON, PAPER_LAMBDA
 from scenelabel.scene.pipeline import SceneLabeling, label_scene
-from scenelabel.scene.training import train_scene_model
+from scenelabel.scene.training import train_image_detectors, train_scene_model
 
 # Table I of the HMP3D paper (precision / recall in %, RGB-D Scenes v.2, real data), all four rows.
 PAPER_TABLE_I = {
@@ -432,12 +432,7 @@ def _say_sweep(say: Callable[[str], None], name: str, sweep: dict, chosen: float
 
 def train_demo_detectors(cfg: DemoConfig, model: SceneModel, *, seed: int, kind: str, log=None):
     """Image detectors of ``kind`` for the model's classes, on annotated frames of the training library."""
-    from scenelabel.learn.image_detectors import train_detectors
-    from scenelabel.synth.frames import annotated_frames
-    from scenelabel.synth.models import ModelLibrary
-
-    frames = annotated_frames(cfg.detector_scenes, library=ModelLibrary.builtin(seed=seed), seed=seed + 11)
-    return train_detectors(frames, model.label_set, model.window_sizes, kind=kind, random_state=seed, log=log)
+    return train_image_detectors(model, cfg.detector_scenes, kind=kind, library_seed=seed, seed=seed + 11, log=log)
 
 
 def _config(config: str | DemoConfig) -> DemoConfig:
@@ -536,8 +531,9 @@ def choose_alpha(
     """The weight alpha of the voxel term against the image term (eq. 2) that does best on validation.
 
     Each scene's evidence (with its frames') is re-weighed for every alpha of ``grid`` and put
-    through the MRF with ``lam``; scored as :func:`choose_lambda`, the smallest alpha (the most
-    image weight, toward the paper's 1/6) within :data:`VALIDATION_MARGIN` of the best is taken.
+    through the MRF with ``lam``; scored as :func:`choose_lambda`, the largest alpha (the most
+    weight on the voxel classifiers) within :data:`VALIDATION_MARGIN` of the best is taken: the
+    image detectors are the weaker evidence on unseen scenes, so a near tie goes to the voxels.
     """
     if any(lab.voxel_image_unary is None for lab in labelings):
         raise InvalidInputError("choosing alpha needs a model with image detectors and scenes with frames")
@@ -546,13 +542,14 @@ def choose_alpha(
         alpha: [known_classes(lab.with_image_weight(alpha).labels, lab.label_set) for lab in at_lambda]
         for alpha in grid
     }
-    return choose_on_validation(model, scenes, labels)
+    return choose_on_validation(model, scenes, labels, prefer=max)
 
 
 def choose_on_validation(
-    model: SceneModel, scenes: list[BenchScene], labels: dict[float, list[np.ndarray]]
+    model: SceneModel, scenes: list[BenchScene], labels: dict[float, list[np.ndarray]], *, prefer=min
 ) -> tuple[float, dict[float, tuple[float, float]]]:
-    """The smallest value whose labels score within :data:`VALIDATION_MARGIN` of the best, and the sweep.
+    """The value whose labels score within :data:`VALIDATION_MARGIN` of the best (the smallest such,
+    or ``prefer``'s pick of them), and the sweep.
 
     The score is the pooled macro precision + recall plus the mean over scenes of the worst
     class recall in each: a setting that merges one scene's small objects into their table loses
@@ -571,7 +568,7 @@ def choose_on_validation(
         ]
         score[value] = float(np.nan_to_num(sum(sweep[value]))) + float(np.mean(worst))
     top = max(score.values())
-    return min(v for v in labels if score[v] >= top - VALIDATION_MARGIN), sweep
+    return prefer(v for v in labels if score[v] >= top - VALIDATION_MARGIN), sweep
 
 
 def _scene_report(folder: Path, scene: BenchScene, labeling: SceneLabeling) -> dict:

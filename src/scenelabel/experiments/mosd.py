@@ -103,6 +103,7 @@ def evaluate_mosd(
     other_objects: bool = True,
     max_scenes: int | None = None,
     out_dir: str | os.PathLike | None = None,
+    baseline_detectors=None,
     log: Callable[[str], None] | None = None,
 ) -> dict:
     """Label every mOSD scene in tabletop mode and score table / object per point.
@@ -123,19 +124,27 @@ def evaluate_mosd(
         Only the first scenes (in :func:`mosd_scenes` order).
     out_dir : path-like, optional
         Also write each scene's labelling there (PLY, JSON, PNG, HTML).
+    baseline_detectors : ImageDetectors, optional
+        The HOG detectors of the Det3DMRF row.
     log : callable, optional
 
     Returns
     -------
     dict
         ``scenes`` (per scene: sides scores of the model and of the geometry-only baseline,
-        seconds) and ``overall`` (all scenes' points pooled), plus the mapping used.
+        seconds) and ``overall`` (all scenes' points pooled), plus the mapping used. ``ours``
+        is the model's labelling (with its image detectors when it has them: every frame is
+        organised and in colour); such a model's scores also have the Table I rows ``hmp3d``
+        (image term weighed zero), ``hmp2d`` (voxel term weighed zero), ``hmp2d3d`` (the
+        model's alpha) and, with ``baseline_detectors``, ``det3dmrf``.
     """
     from scenelabel.io.pcd import read_pcd
+    from scenelabel.scene.fusion import image_evidence
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
-    truths, ours, geometry, scenes = [], [], [], []
+    truths, scenes = [], []
+    predictions: dict[str, list[np.ndarray]] = {}
     for path in mosd_scenes(root, splits)[:max_scenes]:
         cloud = read_pcd(path)
         if "label" not in cloud.fields:
@@ -146,22 +155,30 @@ def evaluate_mosd(
             cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf, other_objects=other_objects
         )
         seconds = time.perf_counter() - started
-        pred = predicted_sides(labeling.labels, labeling.label_set)
-        above = _above_support(cloud, labeling)
+        labels = {"ours": labeling.labels}
+        if labeling.voxel_image_unary is not None:
+            for method, alpha in (("hmp3d", 1.0), ("hmp2d", 0.0), ("hmp2d3d", None)):
+                weighed = labeling if alpha is None else labeling.with_image_weight(alpha, use_mrf=use_mrf)
+                labels[method] = weighed.labels
+            if baseline_detectors is not None:
+                hog = image_evidence(cloud, baseline_detectors, labeling.label_set).log_probabilities
+                labels["det3dmrf"] = labeling.with_image(hog, alpha=0.0).labels
+        sides = {m: predicted_sides(v, labeling.label_set) for m, v in labels.items()}
+        sides["geometry_only"] = _above_support(cloud, labeling)
         name = f"{path.parent.name}/{path.stem}"
         result = {
             "scene": name,
-            "ours": side_scores(truth, pred),
-            "geometry_only": side_scores(truth, above),
+            **{m: side_scores(truth, v) for m, v in sides.items()},
             "seconds": round(seconds, 2),
             "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v},
+            "image_evidence": labeling.image,
         }
         scenes.append(result)
         if out_dir is not None:
             labeling.write(out_dir, path.stem, cloud)
         truths.append(truth)
-        ours.append(pred)
-        geometry.append(above)
+        for method, side in sides.items():
+            predictions.setdefault(method, []).append(side)
         say(
             f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
             f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s"
@@ -172,10 +189,7 @@ def evaluate_mosd(
         "use_mrf": use_mrf,
         "other_objects": other_objects,
         "scenes": scenes,
-        "overall": {
-            "ours": side_scores(truth, np.concatenate(ours)),
-            "geometry_only": side_scores(truth, np.concatenate(geometry)),
-        },
+        "overall": {m: side_scores(truth, np.concatenate(v)) for m, v in predictions.items()},
     }
 
 
@@ -189,6 +203,17 @@ def _above_support(cloud, labeling) -> np.ndarray:
 
 def _pp(scores: dict) -> str:
     return f"{format_percent(scores['precision'])}/{format_percent(scores['recall'])}"
+
+
+# The printed rows: the model's own labelling, Table I's rows where the model has image detectors.
+MOSD_ROWS = {
+    "ours": "ours (the model)",
+    "det3dmrf": "Det3DMRF (HOG)",
+    "hmp2d": "HMP2D",
+    "hmp3d": "HMP3D",
+    "hmp2d3d": "HMP2D+3D",
+    "geometry_only": "geometry only",
+}
 
 
 def run_mosd_benchmark(
@@ -218,14 +243,24 @@ def run_mosd_benchmark(
         f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'}"
         f"{', other objects labelled object' if other_objects else ''})"
     )
-    result = evaluate_mosd(scene_model, root, use_mrf=use_mrf, other_objects=other_objects, log=say)
+    baseline = None
+    if scene_model.detectors is not None:
+        from scenelabel.scene.training import train_image_detectors
+
+        say("training the Det3DMRF row's HOG detectors on synthetic frames")
+        baseline = train_image_detectors(scene_model, kind="hog")
+    result = evaluate_mosd(
+        scene_model, root, use_mrf=use_mrf, other_objects=other_objects, baseline_detectors=baseline, log=say
+    )
     result["model"] = os.fspath(model)
     rows = []
-    for method in ("ours", "geometry_only"):
+    for method, title in MOSD_ROWS.items():
+        if method not in result["overall"]:
+            continue
         s = result["overall"][method]
         rows.append(
             [
-                method.replace("_", " "),
+                title,
                 format_percent(s["table"]["precision"]),
                 format_percent(s["table"]["recall"]),
                 format_percent(s["object"]["precision"]),

@@ -138,12 +138,15 @@ SIZES: dict[str, dict[str, Any]] = {
         image_size=64,
         resolution=32,
         splits=10,
+        # The paper's M1 = 150, M2 = 1000 and sparsities for both: HMP3D's defaults.
         hmp2d=dict(
-            **_HMP2D_COMMON, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), n_patches=(50_000, 20_000), ksvd_iter=(10, 5)
+            **_HMP2D_COMMON,
+            n_atoms=HMP3D().n_atoms,
+            n_nonzero_coefs=HMP3D().n_nonzero_coefs,
+            n_patches=(50_000, 20_000),
+            ksvd_iter=(10, 5),
         ),
-        hmp3d=dict(
-            **_HMP3D_COMMON, n_atoms=(150, 1000), n_nonzero_coefs=(5, 10), n_patches=(50_000, 20_000), ksvd_iter=(10, 5)
-        ),
+        hmp3d=dict(**_HMP3D_COMMON, n_patches=(50_000, 20_000), ksvd_iter=(10, 5)),
     ),
 }
 

@@ -311,11 +311,12 @@ def _table_rows(labeling, scene: BenchScene, baseline_detectors, image_evidence)
     return rows
 
 
+# Table I's rows in its order (each with the MRF but for "alone").
 METHOD_TITLES = {
-    "hmp3d": "HMP3D alone",
-    "hmp3d_mrf": "HMP3D + MRF",
     "det3dmrf": "Det3DMRF (HOG + MRF)",
     "hmp2d_mrf": "HMP2D + MRF",
+    "hmp3d": "HMP3D alone",
+    "hmp3d_mrf": "HMP3D + MRF",
     "hmp2d3d": "HMP2D+3D alone",
     "hmp2d3d_mrf": "HMP2D+3D + MRF",
 }
@@ -325,7 +326,7 @@ def format_results(result: dict, names: Sequence[str], order: Sequence[str]) -> 
     """Table I (per-class P / R %), then :func:`format_objects`."""
     from scenelabel.eval.report import format_table
 
-    methods = list(result["methods"])
+    methods = sorted(result["methods"], key=lambda m: list(METHOD_TITLES).index(m) if m in METHOD_TITLES else 99)
     rows = []
     for name in [n for n in order if n in names]:
         i = list(names).index(name)
@@ -403,7 +404,7 @@ def run_synth_benchmark(
     """
     from scenelabel.eval.report import write_json
     from scenelabel.experiments.default_model import load_default_model
-    from scenelabel.experiments.demo import TABLE_ORDER
+    from scenelabel.experiments.demo import TABLE_ORDER, paper_table_one
     from scenelabel.learn.model import SceneModel
     from scenelabel.synth.scenes import LABELS
 
@@ -420,9 +421,17 @@ def run_synth_benchmark(
         )
     started = time.perf_counter()
     say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
-    scenes = make_bench_scenes(counts, seed=seed)
-    say(f"labelling them with {model_path} (positions and colours only)")
-    predictions, _ = label_bench_scenes(scene_model, scenes, other_objects=other_objects, log=say)
+    scenes = make_bench_scenes(counts, seed=seed, with_frames=scene_model.detectors is not None)
+    baseline = None
+    if scene_model.detectors is not None:
+        from scenelabel.scene.training import train_image_detectors
+
+        say("training the Det3DMRF row's HOG detectors on synthetic frames")
+        baseline = train_image_detectors(scene_model, kind="hog")
+    say(f"labelling them with {model_path} (positions and colours, and the frames for the image detectors)")
+    predictions, _ = label_bench_scenes(
+        scene_model, scenes, other_objects=other_objects, baseline_detectors=baseline, log=say
+    )
     result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
     result.update(
         model=os.fspath(model_path),
@@ -436,5 +445,7 @@ def run_synth_benchmark(
     result["table"] = (
         f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:\n"
         + format_results(result, scene_model.label_set.names, TABLE_ORDER)
+        + "\n\n"
+        + paper_table_one()
     )
     return result

@@ -12,8 +12,9 @@ import numpy as np
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.ksvd import KSVD
 from scenelabel.features.omp import batch_omp
+from scenelabel.schema import Bool, Int, List, Obj, Optional, Schema, Str
 
-__all__ = ["Codebook", "MIN_TRAINING_NORM"]
+__all__ = ["Codebook", "MIN_TRAINING_NORM", "hmp_params_schema", "saved_hmp_params"]
 
 # Patches whose norm is below this are left out of dictionary learning (nothing to learn).
 MIN_TRAINING_NORM = 1e-6
@@ -89,3 +90,44 @@ class Codebook:
         if self.absolute:
             return np.abs(codes)
         return codes
+
+
+def hmp_params_schema(
+    attribute_names: tuple[str, ...], *, max_sets: int, layers: tuple[int, int], extra: dict[str, Schema]
+) -> Obj:
+    """The saved parameters of an HMP estimator, checked before a model is built from them.
+
+    ``layers`` bounds the number of per-layer values; ``extra`` adds the estimator's own. The
+    bounds are far beyond any useful setting and keep derived sizes (patch volume times channels,
+    M1 times M2 ...) of sane magnitude.
+    """
+
+    def per_layer(hi: int) -> List:
+        return List(Int(1, hi), *layers)
+
+    return Obj(
+        {
+            "attributes": List(List(Str(choices=attribute_names), 1, len(attribute_names)), 1, max_sets),
+            "n_atoms": per_layer(1 << 20),
+            "n_nonzero_coefs": per_layer(1 << 12),
+            "patch_size": Int(1, 64),
+            "pool_size": Int(1, 64),
+            "layer2_patch": Int(1, 64),
+            "pyramid": List(Int(1, 16), 1, 8),
+            "absolute": Bool(),
+            "n_patches": per_layer(1 << 40),
+            "ksvd_iter": per_layer(1 << 20),
+            "random_state": Optional(Int()),
+            "n_jobs": Optional(Int()),
+            **extra,
+        }
+    )
+
+
+def saved_hmp_params(saved: dict) -> dict:
+    """The constructor arguments of a saved HMP estimator: its JSON lists back to tuples."""
+    params = dict(saved)
+    for name in ("n_atoms", "n_nonzero_coefs", "pyramid", "n_patches", "ksvd_iter"):
+        params[name] = tuple(params[name])
+    params["attributes"] = tuple(tuple(s) for s in params["attributes"])
+    return params

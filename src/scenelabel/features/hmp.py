@@ -23,12 +23,11 @@ from numba import njit, prange
 from sklearn.base import BaseEstimator
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.ksvd import KSVD
-from scenelabel.features.omp import batch_omp
+from scenelabel.features.codebook import Codebook, hmp_params_schema, saved_hmp_params
 from scenelabel.features.pooling import GridMaxPool, PyramidMaxPool, l2_normalize
-from scenelabel.io.modelfile import load_model, save_model
+from scenelabel.io.modelfile import json_params, load_model, save_model
 from scenelabel.parallel import parallel_map
-from scenelabel.schema import Bool, Int, List, Obj, Optional, Str
+from scenelabel.schema import Bool, Obj, Optional, Str, list_of
 from scenelabel.types import VoxelGrid
 
 __all__ = ["HMP3D", "ATTRIBUTE_CHANNELS", "INTENSITY_ATTRIBUTES"]
@@ -46,33 +45,11 @@ INTENSITY_ATTRIBUTES = frozenset({"gray", "rgb"})
 _PATCH_EPS = 1e-2
 # Bytes of patch matrix gathered per chunk (bounds memory whatever the grid size).
 _CHUNK_BYTES = 1 << 24
-# Patches whose norm is below this are left out of dictionary learning (nothing to learn).
-_MIN_TRAINING_NORM = 1e-6
 
 
-def _layer_pair(hi: int) -> List:
-    return List(Int(1, hi), 2, 2)
-
-
-# The saved parameters, checked before a model is built from them. The bounds are far beyond any
-# useful setting and keep derived sizes (patch_size^3 * channels, M1 * M2 ...) of sane magnitude.
-PARAMS_SCHEMA = Obj(
-    {
-        "attributes": List(List(Str(choices=tuple(ATTRIBUTE_CHANNELS)), 1, len(ATTRIBUTE_CHANNELS)), 1, 16),
-        "n_atoms": _layer_pair(1 << 20),
-        "n_nonzero_coefs": _layer_pair(1 << 12),
-        "patch_size": Int(1, 64),
-        "pool_size": Int(1, 64),
-        "layer2_patch": Int(1, 64),
-        "pyramid": List(Int(1, 16), 1, 8),
-        "sign_split": Bool(),
-        "absolute": Bool(),
-        "n_patches": _layer_pair(1 << 40),
-        "ksvd_iter": _layer_pair(1 << 20),
-        "random_state": Optional(Int()),
-        "n_jobs": Optional(Int()),
-        "scheduler": Optional(Str()),
-    }
+# The saved parameters: two layers, and HMP3D's own options.
+PARAMS_SCHEMA = hmp_params_schema(
+    tuple(ATTRIBUTE_CHANNELS), max_sets=16, layers=(2, 2), extra={"sign_split": Bool(), "scheduler": Optional(Str())}
 )
 
 
@@ -117,37 +94,26 @@ def _chunks(n: int, row_bytes: int) -> Iterable[slice]:
         yield slice(start, min(n, start + step))
 
 
-def _postprocess(codes: np.ndarray, sign_split: bool, absolute: bool) -> np.ndarray:
-    if sign_split:
-        return np.concatenate([np.maximum(codes, 0.0), np.maximum(-codes, 0.0)], axis=1)
-    if absolute:
-        return np.abs(codes)
-    return codes
-
-
 class _SetEncoder:
     """Everything needed to encode one attribute set of one grid (picklable, no estimator logic)."""
 
-    def __init__(self, names, patch_size, pool_size, layer2_patch, pyramid, sign_split, absolute):
+    def __init__(self, names, patch_size, pool_size, layer2_patch, pyramid):
         self.names = tuple(names)
         self.patch_size = int(patch_size)
         self.pool_size = int(pool_size)
         self.layer2_patch = int(layer2_patch)
         self.pyramid = tuple(pyramid)
-        self.sign_split = bool(sign_split)
-        self.absolute = bool(absolute)
         self.n_channels = sum(ATTRIBUTE_CHANNELS[n] for n in self.names)
         offsets = np.cumsum([0] + [ATTRIBUTE_CHANNELS[n] for n in self.names])
         self.dc_channels = np.concatenate(
             [np.arange(offsets[i], offsets[i + 1]) for i, n in enumerate(self.names) if n in INTENSITY_ATTRIBUTES]
             or [np.zeros(0, dtype=np.int64)]
         ).astype(np.int64)
-        self.layers: list[tuple[np.ndarray, np.ndarray, int]] = []  # (dictionary, gram, sparsity)
+        self.layers: list[Codebook] = []
 
     @property
     def code_widths(self) -> tuple[int, ...]:
-        factor = 2 if self.sign_split else 1
-        return tuple(factor * len(d) for d, _, _ in self.layers)
+        return tuple(book.width for book in self.layers)
 
     # -- layer 1 ---------------------------------------------------------------------------
     def layer1_positions(self, grid: VoxelGrid) -> np.ndarray:
@@ -184,10 +150,13 @@ class _SetEncoder:
         out[:, :, self.dc_channels] = values - mean * occupied  # empty voxels stay zero
         return np.ascontiguousarray(out[:, :, :-1]).reshape(len(positions), -1)
 
+    def set_layer(self, layer: int, codebook: Codebook) -> None:
+        """Use ``codebook`` for ``layer`` (and forget the layers above it)."""
+        del self.layers[layer:]
+        self.layers.append(codebook)
+
     def _encode(self, layer: int, patches: np.ndarray) -> np.ndarray:
-        dictionary, gram, sparsity = self.layers[layer]
-        codes = batch_omp(patches, dictionary, n_nonzero_coefs=sparsity, gram=gram)
-        return _postprocess(np.asarray(codes, dtype=np.float32), self.sign_split, self.absolute)
+        return self.layers[layer].encode(patches)
 
     def layer1(self, grid: VoxelGrid) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Layer-1 pyramid vector (unnormalised), pooled cells (gx, gy, gz, M1') and their code counts."""
@@ -403,9 +372,7 @@ class HMP3D(BaseEstimator):
     def _new_encoders(self) -> list[_SetEncoder]:
         self._constraints.check(self.get_params(deep=False), "HMP3D")
         return [
-            _SetEncoder(
-                names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid, self.sign_split, self.absolute
-            )
+            _SetEncoder(names, self.patch_size, self.pool_size, self.layer2_patch, self.pyramid)
             for names in self._attribute_sets()
         ]
 
@@ -419,7 +386,7 @@ class HMP3D(BaseEstimator):
         Layer 1 is learned on patches sampled from the grids; layer 2 on patches of the
         grids' pooled layer-1 codes, computed with the new layer-1 dictionary.
         """
-        grids = _check_grids(grids)
+        grids = list_of(grids, VoxelGrid, "voxel grids")
         encoders = self._new_encoders()
         rng = np.random.default_rng(self.random_state)
         for encoder in encoders:
@@ -430,25 +397,24 @@ class HMP3D(BaseEstimator):
                     sample, [(encoder, g, quota, int(s)) for g, s in zip(grids, seeds)], f"layer-{layer + 1} patches"
                 )
                 patches = np.concatenate(parts) if parts else np.zeros((0, 1), np.float32)
-                patches = patches[np.linalg.norm(patches, axis=1) > _MIN_TRAINING_NORM]
-                n_atoms = int(self.n_atoms[layer])
-                if len(patches) < n_atoms:
-                    raise InvalidInputError(
-                        f"only {len(patches)} non-empty layer-{layer + 1} patches in {len(grids)} grids for "
-                        f"{n_atoms} atoms ({'|'.join(encoder.names)}); give more or larger grids or fewer atoms"
-                    )
-                ksvd = KSVD(
-                    n_components=n_atoms,
-                    n_nonzero_coefs=int(self.n_nonzero_coefs[layer]),
-                    max_iter=int(self.ksvd_iter[layer]),
-                    random_state=int(rng.integers(0, 2**31 - 1)),
-                    # n_jobs counts processes over grids here, K-SVD's counts threads: 1 leaves them free.
-                    n_jobs=None if self.n_jobs in (None, 1) else self.n_jobs,
-                ).fit(patches)
-                _set_layer(encoder, layer, ksvd.components_, int(self.n_nonzero_coefs[layer]))
+                encoder.set_layer(
+                    layer,
+                    Codebook.learn(
+                        patches,
+                        int(self.n_atoms[layer]),
+                        int(self.n_nonzero_coefs[layer]),
+                        max_iter=int(self.ksvd_iter[layer]),
+                        random_state=int(rng.integers(0, 2**31 - 1)),
+                        # n_jobs counts processes over grids here, K-SVD's counts threads: 1 leaves them free.
+                        n_jobs=None if self.n_jobs in (None, 1) else self.n_jobs,
+                        what=f"layer-{layer + 1} patches in {len(grids)} grids ({'|'.join(encoder.names)})",
+                        sign_split=self.sign_split,
+                        absolute=self.absolute,
+                    ),
+                )
                 del patches, parts
         self._encoders = encoders
-        self.dictionaries_ = [(e.layers[0][0], e.layers[1][0]) for e in encoders]
+        self.dictionaries_ = [(e.layers[0].atoms, e.layers[1].atoms) for e in encoders]
         return self
 
     def _fitted_encoders(self) -> list[_SetEncoder]:
@@ -465,7 +431,7 @@ class HMP3D(BaseEstimator):
     def transform(self, grids: Sequence[VoxelGrid]) -> np.ndarray:
         """HMP3D features, shape (n_grids, n_features_), float32 (each layer's part has unit norm)."""
         encoders = self._fitted_encoders()
-        grids = _check_grids(grids)
+        grids = list_of(grids, VoxelGrid, "voxel grids")
         if self.scheduler is None and self.n_jobs in (None, 1):
             batch = 1
         else:
@@ -482,21 +448,18 @@ class HMP3D(BaseEstimator):
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted model as a scenelabel model folder (JSON manifest + ``.npz``)."""
         encoders = self._fitted_encoders()
-        params = {name: _jsonable(value) for name, value in self.get_params(deep=False).items()}
+        params = json_params(self)
         arrays = {}
         for i, encoder in enumerate(encoders):
             for layer in range(2):
-                arrays[f"set{i}_layer{layer + 1}"] = encoder.layers[layer][0]
+                arrays[f"set{i}_layer{layer + 1}"] = encoder.layers[layer].atoms
         save_model(path, kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "HMP3D":
         """Read a model written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
         data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
-        params = dict(data.params)
-        for name in ("n_atoms", "n_nonzero_coefs", "pyramid", "n_patches", "ksvd_iter"):
-            params[name] = tuple(params[name])
-        params["attributes"] = tuple(tuple(s) for s in params["attributes"])
+        params = saved_hmp_params(data.params)
         model = cls(**params)
         try:
             encoders = model._new_encoders()
@@ -510,36 +473,17 @@ class HMP3D(BaseEstimator):
                     else encoder.layer2_patch**3 * encoder.code_widths[0]
                 )
                 dictionary = data.array(f"set{i}_layer{layer + 1}", (params["n_atoms"][layer], width), np.float32)
-                _set_layer(encoder, layer, dictionary, params["n_nonzero_coefs"][layer])
+                encoder.set_layer(
+                    layer,
+                    Codebook(
+                        dictionary,
+                        params["n_nonzero_coefs"][layer],
+                        sign_split=model.sign_split,
+                        absolute=model.absolute,
+                    ),
+                )
         if len(data.arrays) != 2 * len(encoders):
             raise data.error(f"{len(data.arrays)} dictionaries for {len(encoders)} attribute sets")
         model._encoders = encoders
-        model.dictionaries_ = [(e.layers[0][0], e.layers[1][0]) for e in encoders]
+        model.dictionaries_ = [(e.layers[0].atoms, e.layers[1].atoms) for e in encoders]
         return model
-
-
-def _set_layer(encoder: _SetEncoder, layer: int, dictionary: np.ndarray, sparsity: int) -> None:
-    dictionary = np.ascontiguousarray(dictionary, dtype=np.float32)
-    gram = dictionary.astype(np.float64) @ dictionary.T.astype(np.float64)  # batch_omp works in float64
-    del encoder.layers[layer:]
-    encoder.layers.append((dictionary, gram, min(sparsity, len(dictionary))))
-
-
-def _check_grids(grids: Sequence[VoxelGrid]) -> list[VoxelGrid]:
-    if isinstance(grids, VoxelGrid):
-        raise InvalidInputError("give a list of VoxelGrids, not a single grid")
-    grids = list(grids)
-    if not grids:
-        raise InvalidInputError("no voxel grids given")
-    for i, g in enumerate(grids):
-        if not isinstance(g, VoxelGrid):
-            raise InvalidInputError(f"item {i} is a {type(g).__name__}, expected a VoxelGrid")
-    return grids
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, (tuple, list)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value

@@ -22,10 +22,10 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.codebook import Codebook
+from scenelabel.features.codebook import Codebook, hmp_params_schema, saved_hmp_params
 from scenelabel.features.pooling import GridMaxPool, l2_normalize
-from scenelabel.io.modelfile import load_model, save_model
-from scenelabel.schema import Bool, Int, List, Obj, Optional, Str
+from scenelabel.io.modelfile import json_params, load_model, save_model
+from scenelabel.schema import list_of
 from scenelabel.types import CameraIntrinsics
 
 __all__ = ["HMP2D", "ImageStack", "IMAGE_CHANNELS", "image_stack"]
@@ -169,26 +169,8 @@ def _slopes(xyz: np.ndarray, valid: np.ndarray, axis: int) -> np.ndarray:
     return np.where(both, (forward + backward) / 2, forward + backward)
 
 
-def _layer_list(hi: int) -> List:
-    return List(Int(1, hi), 1, 2)
-
-
-PARAMS_SCHEMA = Obj(
-    {
-        "attributes": List(List(Str(choices=tuple(IMAGE_CHANNELS)), 1, len(IMAGE_CHANNELS)), 1, 8),
-        "n_atoms": _layer_list(1 << 20),
-        "n_nonzero_coefs": _layer_list(1 << 12),
-        "patch_size": Int(1, 64),
-        "pool_size": Int(1, 64),
-        "layer2_patch": Int(1, 64),
-        "pyramid": List(Int(1, 16), 1, 8),
-        "absolute": Bool(),
-        "n_patches": _layer_list(1 << 40),
-        "ksvd_iter": _layer_list(1 << 20),
-        "random_state": Optional(Int()),
-        "n_jobs": Optional(Int()),
-    }
-)
+# The saved parameters: one or two layers.
+PARAMS_SCHEMA = hmp_params_schema(tuple(IMAGE_CHANNELS), max_sets=8, layers=(1, 2), extra={})
 
 
 class _AttributeSet:
@@ -374,7 +356,7 @@ class HMP2D(BaseEstimator):
         self.n_jobs = n_jobs
 
     def _new_sets(self) -> list[_AttributeSet]:
-        params = {k: _jsonable(v) for k, v in self.get_params(deep=False).items()}
+        params = json_params(self)
         PARAMS_SCHEMA.check(params, "HMP2D")
         lengths = {len(params[k]) for k in ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter")}
         if len(lengths) != 1:
@@ -390,7 +372,7 @@ class HMP2D(BaseEstimator):
 
     def fit(self, stacks: Sequence[ImageStack], y: Any = None) -> "HMP2D":
         """Learn each attribute set's dictionaries from patches of ``stacks``."""
-        stacks = _check_stacks(stacks)
+        stacks = list_of(stacks, ImageStack, "images")
         sets = self._new_sets()
         rng = np.random.default_rng(self.random_state)
         for aset in sets:
@@ -430,13 +412,13 @@ class HMP2D(BaseEstimator):
     def transform(self, stacks: Sequence[ImageStack]) -> np.ndarray:
         """Pyramid features of whole images, shape (n, n_features), float32 (each layer's part unit norm)."""
         sets = self._fitted_sets()
-        stacks = _check_stacks(stacks)
+        stacks = list_of(stacks, ImageStack, "images")
         return np.stack([np.concatenate([s.features(st, self.pyramid) for s in sets]) for st in stacks])
 
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted model as a scenelabel model folder (JSON manifest + ``.npz``)."""
         sets = self._fitted_sets()
-        params = {name: _jsonable(value) for name, value in self.get_params(deep=False).items()}
+        params = json_params(self)
         arrays = {f"set{i}_layer{k + 1}": b.atoms for i, s in enumerate(sets) for k, b in enumerate(s.codebooks)}
         save_model(path, kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays)
 
@@ -444,10 +426,7 @@ class HMP2D(BaseEstimator):
     def load(cls, path: str | os.PathLike) -> "HMP2D":
         """Read a model written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
         data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
-        params = dict(data.params)
-        for name in ("n_atoms", "n_nonzero_coefs", "pyramid", "n_patches", "ksvd_iter"):
-            params[name] = tuple(params[name])
-        params["attributes"] = tuple(tuple(s) for s in params["attributes"])
+        params = saved_hmp_params(data.params)
         model = cls(**params)
         try:
             sets = model._new_sets()
@@ -479,23 +458,3 @@ def _sample(aset: _AttributeSet, stack: ImageStack, layer: int, quota: int, rng:
     if len(patches) > quota:
         patches = patches[np.sort(rng.choice(len(patches), size=quota, replace=False))]
     return patches
-
-
-def _check_stacks(stacks: Sequence[ImageStack]) -> list[ImageStack]:
-    if isinstance(stacks, ImageStack):
-        raise InvalidInputError("give a list of ImageStacks, not a single stack")
-    stacks = list(stacks)
-    if not stacks:
-        raise InvalidInputError("no images given")
-    for i, s in enumerate(stacks):
-        if not isinstance(s, ImageStack):
-            raise InvalidInputError(f"item {i} is a {type(s).__name__}, expected an ImageStack")
-    return stacks
-
-
-def _jsonable(value: Any) -> Any:
-    if isinstance(value, (tuple, list)):
-        return [_jsonable(v) for v in value]
-    if isinstance(value, np.generic):
-        return value.item()
-    return value

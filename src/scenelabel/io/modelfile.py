@@ -332,6 +332,19 @@ def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
 
 
+def json_params(estimator: Any) -> dict[str, Any]:
+    """An estimator's ``get_params(deep=False)`` as JSON values: tuples as lists, numpy scalars as numbers."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, (tuple, list)):
+            return [plain(v) for v in value]
+        if isinstance(value, np.generic):
+            return value.item()
+        return value
+
+    return {name: plain(value) for name, value in estimator.get_params(deep=False).items()}
+
+
 def _json_default(value: Any) -> Any:
     if isinstance(value, np.generic):
         return value.item()

@@ -166,3 +166,42 @@ def _group_of(name: str, window_size: np.ndarray) -> str:
     if name in TABLETOP_CLASSES:
         return "tabletop"
     return "furniture" if float(window_size[2]) > _FURNITURE_MIN_HEIGHT else "tabletop"
+
+
+def train_image_detectors(
+    model: SceneModel,
+    scenes: tuple[int, int] = (8, 8),
+    *,
+    kind: str = "hmp2d",
+    library_seed: int = 0,
+    seed: int = 11,
+    log: Callable[[str], None] | None = None,
+):
+    """Sliding-window image detectors for the model's classes, on annotated synthetic frames.
+
+    Parameters
+    ----------
+    model : SceneModel
+        Gives the classes, their label ids and their windows.
+    scenes : (int, int)
+        Tabletop and furniture scenes of the built-in library seeded ``library_seed``, three
+        views each (:func:`scenelabel.synth.frames.annotated_frames`).
+    kind : {"hmp2d", "hog"}
+    seed : int
+        Seeds the scenes' layouts and viewpoints.
+
+    Returns
+    -------
+    ImageDetectors
+    """
+    from scenelabel.learn.image_detectors import train_detectors
+    from scenelabel.synth.frames import annotated_frames
+    from scenelabel.synth.models import ModelLibrary
+
+    unknown = sorted(set(model.classes) - set(LABELS.names))
+    if unknown:
+        raise InvalidInputError(
+            f"image detectors are trained on the built-in library's classes; {', '.join(unknown)} are not among them"
+        )
+    frames = annotated_frames(scenes, library=ModelLibrary.builtin(seed=library_seed), seed=seed)
+    return train_detectors(frames, LABELS, model.window_sizes, kind=kind, random_state=library_seed, log=log)
