@@ -367,18 +367,27 @@ def cell_maps(view: FrameView, kind: str, hmp: HMP2D | None) -> _CellMaps:
 
 
 def _paint(view: FrameView, windows: _Windows, p: np.ndarray, extent: float) -> np.ndarray:
-    """Each pixel's best ``p`` over the windows that hold it at a depth near the window's."""
+    """Each pixel's best ``p`` over the windows that hold it at a depth near the window's.
+
+    The windows are taken a depth band at a time (bands of half the class's ``extent``): in a band
+    they have about one size, so the best window over every pixel is one max filter (a grey
+    dilation) of the windows' probabilities at their centres, kept where the pixel's depth lies
+    within half the extent of the band.
+    """
     h, w = view.stack.shape
     out = np.full((h, w), _PAINT_MIN, np.float32)
     depth = view.depth
-    for i in np.flatnonzero(p > _PAINT_MIN)[np.argsort(p[p > _PAINT_MIN])]:  # best last
-        r0 = max(0, int(windows.rows[i] - windows.height[i] / 2))
-        r1 = min(h, int(windows.rows[i] + windows.height[i] / 2) + 1)
-        c0 = max(0, int(windows.cols[i] - windows.width[i] / 2))
-        c1 = min(w, int(windows.cols[i] + windows.width[i] / 2) + 1)
-        near = np.abs(depth[r0:r1, c0:c1] - windows.depth[i]) <= extent / 2
-        block = out[r0:r1, c0:c1]
-        block[near] = p[i]
+    keep = np.flatnonzero(p > _PAINT_MIN)
+    band = extent / 2
+    bands = np.floor(windows.depth[keep] / band).astype(np.int64)
+    for b in np.unique(bands):
+        chosen = keep[bands == b]
+        centres = np.zeros((h, w), np.float32)
+        np.maximum.at(centres, (windows.rows[chosen], windows.cols[chosen]), p[chosen].astype(np.float32))
+        size = (int(np.median(windows.width[chosen])) | 1, int(np.median(windows.height[chosen])) | 1)
+        best = cv2.dilate(centres, cv2.getStructuringElement(cv2.MORPH_RECT, size))
+        near = (depth >= (b - 1) * band) & (depth <= (b + 2) * band)
+        np.maximum(out, np.where(near, best, 0.0), out=out)
     return out
 
 
