@@ -7,14 +7,17 @@ voxel and the image features code the same way.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.ksvd import KSVD
 from scenelabel.features.omp import batch_omp
+from scenelabel.io.modelfile import ModelData, json_params, load_model, save_model
 from scenelabel.schema import Bool, Int, List, Obj, Optional, Schema, Str
 
-__all__ = ["Codebook", "MIN_TRAINING_NORM", "hmp_params_schema", "saved_hmp_params"]
+__all__ = ["Codebook", "MIN_TRAINING_NORM", "hmp_params_schema", "open_hmp", "save_hmp", "saved_hmp_params"]
 
 # Patches whose norm is below this are left out of dictionary learning (nothing to learn).
 MIN_TRAINING_NORM = 1e-6
@@ -131,3 +134,21 @@ def saved_hmp_params(saved: dict) -> dict:
         params[name] = tuple(params[name])
     params["attributes"] = tuple(tuple(s) for s in params["attributes"])
     return params
+
+
+def save_hmp(estimator, path, *, kind: str, version: int, codebooks: list[list[Codebook]]) -> None:
+    """Write an HMP estimator's parameters and its attribute sets' dictionaries (``set<i>_layer<k>``)."""
+    arrays = {f"set{i}_layer{k + 1}": b.atoms for i, books in enumerate(codebooks) for k, b in enumerate(books)}
+    save_model(path, kind=kind, kind_version=version, params=json_params(estimator), arrays=arrays)
+
+
+def open_hmp(cls, path, *, kind: str, version: int, schema: Obj, new_sets) -> tuple[Any, list, ModelData]:
+    """The estimator a saved HMP folder describes, its empty attribute sets (``new_sets(model)``)
+    and the folder's data, whose ``set<i>_layer<k>`` arrays the caller fills the sets from."""
+    data = load_model(path, kind=kind, max_kind_version=version, params_schema=schema)
+    model = cls(**saved_hmp_params(data.params))
+    try:
+        sets = new_sets(model)
+    except InvalidInputError as exc:
+        raise data.error(f"invalid {kind} parameters ({exc})") from None
+    return model, sets, data

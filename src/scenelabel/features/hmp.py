@@ -23,9 +23,8 @@ from numba import njit, prange
 from sklearn.base import BaseEstimator
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.codebook import Codebook, hmp_params_schema, saved_hmp_params
+from scenelabel.features.codebook import Codebook, hmp_params_schema, open_hmp, save_hmp
 from scenelabel.features.pooling import GridMaxPool, PyramidMaxPool, l2_normalize
-from scenelabel.io.modelfile import json_params, load_model, save_model
 from scenelabel.parallel import parallel_map
 from scenelabel.schema import Bool, Obj, Optional, Str, list_of
 from scenelabel.types import VoxelGrid
@@ -448,23 +447,15 @@ class HMP3D(BaseEstimator):
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted model as a scenelabel model folder (JSON manifest + ``.npz``)."""
         encoders = self._fitted_encoders()
-        params = json_params(self)
-        arrays = {}
-        for i, encoder in enumerate(encoders):
-            for layer in range(2):
-                arrays[f"set{i}_layer{layer + 1}"] = encoder.layers[layer].atoms
-        save_model(path, kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays)
+        save_hmp(self, path, kind=KIND, version=KIND_VERSION, codebooks=[e.layers for e in encoders])
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "HMP3D":
         """Read a model written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
-        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
-        params = saved_hmp_params(data.params)
-        model = cls(**params)
-        try:
-            encoders = model._new_encoders()
-        except InvalidInputError as exc:
-            raise data.error(f"invalid HMP3D parameters ({exc})") from None
+        model, encoders, data = open_hmp(
+            cls, path, kind=KIND, version=KIND_VERSION, schema=PARAMS_SCHEMA, new_sets=lambda m: m._new_encoders()
+        )
+        params = model.get_params(deep=False)
         for i, encoder in enumerate(encoders):
             for layer in range(2):
                 width = (

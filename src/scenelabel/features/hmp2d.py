@@ -22,9 +22,9 @@ import numpy as np
 from sklearn.base import BaseEstimator
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.codebook import Codebook, hmp_params_schema, saved_hmp_params
+from scenelabel.features.codebook import Codebook, hmp_params_schema, open_hmp, save_hmp
 from scenelabel.features.pooling import GridMaxPool, l2_normalize
-from scenelabel.io.modelfile import json_params, load_model, save_model
+from scenelabel.io.modelfile import json_params
 from scenelabel.schema import list_of
 from scenelabel.types import CameraIntrinsics
 
@@ -418,20 +418,15 @@ class HMP2D(BaseEstimator):
     def save(self, path: str | os.PathLike) -> None:
         """Write the fitted model as a scenelabel model folder (JSON manifest + ``.npz``)."""
         sets = self._fitted_sets()
-        params = json_params(self)
-        arrays = {f"set{i}_layer{k + 1}": b.atoms for i, s in enumerate(sets) for k, b in enumerate(s.codebooks)}
-        save_model(path, kind=KIND, kind_version=KIND_VERSION, params=params, arrays=arrays)
+        save_hmp(self, path, kind=KIND, version=KIND_VERSION, codebooks=[s.codebooks for s in sets])
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "HMP2D":
         """Read a model written by :meth:`save`; a foreign or corrupt folder raises ModelFileError."""
-        data = load_model(path, kind=KIND, max_kind_version=KIND_VERSION, params_schema=PARAMS_SCHEMA)
-        params = saved_hmp_params(data.params)
-        model = cls(**params)
-        try:
-            sets = model._new_sets()
-        except InvalidInputError as exc:
-            raise data.error(f"invalid HMP2D parameters ({exc})") from None
+        model, sets, data = open_hmp(
+            cls, path, kind=KIND, version=KIND_VERSION, schema=PARAMS_SCHEMA, new_sets=lambda m: m._new_sets()
+        )
+        params = model.get_params(deep=False)
         for i, aset in enumerate(sets):
             width = aset.patch_size**2 * aset.n_channels
             for layer in range(model.n_layers):
