@@ -143,7 +143,10 @@ def evaluate_mosd(
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
-    truths, scenes = [], []
+    scenes: list[dict] = []
+    # Per method, the scenes' sides: the image rows cover only the scenes with image evidence
+    # (a cloud stored unorganised has no frame).
+    truths: dict[str, list[np.ndarray]] = {}
     predictions: dict[str, list[np.ndarray]] = {}
     for path in mosd_scenes(root, splits)[:max_scenes]:
         cloud = read_pcd(path)
@@ -176,20 +179,22 @@ def evaluate_mosd(
         scenes.append(result)
         if out_dir is not None:
             labeling.write(out_dir, path.stem, cloud)
-        truths.append(truth)
         for method, side in sides.items():
             predictions.setdefault(method, []).append(side)
+            truths.setdefault(method, []).append(truth)
         say(
             f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
             f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s"
         )
-    truth = np.concatenate(truths)
     return {
         "mapping": MOSD_MAPPING.to_pairs(),
         "use_mrf": use_mrf,
         "other_objects": other_objects,
         "scenes": scenes,
-        "overall": {m: side_scores(truth, np.concatenate(v)) for m, v in predictions.items()},
+        "overall": {
+            m: {**side_scores(np.concatenate(truths[m]), np.concatenate(v)), "scenes": len(v)}
+            for m, v in predictions.items()
+        },
     }
 
 
@@ -261,6 +266,7 @@ def run_mosd_benchmark(
         rows.append(
             [
                 title,
+                s["scenes"],
                 format_percent(s["table"]["precision"]),
                 format_percent(s["table"]["recall"]),
                 format_percent(s["object"]["precision"]),
@@ -272,10 +278,20 @@ def run_mosd_benchmark(
         )
     result["table"] = (
         f"mOSD, {len(result['scenes'])} scenes, {result['overall']['ours']['points']} valid points, "
-        "per point:\n"
+        "per point (the image rows on the scenes stored as organised frames):\n"
         + format_table(
             rows,
-            ["labelling", "table P %", "table R %", "object P %", "object R %", "macro P %", "macro R %", "accuracy %"],
+            [
+                "labelling",
+                "scenes",
+                "table P %",
+                "table R %",
+                "object P %",
+                "object R %",
+                "macro P %",
+                "macro R %",
+                "accuracy %",
+            ],
         )
     )
     write_json(out, result)

@@ -84,61 +84,45 @@ SYNTH_CATEGORIES = (
 # patch sizes and pyramid with smaller dictionaries so that it runs in minutes on two cores.
 _HMP2D_COMMON = dict(patch_size=5, pool_size=4, layer2_patch=4, pyramid=(1, 2, 3))
 _HMP3D_COMMON = dict(patch_size=5, pool_size=4, layer2_patch=4, pyramid=(1, 2, 3), absolute=True)
+_QUICK_HMP = dict(
+    n_atoms=(8, 16),
+    n_nonzero_coefs=(2, 3),
+    patch_size=3,
+    pool_size=3,
+    layer2_patch=2,
+    pyramid=(1, 2),
+    n_patches=(2000, 300),
+    ksvd_iter=(2, 2),
+)
+_DEFAULT_SIZE = dict(
+    categories=SYNTH_CATEGORIES,
+    instances=5,
+    dictionary_instances=1,
+    views=5,
+    image_size=64,
+    resolution=32,
+    splits=10,
+    hmp2d=dict(**_HMP2D_COMMON, n_atoms=(64, 256), n_nonzero_coefs=(4, 8), n_patches=(20_000, 5000), ksvd_iter=(5, 3)),
+    hmp3d=dict(**_HMP3D_COMMON, n_atoms=(64, 256), n_nonzero_coefs=(4, 8), n_patches=(20_000, 3000), ksvd_iter=(5, 3)),
+)
 SIZES: dict[str, dict[str, Any]] = {
     "quick": dict(
+        _DEFAULT_SIZE,
         categories=SYNTH_CATEGORIES[:3],
         instances=3,
-        dictionary_instances=1,
         views=2,
         image_size=24,
         resolution=16,
         splits=2,
-        hmp2d=dict(
-            n_atoms=(8, 16),
-            n_nonzero_coefs=(2, 3),
-            patch_size=3,
-            pool_size=3,
-            layer2_patch=2,
-            pyramid=(1, 2),
-            n_patches=(2000, 300),
-            ksvd_iter=(2, 2),
-        ),
-        hmp3d=dict(
-            n_atoms=(8, 16),
-            n_nonzero_coefs=(2, 3),
-            patch_size=3,
-            pool_size=3,
-            layer2_patch=2,
-            pyramid=(1, 2),
-            absolute=True,
-            n_patches=(2000, 300),
-            ksvd_iter=(2, 2),
-        ),
+        hmp2d=_QUICK_HMP,
+        hmp3d=dict(_QUICK_HMP, absolute=True),
     ),
-    "default": dict(
-        categories=SYNTH_CATEGORIES,
-        instances=5,
-        dictionary_instances=1,
-        views=5,
-        image_size=64,
-        resolution=32,
-        splits=10,
-        hmp2d=dict(
-            **_HMP2D_COMMON, n_atoms=(64, 256), n_nonzero_coefs=(4, 8), n_patches=(20_000, 5000), ksvd_iter=(5, 3)
-        ),
-        hmp3d=dict(
-            **_HMP3D_COMMON, n_atoms=(64, 256), n_nonzero_coefs=(4, 8), n_patches=(20_000, 3000), ksvd_iter=(5, 3)
-        ),
-    ),
+    "default": _DEFAULT_SIZE,
+    # The paper's M1 = 150, M2 = 1000 and sparsities for both: HMP3D's defaults.
     "paper": dict(
-        categories=SYNTH_CATEGORIES,
+        _DEFAULT_SIZE,
         instances=6,
-        dictionary_instances=1,
         views=6,
-        image_size=64,
-        resolution=32,
-        splits=10,
-        # The paper's M1 = 150, M2 = 1000 and sparsities for both: HMP3D's defaults.
         hmp2d=dict(
             **_HMP2D_COMMON,
             n_atoms=HMP3D().n_atoms,

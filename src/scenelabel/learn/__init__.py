@@ -1,2 +1,3 @@
-"""Classifiers on features: calibrated linear-SVM voxel classifiers, an RBF SVM with grid
-search, chi-squared kNN, and the trained scene model that holds them."""
+"""Classifiers on features: calibrated linear-SVM voxel classifiers, sliding-window image
+detectors over RGB-D frames, an RBF SVM with grid search, chi-squared kNN, and the trained scene
+model that holds them."""
