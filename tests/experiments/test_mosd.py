@@ -46,16 +46,21 @@ def test_missing_dataset_is_refused(tmp_path):
         mosd_scenes(tmp_path)
 
 
-def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
-    root = data_path("pcl-mosd")
+@pytest.fixture(scope="module")
+def root():
+    return data_path("pcl-mosd")  # skips when the data is absent, before any training
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    """A tiny scene model of two tabletop classes, trained on synthetic windows only."""
     from scenelabel.features.hmp import HMP3D
     from scenelabel.scene.training import train_scene_model
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.samples import generate_samples
 
-    generate_samples(
-        ["soda_can", "cereal_box"], 4, tmp_path / "samples", library=ModelLibrary.builtin(0), resolution=16
-    )
+    samples = tmp_path_factory.mktemp("mosd") / "samples"
+    generate_samples(["soda_can", "cereal_box"], 4, samples, library=ModelLibrary.builtin(0), resolution=16)
     hmp = HMP3D(
         n_atoms=(8, 16),
         n_nonzero_coefs=(2, 3),
@@ -66,7 +71,10 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
         ksvd_iter=(2, 2),
         random_state=0,
     )
-    model = train_scene_model(tmp_path / "samples", hmp=hmp)
+    return train_scene_model(samples, hmp=hmp)
+
+
+def test_one_real_scene_is_labelled_in_tabletop_mode(root, model, tmp_path):
     result = evaluate_mosd(model, root, splits=("test",), max_scenes=1, use_mrf=False, out_dir=tmp_path / "out")
     scene = result["scenes"][0]
     assert scene["scene"] == "test/test0"
@@ -92,3 +100,24 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(tmp_path):
         for key in ("precision", "recall"):
             expected, got = scene["ours"][side][key], getattr(report, key)[i]
             assert (np.isnan(expected) and np.isnan(got)) or got == pytest.approx(expected)
+
+
+def test_image_rows_cover_the_organised_frames_only(root, model, tmp_path):
+    """A model with image detectors scores Table I's rows; an unorganised cloud has no image rows."""
+    from dataclasses import replace
+
+    from scenelabel.learn.image_detectors import ImageDetectors
+    from scenelabel.learn.voxel_classifier import VoxelClassifier
+
+    (tmp_path / "test").mkdir()
+    for name in ("test0.pcd", "test43.pcd"):  # test43 is stored unorganised
+        (tmp_path / "test" / name).symlink_to((root / "test" / name).resolve())
+    zero = {"coef": np.zeros(4 * 4 * 18, np.float32), "intercept": np.zeros(1), "platt": np.array([-1.0, 0.0])}
+    detectors = ImageDetectors("hog", {"soda_can": VoxelClassifier.from_arrays(zero)}, {"soda_can": [0.1, 0.15]})
+    with_detectors = replace(model, detectors=detectors, mrf_alpha=0.5)
+    result = evaluate_mosd(with_detectors, tmp_path, splits=("test",), use_mrf=False, baseline_detectors=detectors)
+    overall = result["overall"]
+    assert overall["ours"]["scenes"] == 2 and overall["geometry_only"]["scenes"] == 2
+    for row in ("hmp3d", "hmp2d", "hmp2d3d", "det3dmrf"):
+        assert overall[row]["scenes"] == 1 and overall[row]["points"] == result["scenes"][0]["ours"]["points"]
+    assert result["scenes"][0]["image_evidence"]["frames"] == 1 and result["scenes"][1]["image_evidence"] is None
