@@ -381,3 +381,6 @@ def test_image_evidence_from_frames_joins_the_data_term(model):
     assert plain.summary()["image_evidence"] is None
     ignored = label_scene(room, with_detectors, voxel_size=0.03, ground="min-z", frames=[frame], use_images=False)
     np.testing.assert_array_equal(ignored.labels, plain.labels)
+    said = []
+    without = label_scene(room, model, voxel_size=0.03, ground="min-z", frames=[frame], log=said.append)
+    assert without.image is None and any("no image detectors" in line for line in said)

@@ -574,6 +574,8 @@ def label_scene(
             evidence = image_evidence(cloud, model.detectors, labels, frames)
             image_log_probabilities, image = evidence.log_probabilities, evidence.summary()
             timer.lap("image detectors")
+    elif frames is not None and use_images and model.detectors is None:
+        timer.say("  the model has no image detectors: the frames are not used (train them with `scenelabel train`)")
     if alpha is None:
         alpha = PAPER_ALPHA if model.mrf_alpha is None else float(model.mrf_alpha)
     # Without a sensor position the estimated normals' signs are arbitrary off the horizontal;
