@@ -10,6 +10,7 @@ from scenelabel.experiments.synth_bench import (
     CaptureSettings,
     draw_capture_settings,
     format_results,
+    iter_bench_scenes,
     make_bench_scenes,
     object_recall,
     score_scenes,
@@ -40,6 +41,16 @@ def test_bench_scenes_carry_positions_and_colours_only():
     again = make_bench_scenes((2, 0), stride_factor=8)[0]
     np.testing.assert_array_equal(again.cloud.xyz, scene.cloud.xyz)
     assert BENCH_SEED > 2_000_000  # apart from the demo's training, validation and test seeds
+
+
+def test_scenes_one_at_a_time_are_the_same_scenes_and_frames_lose_their_truth():
+    listed = make_bench_scenes((1, 1), stride_factor=8, with_frames=True)
+    streamed = iter_bench_scenes((1, 1), stride_factor=8, with_frames=True)
+    for a, b in zip(listed, streamed, strict=True):
+        assert a.name == b.name and a.settings == b.settings
+        np.testing.assert_array_equal(a.cloud.xyz, b.cloud.xyz)
+        assert len(a.frames) == a.settings.n_views and all(f.fields == {} for f in a.frames)
+        np.testing.assert_array_equal(a.frames[0].depth, b.frames[0].depth)
 
 
 def _scene(name, labels, instances):

@@ -20,7 +20,7 @@ import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -115,6 +115,28 @@ def make_bench_scenes(
     with_frames : bool
         Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
     """
+    return list(
+        iter_bench_scenes(
+            counts,
+            seed=seed,
+            library_seed=library_seed,
+            prefix=prefix,
+            stride_factor=stride_factor,
+            with_frames=with_frames,
+        )
+    )
+
+
+def iter_bench_scenes(
+    counts: tuple[int, int],
+    *,
+    seed: int = BENCH_SEED,
+    library_seed: int | None = None,
+    prefix: str = "",
+    stride_factor: int = 1,
+    with_frames: bool = False,
+) -> Iterator[BenchScene]:
+    """The scenes of :func:`make_bench_scenes`, made one at a time: only the current one is held."""
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.scenes import make_scene
@@ -122,7 +144,6 @@ def make_bench_scenes(
     if min(counts) < 0:
         raise InvalidInputError(f"scene counts must be >= 0, got {counts}")
     library = ModelLibrary.builtin(seed=seed if library_seed is None else library_seed)
-    scenes = []
     for k, (kind, count) in enumerate(zip(KINDS, counts)):
         for i in range(count):
             rng = np.random.default_rng([seed, k, i])
@@ -141,18 +162,15 @@ def make_bench_scenes(
             )
             frames = [replace(f, fields={}) for f in shot.frames]
             shot = shot.cloud
-            scenes.append(
-                BenchScene(
-                    f"{prefix}{kind}{i}",
-                    kind,
-                    PointCloud(shot.xyz, rgb=shot.rgb),
-                    np.asarray(shot.fields["label"], np.int64),
-                    np.asarray(shot.fields["instance"], np.int64),
-                    settings,
-                    frames,
-                )
+            yield BenchScene(
+                f"{prefix}{kind}{i}",
+                kind,
+                PointCloud(shot.xyz, rgb=shot.rgb),
+                np.asarray(shot.fields["label"], np.int64),
+                np.asarray(shot.fields["instance"], np.int64),
+                settings,
+                frames,
             )
-    return scenes
 
 
 def object_recall(labels: np.ndarray, instances: np.ndarray, predicted: np.ndarray) -> list[dict]:
@@ -421,7 +439,6 @@ def run_synth_benchmark(
         )
     started = time.perf_counter()
     say(f"making {counts[0]} tabletop and {counts[1]} furniture scenes (seed {seed}, capture settings drawn per scene)")
-    scenes = make_bench_scenes(counts, seed=seed, with_frames=scene_model.detectors is not None)
     baseline = None
     if scene_model.detectors is not None:
         from scenelabel.scene.training import train_image_detectors
@@ -429,9 +446,16 @@ def run_synth_benchmark(
         say("training the Det3DMRF row's HOG detectors on synthetic frames")
         baseline = train_image_detectors(scene_model, kind="hog")
     say(f"labelling them with {model_path} (positions and colours, and the frames for the image detectors)")
-    predictions, _ = label_bench_scenes(
-        scene_model, scenes, other_objects=other_objects, baseline_detectors=baseline, log=say
-    )
+    # One scene at a time: a scene's points and frames go once it is labelled; its truth stays.
+    scenes: list[BenchScene] = []
+    predictions: dict[str, list[np.ndarray]] = {}
+    for scene in iter_bench_scenes(counts, seed=seed, with_frames=scene_model.detectors is not None):
+        labels, _ = label_bench_scenes(
+            scene_model, [scene], other_objects=other_objects, baseline_detectors=baseline, log=say
+        )
+        for method, predicted in labels.items():
+            predictions.setdefault(method, []).extend(predicted)
+        scenes.append(replace(scene, cloud=PointCloud(np.zeros((0, 3), np.float32)), frames=[]))
     result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
     result.update(
         model=os.fspath(model_path),
@@ -443,7 +467,7 @@ def run_synth_benchmark(
     )
     write_json(out, result)
     result["table"] = (
-        f"{len(scenes)} fresh synthetic scenes, {sum(len(s.cloud) for s in scenes)} points:\n"
+        f"{len(scenes)} fresh synthetic scenes, {sum(len(s.labels) for s in scenes)} points:\n"
         + format_results(result, scene_model.label_set.names, TABLE_ORDER)
         + "\n\n"
         + paper_table_one()
