@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from conftest import data_path
+from conftest import data_path, tiny_hmp3d
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.experiments.mosd import (
@@ -54,23 +54,13 @@ def root():
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
     """A tiny scene model of two tabletop classes, trained on synthetic windows only."""
-    from scenelabel.features.hmp import HMP3D
     from scenelabel.scene.training import train_scene_model
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.samples import generate_samples
 
     samples = tmp_path_factory.mktemp("mosd") / "samples"
     generate_samples(["soda_can", "cereal_box"], 4, samples, library=ModelLibrary.builtin(0), resolution=16)
-    hmp = HMP3D(
-        n_atoms=(8, 16),
-        n_nonzero_coefs=(2, 3),
-        patch_size=3,
-        pool_size=3,
-        layer2_patch=2,
-        n_patches=(2000, 500),
-        ksvd_iter=(2, 2),
-        random_state=0,
-    )
+    hmp = tiny_hmp3d()
     return train_scene_model(samples, hmp=hmp)
 
 

@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import TINY_HMP3D
 from sklearn.base import clone
 
 from scenelabel.errors import InvalidInputError, ModelFileError
@@ -9,17 +10,8 @@ from scenelabel.features.hmp import HMP3D
 from scenelabel.io.modelfile import save_model
 from scenelabel.types import VoxelGrid
 
-# Tiny settings: 3^3 patches, 3^3 pooling cells, 2^3 layer-2 patches, 8 and 16 atoms.
-TINY = dict(
-    n_atoms=(8, 16),
-    n_nonzero_coefs=(2, 3),
-    patch_size=3,
-    pool_size=3,
-    layer2_patch=2,
-    n_patches=(3000, 600),
-    ksvd_iter=(3, 3),
-    random_state=0,
-)
+# The tests' tiny settings, with more patches and K-SVD iterations for steadier dictionaries.
+TINY = {**TINY_HMP3D, "n_patches": (3000, 600), "ksvd_iter": (3, 3)}
 SHAPE = (24, 24, 24)
 
 

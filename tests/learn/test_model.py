@@ -11,12 +11,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import tiny_hmp3d
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from scenelabel.cli import main
 from scenelabel.errors import InvalidInputError, ModelFileError
-from scenelabel.features.hmp import HMP3D
 from scenelabel.io import modelfile
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
@@ -41,16 +41,7 @@ def _grid(rng, kind: str) -> VoxelGrid:
 def model():
     rng = np.random.default_rng(0)
     grids = [_grid(rng, "box") for _ in range(8)] + [_grid(rng, "slab") for _ in range(8)]
-    hmp = HMP3D(
-        n_atoms=(6, 8),
-        n_nonzero_coefs=(2, 2),
-        patch_size=3,
-        pool_size=3,
-        layer2_patch=2,
-        n_patches=(1500, 300),
-        ksvd_iter=(2, 2),
-        random_state=0,
-    ).fit(grids)
+    hmp = tiny_hmp3d(n_atoms=(6, 8), n_nonzero_coefs=(2, 2), n_patches=(1500, 300)).fit(grids)
     X = hmp.transform(grids)
     y = np.r_[np.ones(8), np.zeros(8)].astype(int)
     labels = LabelSet.from_names(["box", "slab"])

@@ -7,10 +7,10 @@ import re
 
 import numpy as np
 import pytest
+from conftest import tiny_hmp3d
 from scipy.spatial.transform import Rotation
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.hmp import HMP3D
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
@@ -124,16 +124,7 @@ def model():
         neg += [g for room in rooms for g in _windows(room, centres[name], size, 3, rng, 0.9)]
         grids[name] = pos + neg
         targets[name] = np.r_[np.ones(len(pos)), np.zeros(len(neg))].astype(int)
-    hmp = HMP3D(
-        n_atoms=(8, 16),
-        n_nonzero_coefs=(2, 3),
-        patch_size=3,
-        pool_size=3,
-        layer2_patch=2,
-        n_patches=(2000, 500),
-        ksvd_iter=(2, 2),
-        random_state=0,
-    )
+    hmp = tiny_hmp3d()
     hmp.fit([g for name in grids for g in grids[name][::3]])
     classifiers = {n: VoxelClassifier(random_state=0).fit(hmp.transform(grids[n]), targets[n]) for n in sizes}
     return SceneModel(hmp, classifiers, LABELS, sizes, GROUPS, 16, ("normal",))

@@ -4,25 +4,14 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import tiny_hmp3d
 
 from scenelabel.errors import InvalidInputError, ScenelabelError
-from scenelabel.features.hmp import HMP3D
 from scenelabel.scene.training import train_scene_model
 from scenelabel.synth.models import ModelLibrary
 from scenelabel.synth.samples import generate_samples, load_samples, window_size
 
-TINY = dict(
-    hmp=HMP3D(
-        n_atoms=(8, 16),
-        n_nonzero_coefs=(2, 3),
-        patch_size=3,
-        pool_size=3,
-        layer2_patch=2,
-        n_patches=(2000, 500),
-        ksvd_iter=(2, 2),
-        random_state=0,
-    )
-)
+TINY = dict(hmp=tiny_hmp3d())
 
 
 @pytest.fixture(scope="module")

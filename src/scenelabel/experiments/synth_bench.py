@@ -88,7 +88,12 @@ class BenchScene:
     frames: list = field(default_factory=list)
 
 
-def make_bench_scenes(
+def make_bench_scenes(counts: tuple[int, int], **options) -> list[BenchScene]:
+    """All the scenes of :func:`iter_bench_scenes` at once (same arguments)."""
+    return list(iter_bench_scenes(counts, **options))
+
+
+def iter_bench_scenes(
     counts: tuple[int, int],
     *,
     seed: int = BENCH_SEED,
@@ -96,8 +101,9 @@ def make_bench_scenes(
     prefix: str = "",
     stride_factor: int = 1,
     with_frames: bool = False,
-) -> list[BenchScene]:
-    """``counts`` tabletop and furniture scenes, each with its own random capture settings.
+) -> Iterator[BenchScene]:
+    """``counts`` tabletop and furniture scenes, each with its own random capture settings, made one
+    at a time (only the current one is held).
 
     Parameters
     ----------
@@ -115,28 +121,6 @@ def make_bench_scenes(
     with_frames : bool
         Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
     """
-    return list(
-        iter_bench_scenes(
-            counts,
-            seed=seed,
-            library_seed=library_seed,
-            prefix=prefix,
-            stride_factor=stride_factor,
-            with_frames=with_frames,
-        )
-    )
-
-
-def iter_bench_scenes(
-    counts: tuple[int, int],
-    *,
-    seed: int = BENCH_SEED,
-    library_seed: int | None = None,
-    prefix: str = "",
-    stride_factor: int = 1,
-    with_frames: bool = False,
-) -> Iterator[BenchScene]:
-    """The scenes of :func:`make_bench_scenes`, made one at a time: only the current one is held."""
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.scenes import make_scene
@@ -278,7 +262,6 @@ def label_bench_scenes(
     ``baseline_detectors`` (the HOG detectors of the Det3DMRF row) with alpha = 0. The
     labellings returned are the model's own (fused where it can).
     """
-    from scenelabel.scene.fusion import image_evidence
     from scenelabel.scene.pipeline import label_scene
 
     say = log or (lambda message: None)
@@ -295,7 +278,7 @@ def label_bench_scenes(
             other_objects=other_objects,
             frames=scene.frames or None,
         )
-        rows = _table_rows(labeling, scene, baseline_detectors, image_evidence)
+        rows = _table_rows(labeling, scene, baseline_detectors)
         for method, labels in rows.items():
             predictions.setdefault(method, []).append(known_classes(labels, labeling.label_set))
         labelings.append(labeling)
@@ -311,8 +294,10 @@ def label_bench_scenes(
     return predictions, labelings
 
 
-def _table_rows(labeling, scene: BenchScene, baseline_detectors, image_evidence) -> dict[str, np.ndarray]:
+def _table_rows(labeling, scene: BenchScene, baseline_detectors) -> dict[str, np.ndarray]:
     """Per Table I method, the point labels of one scene (see :func:`label_bench_scenes`)."""
+    from scenelabel.scene.fusion import image_evidence
+
     if labeling.voxel_image_unary is None:
         return {"hmp3d": labeling.labels_unary, "hmp3d_mrf": labeling.labels}
     voxels_only = labeling.with_image_weight(1.0)

@@ -510,11 +510,11 @@ def train_detectors(
     views = [frame_view(f) for f in frames]
     if kind == "hmp2d":
         hmp = HMP2D(random_state=random_state) if hmp is None else hmp
+        if hmp.n_layers != 1:
+            raise InvalidInputError("detectors pool one-layer HMP2D codes; give an HMP2D with one layer")
         if not hasattr(hmp, "dictionaries_"):
             say(f"  HMP2D dictionaries from {len(views)} frames")
             hmp.fit([v.stack for v in views])
-        if hmp.n_layers != 1:
-            raise InvalidInputError("detectors pool one-layer HMP2D codes; give an HMP2D with one layer")
     maps = [cell_maps(v, kind, hmp) for v in views]
     rng = np.random.default_rng(random_state)
     classifiers, sizes = {}, {}
