@@ -121,3 +121,45 @@ def test_components_scale_to_many_voxels():
     assert (floor_ids == floor_ids[0]).all()
     # The boxes float above the floor (z >= 5): none joins it.
     assert not np.isin(ids[coords[:, 2] >= 5], floor_ids[0]).any() and ids.max() >= 1
+
+
+def _two_boxes(gap, spacing=0.003):
+    """Surface points of two 6 cm cubes side by side along x, ``gap`` metres apart."""
+    g = np.arange(0, 0.06, spacing)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    faces = []
+    for axis in range(3):
+        for level in (0.0, 0.06):
+            face = np.zeros((gx.size, 3))
+            others = [a for a in range(3) if a != axis]
+            face[:, others[0]], face[:, others[1]], face[:, axis] = gx.ravel(), gy.ravel(), level
+            faces.append(face)
+    cube = np.unique(np.concatenate(faces).round(6), axis=0)
+    return np.concatenate([cube, cube + [0.06 + gap, 0, 0]]), np.r_[np.zeros(len(cube), int), np.ones(len(cube), int)]
+
+
+def test_point_clusters_join_points_closer_than_the_radius():
+    xyz, which = _two_boxes(0.006)
+    ids = segment.point_clusters(xyz, 0.0045)
+    assert ids.max() == 1 and (ids == which).all()
+    assert segment.point_clusters(xyz, 0.008).max() == 0
+    with pytest.raises(InvalidInputError):
+        segment.point_clusters(xyz, 0.0)
+
+
+def test_split_blob_cuts_objects_a_few_millimetres_apart_though_their_voxels_touch():
+    from scenelabel.geometry.voxelize import voxelize
+    from scenelabel.types import PointCloud
+
+    xyz, which = _two_boxes(0.006)
+    grid = voxelize(PointCloud(xyz.astype(np.float32)), voxel_size=0.02, attributes=())
+    (blob,) = blobs(grid, min_voxels=1)
+    assert len(blob) == len(grid)  # one blob on the 2 cm grid
+    parts = segment.split_blob(blob, grid.point_voxel, xyz, grid.centers()[blob], 0.0045, min_voxels=3)
+    assert len(parts) == 2 and sum(map(len, parts)) == len(blob)
+    for part in parts:
+        owners = which[np.isin(grid.point_voxel, part)]
+        assert np.bincount(owners).max() / len(owners) > 0.8
+    # Points that hold together, or a piece too small to stand alone, leave the blob whole.
+    assert len(segment.split_blob(blob, grid.point_voxel, xyz, grid.centers()[blob], 0.008)) == 1
+    assert len(segment.split_blob(blob, grid.point_voxel, xyz, grid.centers()[blob], 0.0045, min_voxels=100)) == 1

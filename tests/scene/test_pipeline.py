@@ -59,8 +59,11 @@ def _cylinder(center_xy, z0, radius, height, label, spacing=SPACING):
     return xyz, normals, np.full(len(xyz), LABELS.id_of(label))
 
 
-def make_room(rng, *, floor=True):
-    """A table with a can and a box on it, a chair-like box; a floor unless ``floor`` is False."""
+def make_room(rng, *, floor=True, leg_gap=0.0):
+    """A table with a can and a box on it, a chair-like box; a floor unless ``floor`` is False.
+
+    ``leg_gap`` (metres) parts the table's legs from its top, as when a scan misses the top's underside.
+    """
     parts = []
     shift = rng.uniform(-0.05, 0.05, 2)
     if floor:
@@ -70,9 +73,8 @@ def make_room(rng, *, floor=True):
         parts.append((pts, np.tile([0.0, 0.0, 1.0], (len(pts), 1)), np.zeros(len(pts), int)))
         for lx in (-0.45, 0.45):
             for ly in (-0.25, 0.25):
-                parts.append(
-                    _box_surface((lx + shift[0], ly + shift[1], TABLE_TOP / 2), (0.04, 0.04, TABLE_TOP), "table")
-                )
+                leg = TABLE_TOP - leg_gap
+                parts.append(_box_surface((lx + shift[0], ly + shift[1], leg / 2), (0.04, 0.04, leg), "table"))
         parts.append(_box_surface((1.0, -0.8, 0.225), (0.4, 0.4, 0.45), "chair"))
         parts.append(_box_surface((1.0, -0.6, 0.65), (0.4, 0.04, 0.4), "chair"))
         top = _box_surface((shift[0], shift[1], TABLE_TOP - 0.02), (1.0, 0.6, 0.04), "table")
@@ -273,6 +275,37 @@ def test_bad_inputs_are_refused(model):
         label_scene(make_room(np.random.default_rng(1)), model, mode="outdoor")
     with pytest.raises(InvalidInputError):
         label_scene(make_room(np.random.default_rng(1)), model, ground="sideways")
+
+
+def test_legs_parted_from_their_table_top_are_the_table(model):
+    room = make_room(np.random.default_rng(7), leg_gap=0.15)
+    result = label_scene(room, model, voxel_size=0.03, ground="min-z")
+    truth, table = room.fields["label"], LABELS.id_of("table")
+    legs = (truth == table) & (room.xyz[:, 2] < TABLE_TOP - 0.2)
+    assert sum(b.group == "furniture" for b in result.blobs) == 6  # the top, four legs, the chair
+    assert (result.labels[legs] == table).mean() > 0.9
+
+
+def test_feet_of_the_objects_on_the_table_take_their_class(model):
+    room = make_room(np.random.default_rng(3))
+    result = label_scene(room, model, voxel_size=0.03, ground="min-z")
+    truth, z = room.fields["label"], room.xyz[:, 2]
+    for name in ("can", "box"):
+        c = LABELS.id_of(name)
+        assert (result.labels[truth == c] == c).mean() > 0.8
+        # The lowest 2 cm lie in the table top's voxels; those clear of its noise go with the object.
+        foot = (truth == c) & (z > TABLE_TOP + 0.008) & (z < TABLE_TOP + 0.02)
+        assert foot.any() and (result.labels[foot] == c).mean() > 0.9
+
+
+def test_a_table_holding_recognised_objects_is_read_as_a_table():
+    from scenelabel.scene.pipeline import _held_up
+
+    p, slid = _held_up({"chair": 0.96, "coffee_table": 0.92}, {"chair": np.array([0.9, 0.97])}, ["coffee_table"])
+    assert p == {"chair": 0.46, "coffee_table": 0.92}
+    np.testing.assert_allclose(slid["chair"], [0.46, 0.46])
+    labels = LabelSet.from_names(["chair", "coffee_table"])
+    assert labels.names[int(np.argmax(combine_probabilities(p, labels)))] == "coffee_table"
 
 
 def test_table_top_is_the_highest_large_surface():

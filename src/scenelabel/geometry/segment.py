@@ -260,3 +260,86 @@ def blobs(
     groups = [g for g in groups if len(g) >= min_voxels]
     groups.sort(key=len, reverse=True)  # stable: equal sizes keep id (first-voxel) order
     return groups
+
+
+def point_clusters(xyz: np.ndarray, radius: float) -> np.ndarray:
+    """Connected components of the points, two points joining when closer than ``radius``.
+
+    Parameters
+    ----------
+    xyz : ndarray, shape (N, 3)
+    radius : float
+        Metres.
+
+    Returns
+    -------
+    ndarray, shape (N,), int64
+        Cluster id per point, numbered 0, 1, ... in the order of each cluster's first point.
+    """
+    from scipy.spatial import cKDTree
+
+    xyz = np.asarray(xyz, dtype=np.float64)
+    if radius <= 0:
+        raise InvalidInputError(f"radius must be > 0, got {radius}")
+    pairs = cKDTree(xyz).query_pairs(radius, output_type="ndarray").astype(np.int64).reshape(-1, 2)
+    return _components_of_pairs(len(xyz), pairs, np.ones(len(xyz), dtype=bool))
+
+
+def split_blob(
+    voxels: np.ndarray,
+    point_voxel: np.ndarray,
+    xyz: np.ndarray,
+    centres: np.ndarray,
+    radius: float,
+    *,
+    min_voxels: int = 10,
+) -> list[np.ndarray]:
+    """A blob cut where its points part by more than ``radius``, though its voxels touch.
+
+    Objects a few millimetres apart share voxels of a centimetre grid and come out one blob;
+    their points do not touch. Each voxel goes to the cluster (:func:`point_clusters`) of most
+    of its points; the voxels of a cluster with fewer than ``min_voxels`` voxels go to the
+    nearest voxel of a larger one.
+
+    Parameters
+    ----------
+    voxels : ndarray of int
+        The blob's voxels (rows of the grid), ascending (as :func:`blobs` gives them).
+    point_voxel : ndarray, shape (M,), int
+        The voxel of each of the blob's points (values from ``voxels``).
+    xyz : ndarray, shape (M, 3)
+        The blob's points.
+    centres : ndarray, shape (len(voxels), 3)
+        The blob's voxel centres, in the order of ``voxels``.
+    radius : float
+        Points closer than this are of one piece, metres.
+    min_voxels : int
+
+    Returns
+    -------
+    list of ndarray, int64
+        The parts' voxels, largest first; ``[voxels]`` when the points hold together.
+    """
+    from scipy.spatial import cKDTree
+
+    voxels = np.asarray(voxels, dtype=np.int64)
+    clusters = point_clusters(xyz, radius)
+    if clusters.max(initial=0) == 0:
+        return [voxels]
+    # Each voxel's majority cluster.
+    row = np.searchsorted(voxels, point_voxel)
+    n_clusters = int(clusters.max()) + 1
+    votes = np.zeros((len(voxels), n_clusters), dtype=np.int64)
+    np.add.at(votes, (row, clusters), 1)
+    owner = votes.argmax(axis=1)
+    sizes = np.bincount(owner, minlength=n_clusters)
+    large = sizes >= min_voxels
+    if large.sum() <= 1:
+        return [voxels]
+    small = ~large[owner]
+    if small.any():
+        tree = cKDTree(centres[~small])
+        owner[small] = owner[~small][tree.query(centres[small])[1]]
+    parts = [voxels[owner == c] for c in np.flatnonzero(large)]
+    parts.sort(key=len, reverse=True)
+    return parts

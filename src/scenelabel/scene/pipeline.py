@@ -44,9 +44,11 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, orient_outward, surface_normals
 from scenelabel.geometry.planes import NoPlaneFoundError, Plane, find_ground_plane, fit_plane_ransac, level_transform
 from scenelabel.geometry.segment import blobs as segment_blobs
+from scenelabel.geometry.segment import split_blob
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
+from scenelabel.scene.contacts import Contacts, find_contacts
 from scenelabel.scene.fusion import image_evidence
 from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_voxels_mrf
 from scenelabel.types import LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
@@ -76,6 +78,14 @@ _CLAIM_DIVISOR = 2.3
 _SLIDE_STEP = 0.4
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
+# A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
+# to within this of the top's height.
+_LEG_WIDTH = 0.2
+_LEG_GAP = 0.15
+# Objects on a table top are cut apart where their points part by more than this many times
+# their spacing (within these metres): a few millimetres between them merge their voxels.
+_PIECE_SPACINGS = 2.5
+_PIECE_RADIUS = (0.004, 0.012)
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
 # Metres of the surroundings that pictures show around what was labelled, per mode.
@@ -156,6 +166,9 @@ class SceneLabeling:
         The image term alone: ``-mean ln p_im`` over each voxel's points.
     mrf_params : (float, float)
         The lambda and epsilon the MRF ran with.
+    contacts : Contacts
+        Points of the supports' voxels above their surfaces (the feet of what stands there),
+        which take the label of what stands above them (:mod:`scenelabel.scene.contacts`).
     """
 
     labels: np.ndarray
@@ -179,6 +192,12 @@ class SceneLabeling:
     image: dict | None = None
     voxel_image_unary: np.ndarray | None = None
     mrf_params: tuple[float, float] = (DEFAULT_LAMBDA, PAPER_EPSILON)
+    contacts: Contacts = field(default_factory=Contacts.empty)
+
+    def point_labels(self, voxel_labels: np.ndarray) -> np.ndarray:
+        """Per-point labels, shape (N,), int32, from per-voxel ones: each point takes its voxel's,
+        the supports' contact points that of what stands on them."""
+        return _point_labels(voxel_labels, self.point_voxel, self.label_set.background, self.contacts)
 
     @property
     def probabilities(self) -> np.ndarray:
@@ -215,7 +234,7 @@ class SceneLabeling:
         )
         return replace(
             self,
-            labels=_to_points(final, self.point_voxel, self.label_set.background),
+            labels=self.point_labels(final),
             voxel_labels=final,
             energy_initial=e0,
             energy_final=e1,
@@ -253,11 +272,10 @@ class SceneLabeling:
             final, e0, e1 = _solve(
                 self.voxel_coords, self.voxel_normals, unary, self.mrf_nodes, initial, *self.mrf_params
             )
-        background = self.label_set.background
         return replace(
             self,
-            labels=_to_points(final, self.point_voxel, background),
-            labels_unary=_to_points(initial, self.point_voxel, background),
+            labels=self.point_labels(final),
+            labels_unary=self.point_labels(initial),
             voxel_labels_initial=initial,
             voxel_labels=final,
             voxel_unary=unary.astype(np.float32),
@@ -581,7 +599,7 @@ def label_scene(
     # Without a sensor position the estimated normals' signs are arbitrary off the horizontal;
     # the MRF's convexity term needs them outward, so each blob turns its own (see orient_outward).
     outward = scene.viewpoint is None and estimated
-    probs, results = classify_blobs(
+    probs, results, contacts = classify_blobs(
         model,
         scene,
         grid,
@@ -614,9 +632,10 @@ def label_scene(
 
     full_voxel = np.full(len(cloud), -1, dtype=np.int64)
     full_voxel[scene.valid] = grid.voxels.point_voxel
+    contacts = contacts.reindexed(np.flatnonzero(scene.valid))
     return SceneLabeling(
-        labels=_to_points(final, full_voxel, labels.background),
-        labels_unary=_to_points(initial, full_voxel, labels.background),
+        labels=_point_labels(final, full_voxel, labels.background, contacts),
+        labels_unary=_point_labels(initial, full_voxel, labels.background, contacts),
         label_set=labels,
         point_voxel=full_voxel,
         voxel_probabilities=probs.astype(np.float32),
@@ -636,6 +655,7 @@ def label_scene(
         image=None if image_log_probabilities is None else {"alpha": alpha, **(image or {"given": True})},
         voxel_image_unary=None if voxel_image is None else voxel_image.astype(np.float32),
         mrf_params=(lam, epsilon),
+        contacts=contacts,
     )
 
 
@@ -838,6 +858,9 @@ def classify_blobs(
     -------
     probs : ndarray, shape (V, L), float64
     blobs : list of BlobResult
+    contacts : Contacts
+        The feet of what stands on the ground (or the support) and on the table tops found, as
+        indices of the levelled points (:func:`~scenelabel.scene.contacts.find_contacts`).
     """
     xyz, normals, n_vox = scene.xyz, grid.cloud.normals, len(grid.voxels)
     background = labels.background
@@ -852,13 +875,20 @@ def classify_blobs(
     objects: _Windows | None = None  # the tabletop classifiers' windows, made when a table is found
     tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
     centres = grid.voxels.centers()
+    # Contacts reach across the support's top voxel layer from the tolerance's height.
+    reach = tolerance + grid.voxels.voxel_size
+    contacts = []
+    furniture: list[int] = []  # results of the blobs on the ground, by position in ``results``
+    tops: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]] = []  # the tables' tops and labels
     for voxels in found:
         points = index.points_of(voxels)
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
         p = sampler.probabilities(xyz[points], 0.0)
+        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0)
         top = _table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
+        parts: list[BlobResult] = []
         if top is not None:
             height, lo, hi = top
             on_top = _above_top(centres[voxels], height + tolerance, lo, hi)
@@ -869,25 +899,46 @@ def classify_blobs(
                 hidden = _above_top(sampler.xyz, height + tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-        result = _assign(
-            probs, voxels, p, group, 0.0, labels, sampler.slide(xyz[points], centres[voxels, :2], 0.0), rest
-        )
+            if on_top.any() and max(p[c] for c in tables) >= 0.5:
+                objects = objects or _Windows(model, grid.cloud, tabletop)
+                parts = _top_parts(
+                    objects, grid, index, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
+                )
+                if any(part.label in tabletop for part, _ in parts):
+                    p, slid = _held_up(p, slid, tables)
+        result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
+        furniture.append(len(results))
         results.append(result)
-        if result.label in tables and on_top.any():
-            mask = np.zeros(n_vox, dtype=bool)
-            mask[voxels[on_top]] = True
-            objects = objects or _Windows(model, grid.cloud, tabletop)
-            for part in segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=mask):
-                points = index.points_of(part)
-                if turn_normals:
-                    normals[points] = _turned_outward(xyz[points], normals[points], height)
-                q = objects.probabilities(xyz[points], height)
-                slid = objects.slide(xyz[points], centres[part, :2], height)
-                results.append(_assign(probs, part, q, "tabletop", height, labels, slid, rest))
+        if result.label in tables and parts:
+            for part, distribution in parts:
+                probs[part.voxels] = distribution
+                results.append(part)
+            tops.append((height, lo, hi, probs[voxels[~on_top]].mean(axis=0), result.label))
+            contacts.append(
+                find_contacts(
+                    xyz,
+                    index.points_of(voxels[~on_top]),
+                    index.points_of(voxels[on_top]),
+                    height,
+                    tolerance=tolerance,
+                    reach=reach,
+                )
+            )
+    for i in furniture:
+        results[i] = _leg_of_table(results[i], probs, centres, tops, grid.voxels.voxel_size)
+    support = ~grid.standing
     if mode == "tabletop" and "table" in labels.names:
-        support = (grid.on_support >= 0.5) & ~grid.standing
+        support &= grid.on_support >= 0.5
         probs[support] = _one_hot(int(support.sum()), len(labels), labels.id_of("table"))
-    return probs, results
+    ground = find_contacts(
+        xyz,
+        index.points_of(np.flatnonzero(support)),
+        index.points_of(np.flatnonzero(grid.standing)),
+        0.0,
+        tolerance=tolerance,
+        reach=reach,
+    )
+    return probs, results, Contacts.join([ground, *contacts])
 
 
 def voxel_data_term(
@@ -939,12 +990,13 @@ def _solve(coords, normals, unary, nodes, initial, lam, epsilon):
     return final, float(result.energy_initial), float(result.energy_final)
 
 
-def _to_points(voxel_labels: np.ndarray, point_voxel: np.ndarray, background: int) -> np.ndarray:
-    """Per-point labels, shape (N,), int32, from voxel labels (background where ``point_voxel`` is -1)."""
+def _point_labels(voxel_labels: np.ndarray, point_voxel: np.ndarray, background: int, contacts: Contacts) -> np.ndarray:
+    """Per-point labels, shape (N,), int32, from voxel labels (background where ``point_voxel`` is -1),
+    with the ``contacts`` (indices over the N points) applied."""
     out = np.full(len(point_voxel), background, dtype=np.int32)
     valid = point_voxel >= 0
     out[valid] = voxel_labels[point_voxel[valid]]
-    return out
+    return contacts.apply(out, background)
 
 
 def _check_extent(xyz: np.ndarray, voxel_size: float) -> None:
@@ -1183,7 +1235,6 @@ def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
 
 
 def _assign(
-    probs: np.ndarray,
     voxels: np.ndarray,
     p: dict[str, float],
     group: str,
@@ -1191,8 +1242,8 @@ def _assign(
     labels: LabelSet,
     slid: dict[str, np.ndarray] | None = None,
     rest: int | None = None,
-) -> BlobResult:
-    """Write a blob's label distribution into its voxels and describe the blob.
+) -> tuple[BlobResult, np.ndarray]:
+    """A blob's label distribution, shape (L,) or per voxel (B, L), and its description.
 
     ``slid`` gives per-voxel responses of the classes whose windows slid over the blob; the
     blob's label is then its voxels' most common one, and its ``probabilities`` the best
@@ -1200,15 +1251,101 @@ def _assign(
     """
     if not slid:
         dist = combine_probabilities(p, labels, rest)
-        probs[voxels] = dist
-        return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height)
+        return BlobResult(voxels, group, p, labels.names[int(np.argmax(dist))], height), dist
     per_voxel = {name: slid.get(name, np.full(len(voxels), value)) for name, value in p.items()}
     dists = combine_probabilities_per_voxel(per_voxel, labels, len(voxels), rest)
-    probs[voxels] = dists
     label = int(np.bincount(np.argmax(dists, axis=1), minlength=len(labels)).argmax())
-    return BlobResult(
+    result = BlobResult(
         voxels, group, {name: float(np.max(v)) for name, v in per_voxel.items()}, labels.names[label], height
     )
+    return result, dists
+
+
+def _top_parts(
+    objects: "_Windows",
+    grid: SceneGrid,
+    index: _PointIndex,
+    voxels: np.ndarray,
+    height: float,
+    labels: LabelSet,
+    rest: int,
+    min_blob_voxels: int,
+    turn_normals: bool,
+) -> list[tuple[BlobResult, np.ndarray]]:
+    """The blobs of ``voxels`` (what stands on a top at ``height``) with the tabletop classifiers'
+    distributions (:func:`_assign`)."""
+    xyz, normals, centres = grid.cloud.xyz, grid.cloud.normals, grid.voxels.centers()
+    mask = np.zeros(len(grid.voxels), dtype=bool)
+    mask[voxels] = True
+    pieces = []
+    for blob in segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=mask):
+        points = index.points_of(blob)
+        radius = _piece_radius(xyz[points])
+        pieces += split_blob(
+            blob, grid.voxels.point_voxel[points], xyz[points], centres[blob], radius, min_voxels=min_blob_voxels
+        )
+    parts = []
+    for part in pieces:
+        points = index.points_of(part)
+        if turn_normals:
+            normals[points] = _turned_outward(xyz[points], normals[points], height)
+        q = objects.probabilities(xyz[points], height)
+        slid = objects.slide(xyz[points], centres[part, :2], height)
+        parts.append(_assign(part, q, "tabletop", height, labels, slid, rest))
+    return parts
+
+
+def _piece_radius(xyz: np.ndarray) -> float:
+    """How far apart two points of one object may lie: :data:`_PIECE_SPACINGS` times the points'
+    median spacing (at most 2 000 of them sampled), within :data:`_PIECE_RADIUS`."""
+    from scipy.spatial import cKDTree
+
+    sample = xyz[:: max(1, len(xyz) // 2000)]
+    spacing = float(np.median(cKDTree(xyz).query(sample, k=2)[0][:, 1]))
+    return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
+
+
+def _held_up(
+    p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """The responses of a blob whose top holds objects the tabletop classifiers recognise.
+
+    Something that holds objects up and that a table classifier accepts is that table: the
+    other furniture classes' responses are capped below half the best table response (a coffee
+    table laden with a box, a bowl and a can otherwise reads as a chair seat).
+    """
+    cap = max(p[c] for c in tables) / 2
+    return (
+        {c: v if c in tables else min(v, cap) for c, v in p.items()},
+        {c: v if c in tables else np.minimum(v, cap) for c, v in slid.items()},
+    )
+
+
+def _leg_of_table(
+    result: BlobResult,
+    probs: np.ndarray,
+    centres: np.ndarray,
+    tops: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]],
+    voxel_size: float,
+) -> BlobResult:
+    """A slender blob standing under a table's top, up to just below it, is one of its legs.
+
+    The top hides its own underside from sensors above it, so a leg can come apart from its
+    table on the voxel grid and be classified alone, where no furniture window fits it. Such a
+    blob takes the table's distribution (written into ``probs``) and label.
+    """
+    if result.label in {label for *_, label in tops}:
+        return result
+    xyz = centres[result.voxels]
+    lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
+    if np.linalg.norm(hi - lo) > _LEG_WIDTH:
+        return result
+    for height, top_lo, top_hi, distribution, label in tops:
+        inside = (lo >= top_lo - voxel_size).all() and (hi <= top_hi + voxel_size).all()
+        if inside and height - _LEG_GAP <= xyz[:, 2].max() <= height:
+            probs[result.voxels] = distribution
+            return replace(result, label=label)
+    return result
 
 
 def combine_probabilities_per_voxel(
