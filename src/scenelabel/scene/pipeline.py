@@ -904,7 +904,7 @@ def classify_blobs(
                 parts = _top_parts(
                     objects, grid, index, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
-                if any(part.label in tabletop for part, _ in parts):
+                if any(_is_object(part, centres, model.window_sizes) for part, _ in parts if part.label in tabletop):
                     p, slid = _held_up(p, slid, tables)
         result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
         furniture.append(len(results))
@@ -1305,10 +1305,20 @@ def _piece_radius(xyz: np.ndarray) -> float:
     return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
 
 
+def _is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
+    """Whether a part classified on a top is the size of an object of its class: no higher than
+    the class's window and no wider than its side (a sofa's back or a chair's is neither)."""
+    size = window_sizes[part.label]
+    xyz = centres[part.voxels]
+    width = float(np.linalg.norm(xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)))
+    return float(xyz[:, 2].max()) - part.support_height <= size[2] and width <= size[0]
+
+
 def _held_up(
     p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """The responses of a blob whose top holds objects the tabletop classifiers recognise.
+    """The responses of a blob whose top holds objects the tabletop classifiers recognise, each
+    the size of its class (:func:`_is_object`).
 
     Something that holds objects up and that a table classifier accepts is that table: the
     other furniture classes' responses are capped below half the best table response (a coffee
