@@ -29,6 +29,23 @@ DEPTH_RANGE = (0.3, 8.0)  # metres; hits nearer or farther are dropped like a Ki
 _LOOK_JITTER = 0.05  # metres of random offset of the look-at point
 _CLEARANCE = 0.3  # cameras keep this far (metres) from every object footprint
 
+# Kinect sensor artifacts (``capture(sensor_artifacts=True)``).
+DISPARITY_STEP = 0.0028
+"""Inverse-depth step (1 / metre) of the Kinect's disparity levels: 2.8 mm at 1 m, 7 cm at 5 m
+(Khoshelham and Elberink, Sensors 2012)."""
+GRAZING_DROP = (75.0, 90.0)
+"""Angles (degrees) between surface normal and ray over which a return's chance of being lost
+rises from 0 to 1."""
+EDGE_JUMP = 0.03
+"""Depth jump between neighbouring pixels, per metre of the nearer depth, that makes a depth edge."""
+EDGE_SLOPE = 85.0
+"""Angle (degrees) between normal and ray up to which a continuous surface makes no depth edge:
+on a coarse (strided) grid its step between neighbours may exceed :data:`EDGE_JUMP`."""
+SHADOW_DROP = 0.5
+"""Chance that a pixel on the far side of a depth edge, in the projector's shadow, has no return."""
+FLYING_SHARE = 0.3
+"""Chance that a pixel on the near side of a depth edge returns a mix of the two depths."""
+
 
 @dataclass
 class Capture:
@@ -231,6 +248,67 @@ def kinect_axial_sigma(depth: np.ndarray) -> np.ndarray:
     return 0.0012 + 0.0019 * (np.asarray(depth) - 0.4) ** 2
 
 
+def quantise_disparity(depth: np.ndarray) -> np.ndarray:
+    """``depth`` (metres, > 0) rounded to the nearest Kinect disparity level, same dtype.
+
+    ``z_q = 1 / (round(1 / (z c)) c)`` with ``c`` = :data:`DISPARITY_STEP`: the sensor measures
+    disparity, which is proportional to inverse depth, in fixed steps.
+    """
+    depth = np.asarray(depth)
+    levels = np.round(1 / (depth * DISPARITY_STEP))
+    return (1 / (levels * DISPARITY_STEP)).astype(depth.dtype)
+
+
+def _neighbour_depths(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Largest and smallest return among each pixel's four neighbours (0 and inf where none)."""
+    far = np.pad(image, 1)  # no return is 0, never the largest
+    near = np.pad(np.where(image > 0, image, np.float32(np.inf)), 1, constant_values=np.inf)
+    out = []
+    for padded, pick in ((far, np.maximum), (near, np.minimum)):
+        extreme = pick(padded[:-2, 1:-1], padded[2:, 1:-1])
+        pick(extreme, padded[1:-1, :-2], out=extreme)
+        pick(extreme, padded[1:-1, 2:], out=extreme)
+        out.append(extreme)
+    return out[0], out[1]
+
+
+def _sensor_artifacts(
+    pixels: np.ndarray,
+    depth: np.ndarray,
+    measured: np.ndarray,
+    cos_incidence: np.ndarray,
+    intrinsics: CameraIntrinsics,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The Kinect artifacts of one view, in its (row-major, possibly strided) pixel grid.
+
+    ``pixels`` are the image indices of the hits, ``depth`` their true camera depths,
+    ``measured`` the depths before the artifacts (noisy with ``depth_noise``) and
+    ``cos_incidence`` the cosine between normal and ray. Returns the indices of the hits that
+    keep a return and the depths of those: flying pixels mixed, all quantised.
+    """
+    image = np.zeros((intrinsics.height, intrinsics.width), np.float32)
+    image.ravel()[pixels] = depth  # edges come from the geometry, not from the noise
+    far, near = (extreme.ravel()[pixels] for extreme in _neighbour_depths(image))
+    # A surface at angle a to the rays steps by about z tan(a) / f between neighbours: slanted
+    # floors are left to the grazing dropouts, not taken for edges, whatever the stride.
+    jump = max(EDGE_JUMP, np.tan(np.radians(EDGE_SLOPE)) / min(intrinsics.fx, intrinsics.fy))
+    drop = np.zeros(len(pixels), bool)
+    lo, hi = GRAZING_DROP
+    grazing = np.flatnonzero(cos_incidence < np.cos(np.radians(lo)))
+    angle = np.degrees(np.arccos(cos_incidence[grazing]))
+    drop[grazing] = rng.random(len(grazing)) < (angle - lo) / (hi - lo)
+    shadow = np.flatnonzero(depth - near > jump * near)
+    drop[shadow] |= rng.random(len(shadow)) < SHADOW_DROP
+    flying = np.flatnonzero((far - depth > jump * depth) & ~drop)
+    flying = flying[rng.random(len(flying)) < FLYING_SHARE]
+    measured = measured.copy()
+    # The farthest neighbour's jump added to the pixel's own noisy depth: the mix is along its ray.
+    measured[flying] += rng.random(len(flying), dtype=np.float32) * (far[flying] - depth[flying])
+    kept = np.flatnonzero(~drop)
+    return kept, quantise_disparity(measured.take(kept))
+
+
 # --------------------------------------------------------------------------- capture
 
 
@@ -242,6 +320,7 @@ def capture(
     intrinsics: CameraIntrinsics | None = None,
     noise_sigma: float = 0.002,
     depth_noise: bool = False,
+    sensor_artifacts: bool = False,
     stride: int = 1,
     random_state: int | np.random.Generator | None = None,
     return_frames: bool = False,
@@ -266,13 +345,18 @@ def capture(
     depth_noise : bool, default False
         Instead of isotropic noise, perturb each hit along its ray with the Kinect's
         depth-dependent sigma (:func:`kinect_axial_sigma`).
+    sensor_artifacts : bool, default False
+        Model the Kinect's other depth artifacts in each view's (strided) image, after the
+        noise; meant with ``depth_noise=True``. See Notes. Off, the capture and its random
+        draws are those of a capture without it.
     stride : int, default 1
         Cast every ``stride``-th pixel of each row and column (the frames then have the
         strided size and intrinsics).
     random_state : int or Generator, optional
     return_frames : bool, default False
-        Also return the RGB-D frames (depth in metres, 0 where nothing was hit), with the
-        ``label`` and ``instance`` of every pixel in their ``fields`` (0 where nothing was hit).
+        Also return the RGB-D frames (depth in metres, 0 where nothing was hit or the return
+        was dropped), with the ``label`` and ``instance`` of every pixel in their ``fields``
+        (0 there too): pixel for pixel, a frame holds the points its view added to the cloud.
     target : ndarray, shape (3,), optional
         Point the cameras look at; default the scene's focus.
     distance : (float, float), optional
@@ -293,6 +377,29 @@ def capture(
     Colours are the flat face colours (no lighting), and normals the exact face normals, not
     estimates from the noisy points; training windows and benchmarks replace or drop them, as
     a real scan has none.
+
+    With ``sensor_artifacts``, each view's hits, on the pixel grid of its frame, go through:
+
+    1. *Grazing dropouts*: a hit whose face normal is more than 75 degrees from the ray loses
+       its return with a chance rising linearly to 1 at 90 degrees (:data:`GRAZING_DROP`).
+    2. *Depth edges*: two 4-neighbours whose true depths differ by more than 3 cm per metre of
+       the nearer (:data:`EDGE_JUMP`), and by more than a surface at 85 degrees to the rays
+       steps between them (:data:`EDGE_SLOPE`; it matters on coarse, strided grids). A pixel
+       on the far side of an edge, in the projector's shadow, loses its return with chance
+       :data:`SHADOW_DROP`.
+    3. *Flying pixels*: a pixel on the near side of an edge that kept its return gets, with
+       chance :data:`FLYING_SHARE`, a depth between its own and its farthest neighbour's
+       (uniform mix, the pixel's noise kept), placed along its own ray. It keeps the label,
+       instance, colour and normal of the nearer surface, the one its ray hit: the mixed
+       return is that surface's, pulled back by the background in the pixel's footprint, and
+       the point floats off the object's silhouette, where a labeller should still call it
+       the object.
+    4. *Disparity quantisation*: every depth is rounded to the Kinect's disparity levels
+       (:func:`quantise_disparity`) and the point placed along its ray at it. The isotropic
+       noise of ``depth_noise=False`` is added after, so those depths are off the levels.
+
+    The dropped hits leave no point and no pixel. The extra random draws come after each
+    view's noise draw, so a one-view capture has the same noise with and without artifacts.
     """
     rng = np.random.default_rng(random_state)
     if n_views is None:
@@ -313,24 +420,33 @@ def capture(
     parts, frames = [], []
     # float32 throughout: positions in a room need no more, and it halves the memory traffic.
     directions = directions.astype(np.float32)
+    ray_lengths = np.linalg.norm(directions, axis=1)  # for sensor_artifacts' incidence angles; one per pixel
     for pose in poses:
         world_dirs = np.einsum("ij,kj->ik", directions, pose[:3, :3].astype(np.float32))  # no BLAS threads for 3 x 3
-        origin = pose[:3, 3].astype(np.float32)
+        origin, forward = pose[:3, 3].astype(np.float32), pose[:3, 2].astype(np.float32)
         rays_cast = _rays_in_region(region, pose, frame_intrinsics)
         tri, depth = cast(np.broadcast_to(origin, (len(rays_cast), 3)), world_dirs[rays_cast])
         valid = (tri >= 0) & (depth >= DEPTH_RANGE[0]) & (depth <= DEPTH_RANGE[1])
         pixels = rays_cast[valid]
         tri, depth = tri[valid], depth[valid]
         depth, rays = depth.astype(np.float32), world_dirs[pixels]
+        measured, scatter = depth, None
         if depth_noise:
-            depth = depth + rng.standard_normal(len(depth), dtype=np.float32) * kinect_axial_sigma(depth)
-            xyz = origin + rays * depth[:, None]
+            measured = depth + rng.standard_normal(len(depth), dtype=np.float32) * kinect_axial_sigma(depth)
         else:
-            xyz = origin + rays * depth[:, None]
-            xyz += rng.standard_normal(xyz.shape, dtype=np.float32) * np.float32(noise_sigma)
+            scatter = rng.standard_normal((len(depth), 3), dtype=np.float32) * np.float32(noise_sigma)
         normals = face_normals[tri]
-        flip = np.einsum("ij,ij->i", normals, rays) > 0
-        normals[flip] *= -1
+        facing = np.einsum("ij,ij->i", normals, rays)
+        if sensor_artifacts:
+            cos_incidence = np.abs(facing) / ray_lengths[pixels]
+            kept, measured = _sensor_artifacts(pixels, depth, measured, cos_incidence, frame_intrinsics, rng)
+            # take() with indices: several times faster than a boolean mask on (N, 3) arrays.
+            pixels, tri, rays, normals, facing = (a.take(kept, 0) for a in (pixels, tri, rays, normals, facing))
+            scatter = None if scatter is None else scatter.take(kept, 0)
+        xyz = origin + rays * measured[:, None]
+        if scatter is not None:
+            xyz += scatter
+        normals[facing > 0] *= -1
         parts.append(
             PointCloud(
                 xyz, rgb=face_colors[tri], normals=normals, fields={"label": labels[tri], "instance": instances[tri]}
@@ -338,7 +454,7 @@ def capture(
         )
         if return_frames:
             z = np.zeros(len(directions), np.float32)
-            z[pixels] = (xyz - origin) @ pose[:3, 2].astype(np.float32)
+            z[pixels] = (xyz - origin) @ forward
             color = np.zeros((len(directions), 3), np.uint8)
             color[pixels] = face_colors[tri]
             shape = (frame_intrinsics.height, frame_intrinsics.width)
