@@ -9,7 +9,7 @@ import trimesh
 from scipy import ndimage
 
 import scenelabel.synth.capture as capture_module
-from scenelabel.synth.capture import DISPARITY_STEP, capture, look_at, quantise_disparity
+from scenelabel.synth.capture import DISPARITY_STEP, capture, look_at, quantise_disparity, viewpoints
 from scenelabel.synth.models import ModelLibrary, ObjectModel
 from scenelabel.synth.scenes import LABELS, PlacedObject, VirtualScene, make_tabletop_scene
 from scenelabel.types import CameraIntrinsics
@@ -129,6 +129,18 @@ def test_artifacts_off_is_the_capture_without_them(options):
                 np.testing.assert_array_equal(fa.fields[name], fb.fields[name])
     on = capture(SCENE, intrinsics=SMALL, n_views=3, random_state=9, depth_noise=True, sensor_artifacts=True)
     assert len(on.cloud) < len(a.cloud)
+
+
+@pytest.mark.parametrize("depth_noise", [True, False])
+def test_artifacts_off_draws_the_viewpoints_then_one_noise_per_hit(depth_noise):
+    rng = np.random.default_rng(4)
+    shot = capture(SCENE, intrinsics=SMALL, n_views=2, depth_noise=depth_noise, random_state=rng, return_frames=True)
+    replay = np.random.default_rng(4)
+    viewpoints(SCENE, 2, replay)
+    for frame in shot.frames:
+        hits = int((frame.depth > 0).sum())
+        replay.standard_normal(hits if depth_noise else (hits, 3), dtype=np.float32)
+    assert rng.random() == replay.random()  # the caller's stream goes on where it did
 
 
 @pytest.mark.parametrize("noise", [{"depth_noise": True}, {"noise_sigma": 0.0}])
