@@ -47,6 +47,7 @@ class CaptureSettings:
     stride: int
     noise: str  # "gaussian" (isotropic, ``noise_sigma``) or "kinect" (depth-dependent, along the ray)
     noise_sigma: float
+    sensor_artifacts: bool = False  # with "kinect" noise: disparity levels, missing and flying pixels too
 
 
 def draw_capture_settings(rng: np.random.Generator) -> CaptureSettings:
@@ -101,6 +102,7 @@ def iter_bench_scenes(
     prefix: str = "",
     stride_factor: int = 1,
     with_frames: bool = False,
+    sensor_artifacts: bool = False,
 ) -> Iterator[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings, made one
     at a time (only the current one is held).
@@ -120,6 +122,11 @@ def iter_bench_scenes(
         Multiplies each drawn pixel stride (quick runs and tests; 1 for the benchmark).
     with_frames : bool
         Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
+    sensor_artifacts : bool
+        Give the scenes drawn with Kinect noise the sensor's other artifacts too
+        (:func:`~scenelabel.synth.capture.capture` ``sensor_artifacts``). Off by default, so the
+        scenes, and the benchmark's figures, stay those made before it existed. Each scene has
+        its own stream: the Gaussian-noise scenes are the same either way.
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
@@ -133,7 +140,11 @@ def iter_bench_scenes(
             rng = np.random.default_rng([seed, k, i])
             settings = draw_capture_settings(rng)
             scene = make_scene(kind, library, rng)
-            settings = replace(settings, stride=settings.stride * stride_factor)
+            settings = replace(
+                settings,
+                stride=settings.stride * stride_factor,
+                sensor_artifacts=sensor_artifacts and settings.noise == "kinect",
+            )
             shot = capture(
                 scene,
                 n_views=settings.n_views,
@@ -141,6 +152,7 @@ def iter_bench_scenes(
                 stride=settings.stride,
                 noise_sigma=settings.noise_sigma,
                 depth_noise=settings.noise == "kinect",
+                sensor_artifacts=settings.sensor_artifacts,
                 random_state=rng,
                 return_frames=with_frames,
             )
@@ -287,7 +299,8 @@ def label_bench_scenes(
         say(
             f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, "
             f"stride {scene.settings.stride}, "
-            f"{scene.settings.noise} noise): {len(scene.cloud)} points, "
+            f"{scene.settings.noise} noise{' and artifacts' if scene.settings.sensor_artifacts else ''}): "
+            f"{len(scene.cloud)} points, "
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
             + f" recall ({time.perf_counter() - started:.1f} s)"
         )
@@ -399,11 +412,13 @@ def run_synth_benchmark(
     other_objects: bool = True,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
+    sensor_artifacts: bool = False,
 ) -> dict:
     """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 
     Without ``model`` the default model is used (:mod:`scenelabel.experiments.default_model`,
     built on first use). The returned dict's ``table`` is the summary to print.
+    ``sensor_artifacts`` goes to :func:`iter_bench_scenes` (off: the published figures).
     """
     from scenelabel.eval.report import write_json
     from scenelabel.experiments.default_model import load_default_model
@@ -434,7 +449,9 @@ def run_synth_benchmark(
     # One scene at a time: a scene's points and frames go once it is labelled; its truth stays.
     scenes: list[BenchScene] = []
     predictions: dict[str, list[np.ndarray]] = {}
-    for scene in iter_bench_scenes(counts, seed=seed, with_frames=scene_model.detectors is not None):
+    for scene in iter_bench_scenes(
+        counts, seed=seed, with_frames=scene_model.detectors is not None, sensor_artifacts=sensor_artifacts
+    ):
         labels, _ = label_bench_scenes(
             scene_model, [scene], other_objects=other_objects, baseline_detectors=baseline, log=say
         )
