@@ -72,6 +72,21 @@ def test_synth_scenes_with_frames(tmp_path):
     assert (folder / "intrinsics.json").is_file() and (folder / "trajectory.log").is_file()
 
 
+def test_synth_scenes_with_sensor_artifacts_lose_points_and_their_pixels(tmp_path):
+    from scenelabel.io.rgbd import read_depth
+
+    points = {}
+    for flags in ([], ["--sensor-artifacts"]):
+        out = tmp_path / ("sensed" if flags else "plain")
+        args = ["--quiet", "synth", "scenes", "--kind", "tabletop", "-o", str(out), "--frames", "--views", "2"]
+        assert main([*args, "--stride", "4", *flags]) == 0
+        folder = out / "tabletop_000"
+        points[bool(flags)] = len(read_ply(folder / "cloud.ply"))
+        pixels = sum(int((read_depth(path) > 0).sum()) for path in (folder / "depth").glob("*.png"))
+        assert pixels == points[bool(flags)]  # a pixel for every point, none for a lost return
+    assert points[True] < points[False]
+
+
 def test_synth_gallery_writes_a_png_per_class(tmp_path, capsys):
     assert (
         main(["--quiet", "synth", "gallery", "-o", str(tmp_path), "--per-class", "2", "--classes", "coffee_mug,sofa"])

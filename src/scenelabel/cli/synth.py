@@ -72,6 +72,8 @@ def _scenes(args: argparse.Namespace) -> int:
             n_views=args.views,
             trajectory=args.trajectory,
             stride=args.stride,
+            depth_noise=args.sensor_artifacts,
+            sensor_artifacts=args.sensor_artifacts,
             random_state=rng,
             return_frames=args.frames,
         )
@@ -157,6 +159,12 @@ def register(commands, group) -> None:
     scenes.add_argument("--views", type=int, help="views per scene (default random 3-8)")
     scenes.add_argument("--trajectory", default="random", choices=("random", "circle"))
     scenes.add_argument("--stride", type=int, default=1, help="cast every k-th pixel (default 1: 640 x 480)")
+    scenes.add_argument(
+        "--sensor-artifacts",
+        action="store_true",
+        help="Kinect-like depth: noise along the rays, disparity levels, missing and flying pixels "
+        "(default: 2 mm isotropic noise)",
+    )
     _add_library_options(scenes)
     scenes.set_defaults(handler=_scenes)
 
