@@ -5,7 +5,9 @@ tabletop scene through scenelabel's Embree caster (embreex called directly, floa
 same rays through trimesh's own Embree wrapper (``mesh.ray.intersects_first``) and a sample of
 them through trimesh's pure-numpy ``ray_triangle`` intersector (and Open3D's RaycastingScene
 when it is installed), and times the whole ``capture()`` (cast, noise, colours, normals,
-labels, fusion). Medians of repeated runs; ratios against scenelabel's caster.
+labels, fusion), then with Kinect depth noise with and without the sensor artifacts
+(``sensor_artifacts=True``: disparity levels, missing and flying pixels) to give what the
+artifacts add. Medians of repeated runs; ratios against scenelabel's caster.
 
     python benchmarks/capture.py [--repeats 5] [--slow-rays 400] [--out benchmarks/results/capture.json]
 """
@@ -120,6 +122,21 @@ def main() -> int:
         f"scenelabel ray casting: {base / 1e6:.1f} M rays/s wall, {cpu[ours_name] / 1e6:.1f} M rays per CPU-second "
         f"(target >= {TARGET_RAYS_PER_S / 1e6:.0f} M rays/s; embreex traces on one thread)"
     )
+    kinect, kinect_cpu = {}, {}
+    for name, on in (("without_artifacts", False), ("with_sensor_artifacts", True)):
+        kinect[name] = _median_time(
+            lambda: capture(scene, n_views=8, random_state=0, depth_noise=True, sensor_artifacts=on),
+            args.repeats,
+            kinect_cpu,
+            name,
+        )
+    added_cpu = kinect_cpu["with_sensor_artifacts"] - kinect_cpu["without_artifacts"]
+    print(
+        f"capture() with Kinect noise, without -> with sensor artifacts: {kinect['without_artifacts']:.3f} -> "
+        f"{kinect['with_sensor_artifacts']:.3f} s wall, {kinect_cpu['without_artifacts']:.3f} -> "
+        f"{kinect_cpu['with_sensor_artifacts']:.3f} CPU-s (+{added_cpu:.3f} CPU-s, "
+        f"{100 * added_cpu / (n / cpu[ours_name]):.0f} % of the ray casting's)"
+    )
     print(f"load average while running: {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores")
     result = {
         "benchmark": "capture",
@@ -131,6 +148,8 @@ def main() -> int:
         "ratio_to_scenelabel": {k: v / base for k, v in rows.items()},
         "capture_seconds_8_views_640x480": capture_s,
         "capture_cpu_seconds": times["cpu"],
+        "kinect_capture_seconds": kinect,
+        "kinect_capture_cpu_seconds": kinect_cpu,
         "points": points,
         "load_average": os.getloadavg()[0],
         "targets": {"rays_per_second": TARGET_RAYS_PER_S, "capture_seconds": TARGET_CAPTURE_S},

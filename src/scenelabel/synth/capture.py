@@ -256,7 +256,7 @@ def quantise_disparity(depth: np.ndarray) -> np.ndarray:
     """
     depth = np.asarray(depth)
     levels = np.round(1 / (depth * DISPARITY_STEP))
-    return (1 / (levels * DISPARITY_STEP)).astype(depth.dtype)
+    return (1 / (levels * DISPARITY_STEP)).astype(depth.dtype, copy=False)
 
 
 def _neighbour_depths(image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -298,9 +298,9 @@ def _sensor_artifacts(
     grazing = np.flatnonzero(cos_incidence < np.cos(np.radians(lo)))
     angle = np.degrees(np.arccos(cos_incidence[grazing]))
     drop[grazing] = rng.random(len(grazing)) < (angle - lo) / (hi - lo)
-    shadow = np.flatnonzero(depth - near > jump * near)
+    shadow = np.flatnonzero(depth > (1 + jump) * near)
     drop[shadow] |= rng.random(len(shadow)) < SHADOW_DROP
-    flying = np.flatnonzero((far - depth > jump * depth) & ~drop)
+    flying = np.flatnonzero((far > (1 + jump) * depth) & ~drop)
     flying = flying[rng.random(len(flying)) < FLYING_SHARE]
     measured = measured.copy()
     # The farthest neighbour's jump added to the pixel's own noisy depth: the mix is along its ray.
