@@ -109,6 +109,24 @@ def test_foreign_and_corrupt_models_are_refused(model, tmp_path):
         SceneModel.load(bad_manifest)
 
 
+def test_a_loaded_model_keeps_its_classes_in_label_set_order(model, tmp_path):
+    # The manifest's keys are sorted; per-class training in dict order (the image detectors)
+    # must see the classes of a loaded model as those of the model saved.
+    scene_model, _ = model
+    unsorted = SceneModel(
+        scene_model.hmp,
+        scene_model.classifiers,
+        LabelSet.from_names(["slab", "box"]),
+        scene_model.window_sizes,
+        scene_model.groups,
+        12,
+        ("normal",),
+    )
+    back = SceneModel.load(unsorted.save(tmp_path / "model"))
+    for loaded in (unsorted, back):
+        assert list(loaded.window_sizes) == list(loaded.groups) == list(loaded.classifiers) == ["slab", "box"]
+
+
 def test_save_replaces_atomically(model, tmp_path):
     scene_model, _ = model
     path = tmp_path / "model"

@@ -133,7 +133,11 @@ class SceneModel:
         bad = {c: g for c, g in self.groups.items() if g not in GROUPS}
         if bad:
             raise InvalidInputError(f"unknown class groups {bad}; groups are {', '.join(GROUPS)}")
-        self.window_sizes = {c: np.asarray(s, dtype=np.float64).reshape(3) for c, s in self.window_sizes.items()}
+        # In label-set order whatever order they came in (a manifest's keys are sorted), so that a
+        # loaded model iterates its classes as the model saved did (detector training draws per class).
+        self.classifiers = {c: self.classifiers[c] for c in classes}
+        self.groups = {c: self.groups[c] for c in classes}
+        self.window_sizes = {c: np.asarray(self.window_sizes[c], dtype=np.float64).reshape(3) for c in classes}
         self.voxel_attributes = tuple(self.voxel_attributes)
         if self.detectors is not None and not set(self.detectors.classes) <= set(classes):
             raise InvalidInputError(
