@@ -27,6 +27,7 @@ from threadpoolctl import threadpool_limits
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.omp import batch_omp, batch_omp_sparse
+from scenelabel.progress import progress
 from scenelabel.schema import Int, Num, Obj, Str
 
 __all__ = ["INITS", "KSVD", "SWEEPS"]
@@ -404,7 +405,9 @@ class KSVD(TransformerMixin, BaseEstimator):
         self.log_ = []
         previous = np.inf
         with _thread_limit(self.n_jobs):
-            for iteration in range(1, self.max_iter + 1):
+            for iteration in progress(
+                range(1, self.max_iter + 1), desc=f"K-SVD iterations ({self.n_components} atoms)"
+            ):
                 start = time.perf_counter()
                 codes = batch_omp_sparse(X, D, n_nonzero_coefs=n_nonzero)
                 rmse = float(np.sqrt(np.mean(codes.residuals, dtype=np.float64) / n_features))
