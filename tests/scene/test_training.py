@@ -46,3 +46,37 @@ def test_unknown_class_and_missing_folder_are_refused(samples, tmp_path):
         train_scene_model(samples, classes=["sofa"], **TINY)
     with pytest.raises(ScenelabelError):
         train_scene_model(tmp_path / "nothing", **TINY)
+
+
+def test_an_interrupted_feature_pass_resumes_at_the_chunk_it_was_computing(samples, tmp_path, monkeypatch):
+    from scenelabel.io.checkpoints import CheckpointStore
+    from scenelabel.scene.training import window_features
+
+    grids = load_samples(samples, "table").grids  # 8 windows: chunks of 3, 3 and 2
+    hmp = tiny_hmp3d().fit(grids)
+    expected = hmp.transform(grids)
+    store = CheckpointStore(tmp_path / "ck", {"run": 1}).open()
+    calls, kill_at, real = [], [2], type(hmp).transform
+
+    def transform(self, chunk):
+        calls.append(len(chunk))
+        if len(calls) in kill_at:
+            raise KeyboardInterrupt  # killed while computing the second chunk
+        return real(self, chunk)
+
+    monkeypatch.setattr(type(hmp), "transform", transform)
+    with pytest.raises(KeyboardInterrupt):
+        window_features(hmp, grids, checkpoints=store, chunk=3)
+    calls.clear()
+    kill_at.clear()
+    counted = []
+    X = window_features(hmp, grids, checkpoints=store, chunk=3, done=counted.append)
+    assert calls == [3, 2] and counted == [3, 3, 2]  # the first chunk is read back, the others computed
+    np.testing.assert_array_equal(X, expected)
+    calls.clear()
+    np.testing.assert_array_equal(window_features(hmp, grids, checkpoints=store, chunk=3), expected)
+    assert calls == []
+    # Chunks kept for other dictionaries are computed again.
+    other = tiny_hmp3d(random_state=1).fit(grids)
+    window_features(other, grids, checkpoints=store, chunk=3)
+    assert calls == [3, 3, 2]

@@ -9,6 +9,7 @@ its scores into probabilities. The samples folder is what
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from typing import Callable, Sequence
@@ -18,8 +19,11 @@ from sklearn.base import clone
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.hmp import HMP3D
+from scenelabel.io.checkpoints import CheckpointStore
+from scenelabel.io.modelfile import ModelData
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
+from scenelabel.progress import counter
 from scenelabel.synth.models import FURNITURE_CLASSES, TABLETOP_CLASSES
 from scenelabel.synth.samples import load_samples
 from scenelabel.synth.scenes import LABELS
@@ -27,6 +31,11 @@ from scenelabel.types import LabelSet
 
 # Classes unknown to the built-in lists are furniture when their window is taller than this (m).
 _FURNITURE_MIN_HEIGHT = 0.5
+# Windows per chunk of the feature pass, each chunk one checkpoint: about 20 s of work at 80
+# voxels with the paper's dictionaries, so an interrupted pass loses little.
+FEATURE_CHUNK = 64
+# The checkpoint of the learned dictionaries (see train_scene_model's checkpoints).
+DICTIONARIES = "hmp3d"
 
 
 def train_scene_model(
@@ -39,6 +48,7 @@ def train_scene_model(
     calibration_cv: int = 3,
     random_state: int | None = 0,
     log: Callable[[str], None] | None = None,
+    checkpoints: CheckpointStore | None = None,
 ) -> SceneModel:
     """Learn HMP3D dictionaries and one calibrated linear SVM per class.
 
@@ -62,6 +72,11 @@ def train_scene_model(
         Seeds the choice of dictionary windows and the classifiers' calibration folds.
     log : callable, optional
         Receives a line per stage.
+    checkpoints : CheckpointStore, optional
+        Keeps the dictionaries once learned (``hmp3d``) and the features a chunk of windows at a
+        time (:func:`window_features`); a rerun with the same store reads them back instead of
+        computing them again. The store must belong to one set of samples and settings (its
+        fingerprint says which).
 
     Returns
     -------
@@ -89,25 +104,34 @@ def train_scene_model(
     resolution = _common_resolution(samples_dir, sets)
 
     hmp = HMP3D(random_state=random_state) if hmp is None else clone(hmp)
-    rng = np.random.default_rng(random_state)
-    pool = [g for name in classes for g in _dictionary_windows(sets[name], dictionary_windows, rng)]
-    say(f"learning HMP3D dictionaries (M1={hmp.n_atoms[0]}, M2={hmp.n_atoms[1]}) on {len(pool)} windows")
-    t = time.perf_counter()
-    hmp.fit(pool)
-    say(f"  dictionaries: {time.perf_counter() - t:.1f} s")
+    kept = checkpoints.load_part(DICTIONARIES, HMP3D.load) if checkpoints is not None else None
+    if kept is not None:
+        # The workers are this run's to choose; the dictionaries are the earlier run's.
+        hmp = kept.set_params(n_jobs=hmp.n_jobs, scheduler=hmp.scheduler)
+        say(f"HMP3D dictionaries: learned in an earlier run ({checkpoints.path(DICTIONARIES)})")
+    else:
+        rng = np.random.default_rng(random_state)
+        pool = [g for name in classes for g in _dictionary_windows(sets[name], dictionary_windows, rng)]
+        say(f"learning HMP3D dictionaries (M1={hmp.n_atoms[0]}, M2={hmp.n_atoms[1]}) on {len(pool)} windows")
+        t = time.perf_counter()
+        hmp.fit(pool)
+        say(f"  dictionaries: {time.perf_counter() - t:.1f} s")
+        if checkpoints is not None:
+            checkpoints.save(DICTIONARIES, part=hmp)
 
     classifiers = {}
-    for name in classes:
-        t = time.perf_counter()
-        X = hmp.transform(sets[name].grids)
-        y = np.asarray(sets[name].targets).astype(np.int64)
-        clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
-        train_accuracy = float((clf.predict(X) == y).mean())
-        classifiers[name] = clf
-        say(
-            f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy {train_accuracy:.3f} "
-            f"({time.perf_counter() - t:.1f} s)"
-        )
+    with counter(sum(len(sets[name]) for name in classes), desc="HMP3D features", unit="windows") as bar:
+        for name in classes:
+            t = time.perf_counter()
+            X = window_features(hmp, sets[name].grids, checkpoints=checkpoints, key=f"features-{name}", done=bar.update)
+            y = np.asarray(sets[name].targets).astype(np.int64)
+            clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
+            train_accuracy = float((clf.predict(X) == y).mean())
+            classifiers[name] = clf
+            say(
+                f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy "
+                f"{train_accuracy:.3f} ({time.perf_counter() - t:.1f} s)"
+            )
 
     label_set = _label_set(classes)
     window_sizes = {name: np.asarray(sets[name].window_size, dtype=np.float64) for name in classes}
@@ -129,6 +153,72 @@ def train_scene_model(
         voxel_attributes=voxel_attributes,
         params=params,
     )
+
+
+def window_features(
+    hmp: HMP3D,
+    grids: Sequence,
+    *,
+    checkpoints: CheckpointStore | None = None,
+    key: str = "features",
+    chunk: int = FEATURE_CHUNK,
+    done: Callable[[int], object] | None = None,
+) -> np.ndarray:
+    """HMP3D features of windows, ``chunk`` windows at a time.
+
+    Parameters
+    ----------
+    hmp : HMP3D
+        Fitted.
+    grids : sequence of VoxelGrid
+    checkpoints : CheckpointStore, optional
+        Each chunk is kept there once computed (checkpoint ``<key>-<i>``) and a chunk kept by an
+        earlier run is read back instead, so an interrupted pass resumes at the chunk it was
+        computing. A kept chunk of other dictionaries or of another size is computed again.
+    key : str
+        Names this pass's chunks in the store.
+    chunk : int
+        Windows per chunk.
+    done : callable, optional
+        Called with the number of windows of each chunk once it is there (a progress bar's update).
+
+    Returns
+    -------
+    ndarray, shape (len(grids), hmp.n_features_), float32
+        ``hmp.transform(grids)``.
+    """
+    grids = list(grids)
+    stamp = {"dictionaries": _dictionaries_digest(hmp)} if checkpoints is not None else {}
+    parts = []
+    for i, start in enumerate(range(0, len(grids), chunk)):
+        windows = grids[start : start + chunk]
+        name = f"{key}-{i:05d}"
+        shape = (len(windows), hmp.n_features_)
+        X = None if checkpoints is None else checkpoints.load(name, lambda data: _kept_features(data, stamp, shape))
+        if X is None:
+            X = hmp.transform(windows)
+            if checkpoints is not None:
+                checkpoints.save(name, arrays={"features": X}, **stamp)
+        parts.append(X)
+        if done is not None:
+            done(len(windows))
+    return np.concatenate(parts) if parts else np.zeros((0, hmp.n_features_), np.float32)
+
+
+def _kept_features(data: ModelData, stamp: dict, shape: tuple[int, int]) -> np.ndarray | None:
+    """A kept chunk's features when they were made with the same dictionaries (else None)."""
+    if data.params.get("dictionaries") != stamp["dictionaries"]:
+        return None
+    return data.array("features", shape, np.float32)
+
+
+def _dictionaries_digest(hmp: HMP3D) -> str:
+    """SHA-256 of a fitted HMP3D's dictionaries: what its features depend on beyond its parameters."""
+    digest = hashlib.sha256()
+    for layers in hmp.dictionaries_:
+        for atoms in layers:
+            digest.update(np.ascontiguousarray(atoms).tobytes())
+    return digest.hexdigest()
 
 
 def _common_resolution(samples_dir, sets) -> int:
