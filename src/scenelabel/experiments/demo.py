@@ -15,11 +15,12 @@
 
 from __future__ import annotations
 
+import hashlib
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
 
 import numpy as np
 
@@ -36,6 +37,8 @@ from scenelabel.experiments.synth_bench import (
     score_scenes,
 )
 from scenelabel.features.hmp import HMP3D
+from scenelabel.io.checkpoints import CheckpointStore
+from scenelabel.learn.image_detectors import ImageDetectors
 from scenelabel.learn.model import SceneModel
 from scenelabel.scene.mrf import PAPER_EPSILON, PAPER_LAMBDA
 from scenelabel.scene.pipeline import SceneLabeling, label_scene
@@ -158,6 +161,9 @@ class DemoConfig:
     voxel_size: float = 0.02
 
 
+# Bumped when the demo's checkpoints change what they hold or how.
+CHECKPOINTS_VERSION = 1
+
 # The HMP3D parameters a DemoConfig sets.
 _HMP3D_SETTINGS = ("n_atoms", "n_nonzero_coefs", "pool_size", "layer2_patch", "n_patches", "ksvd_iter")
 
@@ -229,11 +235,16 @@ def run_demo(
 ) -> DemoResult:
     """Train on procedural data, label held-out procedural scenes, evaluate, write a report.
 
+    A rerun with the same folder, configuration and seed resumes an interrupted run: the
+    training stages done before are read back from ``checkpoints/`` (see
+    :func:`build_demo_model`) and their lines say so. A folder whose checkpoints another
+    configuration or seed made is refused (:class:`~scenelabel.io.checkpoints.CheckpointStore`).
+
     Parameters
     ----------
     out_dir : path-like
-        Report folder: ``samples/``, ``model/``, ``scenes/`` (PNG, HTML and labelled PLY per test
-        scene), ``confusion.png``, ``table.txt`` and ``report.json``.
+        Report folder: ``samples/``, ``checkpoints/``, ``model/``, ``scenes/`` (PNG, HTML and
+        labelled PLY per test scene), ``confusion.png``, ``table.txt`` and ``report.json``.
     config : {"default", "full", "tiny"} or DemoConfig
     seed : int
         Seeds training data; the test data uses other seeds derived from it.
@@ -251,13 +262,21 @@ def run_demo(
     out = Path(out_dir)
     seconds: dict[str, float] = {}
     started = time.perf_counter()
+    checkpoints = CheckpointStore(out / "checkpoints", demo_fingerprint(cfg, seed), log=say).open()
 
-    model = build_demo_model(out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=7, seconds=seconds)
+    model = build_demo_model(
+        out / "samples", cfg, seed=seed, n_jobs=n_jobs, log=say, steps=7, seconds=seconds, checkpoints=checkpoints
+    )
     lam, alpha = model.mrf_lambda, model.mrf_alpha
     t = time.perf_counter()
     model_path = model.save(out / "model")
     # The Det3DMRF row's HOG detectors: the same frames and windows, other features (not part of the model).
-    hog = train_demo_detectors(cfg, model, seed=seed, kind="hog")
+    hog = _checkpointed(
+        checkpoints,
+        "hog-detectors",
+        ImageDetectors.load,
+        lambda: train_demo_detectors(cfg, model, seed=seed, kind="hog"),
+    )
     seconds["validation"] += time.perf_counter() - t
 
     say(
@@ -326,6 +345,7 @@ def run_demo(
         "config": asdict(cfg),
         "seed": seed,
         "model": os.fspath(model_path),
+        "checkpoints": os.fspath(checkpoints.folder),
         "model_summary": model.to_dict(),
         "evaluation": evaluation,
         "scenes": per_scene,
@@ -347,10 +367,12 @@ def build_demo_model(
     seed: int = 0,
     n_jobs: int = 1,
     log: Callable[[str], None] | None = None,
-    steps: int = 3,
+    steps: int = 4,
     seconds: dict[str, float] | None = None,
+    checkpoints: CheckpointStore | None = None,
 ) -> SceneModel:
-    """The demo's model: its first three steps (training windows, HMP3D and classifiers, lambda).
+    """The demo's model: its first four steps (training windows, HMP3D and classifiers, image
+    detectors, lambda and alpha).
 
     Parameters
     ----------
@@ -359,11 +381,17 @@ def build_demo_model(
     config, seed, n_jobs
         As :func:`run_demo`.
     log : callable, optional
-        Stage lines, numbered ``[i/steps]``.
-    steps : int, default 3
-        The number of steps of the caller's whole run (the demo has six).
+        Stage lines, numbered ``[i/steps]``; a step read back from a checkpoint says so.
+    steps : int, default 4
+        The number of steps of the caller's whole run (the demo has seven).
     seconds : dict, optional
-        Receives the seconds of ``samples``, ``training`` and ``validation``.
+        Receives the seconds of ``samples``, ``training``, ``detectors`` and ``validation``.
+    checkpoints : CheckpointStore, optional
+        Keeps each finished step (``windows``: a record of the finished samples folder;
+        ``voxel-model``: the model of step 2, and while step 2 runs, ``training/``: its
+        dictionaries and features, chunk by chunk; ``image-detectors``; ``model``: the model of
+        step 4). A step whose checkpoint is there is not done again, nor are the steps before it.
+        The store must be opened for this configuration and seed (:func:`demo_fingerprint`).
 
     Returns
     -------
@@ -374,28 +402,39 @@ def build_demo_model(
     cfg = _config(config)
     say = log or (lambda message: None)
     seconds = {} if seconds is None else seconds
-    say(
+    seconds.update(samples=0.0, training=0.0, detectors=0.0)
+    lines = (
         f"[1/{steps}] generating training windows: {cfg.per_class} positive windows per class "
-        f"at {cfg.resolution} voxels"
+        f"at {cfg.resolution} voxels",
+        f"[2/{steps}] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers",
+        f"[3/{steps}] training the image detectors on frames of {sum(cfg.detector_scenes)} scenes",
+        f"[4/{steps}] choosing the MRF's lambda and the image weight alpha on {sum(cfg.validation_scenes)} "
+        "validation scenes of the training library",
     )
     t = time.perf_counter()
-    samples_dir = generate_training_windows(Path(samples_dir), cfg, seed=seed, n_jobs=n_jobs)
-    seconds["samples"] = time.perf_counter() - t
+    model = _kept_model(checkpoints, "model", n_jobs)
+    if model is not None:
+        for line in lines:
+            say(_done_before(line))
+        seconds["validation"] = time.perf_counter() - t
+        return model
 
-    say(f"[2/{steps}] training HMP3D (M1={cfg.n_atoms[0]}, M2={cfg.n_atoms[1]}) and the voxel classifiers")
-    t = time.perf_counter()
-    model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say)
-    seconds["training"] = time.perf_counter() - t
+    model = _voxel_model(
+        Path(samples_dir), cfg, lines[:2], seed=seed, n_jobs=n_jobs, say=say, seconds=seconds, checkpoints=checkpoints
+    )
 
-    say(f"[3/{steps}] training the image detectors on frames of {sum(cfg.detector_scenes)} scenes")
     t = time.perf_counter()
-    model.detectors = train_demo_detectors(cfg, model, seed=seed, kind="hmp2d", log=say)
+    model.detectors = _checkpointed(
+        checkpoints,
+        "image-detectors",
+        ImageDetectors.load,
+        lambda: train_demo_detectors(cfg, model, seed=seed, kind="hmp2d", log=say),
+        say=say,
+        line=lines[2],
+    )
     seconds["detectors"] = time.perf_counter() - t
 
-    say(
-        f"[4/{steps}] choosing the MRF's lambda and the image weight alpha on {sum(cfg.validation_scenes)} "
-        "validation scenes of the training library"
-    )
+    say(lines[3])
     t = time.perf_counter()
     validation = make_bench_scenes(
         cfg.validation_scenes,
@@ -418,8 +457,124 @@ def build_demo_model(
         "sweep": {f"{v:g}": {"precision": p, "recall": r} for v, (p, r) in sweep.items()},
         "alpha_sweep": {f"{v:.3f}": {"precision": p, "recall": r} for v, (p, r) in alpha_sweep.items()},
     }
+    if checkpoints is not None:
+        checkpoints.save("model", part=model)
     seconds["validation"] = time.perf_counter() - t
     return model
+
+
+def _voxel_model(
+    samples_dir: Path,
+    cfg: DemoConfig,
+    lines: tuple[str, str],
+    *,
+    seed: int,
+    n_jobs: int,
+    say: Callable[[str], None],
+    seconds: dict[str, float],
+    checkpoints: CheckpointStore | None,
+) -> SceneModel:
+    """Steps 1 and 2: the training windows, then HMP3D and the voxel classifiers (see build_demo_model)."""
+    t = time.perf_counter()
+    model = _kept_model(checkpoints, "voxel-model", n_jobs)
+    if model is not None:
+        say(_done_before(lines[0]))
+        say(_done_before(lines[1]))
+        seconds["training"] = time.perf_counter() - t
+    else:
+        kept = checkpoints.load("windows", lambda data: data.params["samples"]) if checkpoints is not None else None
+        if kept is not None and kept == _samples_digest(samples_dir):
+            say(_done_before(lines[0]))
+        else:
+            say(lines[0])
+            generate_training_windows(samples_dir, cfg, seed=seed, n_jobs=n_jobs)
+            if checkpoints is not None:
+                checkpoints.save("windows", samples=_samples_digest(samples_dir))
+        seconds["samples"] = time.perf_counter() - t
+
+        say(lines[1])
+        t = time.perf_counter()
+        steps = checkpoints.sub("training") if checkpoints is not None else None
+        model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say, checkpoints=steps)
+        if checkpoints is not None:
+            checkpoints.save("voxel-model", part=model)
+            checkpoints.discard("training")  # the dictionaries and features the model now holds
+        seconds["training"] = time.perf_counter() - t
+    return model
+
+
+def _kept_model(checkpoints: CheckpointStore | None, name: str, n_jobs: int) -> SceneModel | None:
+    """The scene model an earlier run kept as checkpoint ``name``, with this run's workers; or None."""
+    model = checkpoints.load_part(name, SceneModel.load) if checkpoints is not None else None
+    if model is not None:
+        model.hmp.set_params(n_jobs=n_jobs)
+    return model
+
+
+def _samples_digest(samples_dir: Path) -> str | None:
+    """SHA-256 of the samples folder's manifest (None when it has none): tells a finished folder."""
+    try:
+        return hashlib.sha256((samples_dir / "manifest.json").read_bytes()).hexdigest()
+    except OSError:
+        return None
+
+
+def _checkpointed(
+    checkpoints: CheckpointStore | None,
+    name: str,
+    loader: Callable[[Path], Any],
+    make: Callable[[], Any],
+    *,
+    say: Callable[[str], None] | None = None,
+    line: str | None = None,
+) -> Any:
+    """``make()``, kept as checkpoint ``name``; or what an earlier run kept there.
+
+    Parameters
+    ----------
+    checkpoints : CheckpointStore or None
+        None: ``make()``, kept nowhere.
+    name : str
+    loader : callable
+        Reads the kept model's folder (``ImageDetectors.load``).
+    make : callable
+        Computes it.
+    say, line : optional
+        ``say`` receives the stage ``line`` before the work, or marked as done before.
+    """
+    kept = checkpoints.load_part(name, loader) if checkpoints is not None else None
+    if kept is not None:
+        if line is not None:
+            say(_done_before(line))
+        return kept
+    if line is not None:
+        say(line)
+    value = make()
+    if checkpoints is not None:
+        checkpoints.save(name, part=value)
+    return value
+
+
+def _done_before(line: str) -> str:
+    return f"{line}: done in an earlier run (checkpoint), skipped"
+
+
+def demo_fingerprint(cfg: DemoConfig, seed: int) -> dict:
+    """What the demo's checkpoints depend on: the configuration, the seed and the versions of the
+    code that made them (not the workers: a run resumes with any ``n_jobs``)."""
+    from scenelabel import __version__
+    from scenelabel.experiments.default_model import MODEL_REVISION
+    from scenelabel.synth.samples import FORMAT_VERSION
+
+    return {
+        "config": asdict(cfg),
+        "seed": int(seed),
+        "scenelabel": __version__,
+        # The default model is the demo's: its revision changes whenever the demo's training does.
+        "training_revision": MODEL_REVISION,
+        "samples_format": FORMAT_VERSION,
+        "checkpoints_version": CHECKPOINTS_VERSION,
+    }
 
 
 def _say_sweep(say: Callable[[str], None], name: str, sweep: dict, chosen: float) -> None:
@@ -462,12 +617,23 @@ def generate_training_windows(samples_dir: Path, cfg: DemoConfig, *, seed: int, 
 
 
 def train_demo_model(
-    samples_dir: Path, cfg: DemoConfig, *, seed: int, n_jobs: int = 1, log: Callable[[str], None] | None = None
+    samples_dir: Path,
+    cfg: DemoConfig,
+    *,
+    seed: int,
+    n_jobs: int = 1,
+    log: Callable[[str], None] | None = None,
+    checkpoints: CheckpointStore | None = None,
 ) -> SceneModel:
-    """The demo's scene model from its training windows."""
+    """The demo's scene model from its training windows (``checkpoints``: see :func:`train_scene_model`)."""
     hmp = HMP3D(**{name: getattr(cfg, name) for name in _HMP3D_SETTINGS}, random_state=seed, n_jobs=n_jobs)
     return train_scene_model(
-        samples_dir, hmp=hmp, dictionary_windows=cfg.dictionary_windows, random_state=seed, log=log
+        samples_dir,
+        hmp=hmp,
+        dictionary_windows=cfg.dictionary_windows,
+        random_state=seed,
+        log=log,
+        checkpoints=checkpoints,
     )
 
 
