@@ -396,6 +396,9 @@ class HMP3D(BaseEstimator):
                     sample, [(encoder, g, quota, int(s)) for g, s in zip(grids, seeds)], f"layer-{layer + 1} patches"
                 )
                 patches = np.concatenate(parts) if parts else np.zeros((0, 1), np.float32)
+                # The per-grid parts would double the patch matrix K-SVD runs on (layer 2 at the
+                # paper's settings: 50,000 x 9,600 float32, 1.9 GB).
+                del parts
                 encoder.set_layer(
                     layer,
                     Codebook.learn(
@@ -411,7 +414,7 @@ class HMP3D(BaseEstimator):
                         absolute=self.absolute,
                     ),
                 )
-                del patches, parts
+                del patches
         self._encoders = encoders
         self.dictionaries_ = [(e.layers[0].atoms, e.layers[1].atoms) for e in encoders]
         return self
