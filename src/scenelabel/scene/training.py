@@ -31,8 +31,9 @@ from scenelabel.types import LabelSet
 
 # Classes unknown to the built-in lists are furniture when their window is taller than this (m).
 _FURNITURE_MIN_HEIGHT = 0.5
-# Windows per chunk of the feature pass, each chunk one checkpoint: about 20 s of work at 80
-# voxels with the paper's dictionaries, so an interrupted pass loses little.
+# Windows per chunk of the feature pass, each chunk one checkpoint: about half a minute of work
+# at 80 voxels with the paper's dictionaries (benchmarks/demo_full.py), so an interrupted pass
+# loses little.
 FEATURE_CHUNK = 64
 # The checkpoint of the learned dictionaries (see train_scene_model's checkpoints).
 DICTIONARIES = "hmp3d"
