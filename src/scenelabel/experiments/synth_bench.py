@@ -52,12 +52,14 @@ class CaptureSettings:
 
 def draw_capture_settings(rng: np.random.Generator) -> CaptureSettings:
     """Random capture settings: 3-8 views, circle or random trajectory, stride 1-2, noise kind and level."""
+    from scenelabel.synth.capture import NOISE_KINDS, NOISE_SIGMA_RANGE
+
     return CaptureSettings(
         n_views=int(rng.integers(3, 9)),
         trajectory=str(rng.choice(["circle", "random"])),
         stride=int(rng.integers(1, 3)),
-        noise=str(rng.choice(["gaussian", "kinect"])),
-        noise_sigma=float(rng.uniform(0.001, 0.004)),
+        noise=str(rng.choice(NOISE_KINDS)),
+        noise_sigma=float(rng.uniform(*NOISE_SIGMA_RANGE)),
     )
 
 
@@ -102,7 +104,7 @@ def iter_bench_scenes(
     prefix: str = "",
     stride_factor: int = 1,
     with_frames: bool = False,
-    sensor_artifacts: bool = False,
+    sensor_artifacts: bool = True,
 ) -> Iterator[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings, made one
     at a time (only the current one is held).
@@ -122,11 +124,12 @@ def iter_bench_scenes(
         Multiplies each drawn pixel stride (quick runs and tests; 1 for the benchmark).
     with_frames : bool
         Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
-    sensor_artifacts : bool
-        Give the scenes drawn with Kinect noise the sensor's other artifacts too
-        (:func:`~scenelabel.synth.capture.capture` ``sensor_artifacts``). Off by default, so the
-        scenes, and the benchmark's figures, stay those made before it existed. Each scene has
-        its own stream: the Gaussian-noise scenes are the same either way.
+    sensor_artifacts : bool, default True
+        Give the scenes drawn with Kinect noise the sensor's other artifacts too (disparity
+        levels, missing returns at grazing angles and depth edges, flying pixels:
+        :func:`~scenelabel.synth.capture.capture` ``sensor_artifacts``), as the training
+        captures have them. False makes the scenes of the benchmark before it had them (each
+        scene has its own stream, so the Gaussian-noise scenes are the same either way).
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
@@ -412,13 +415,13 @@ def run_synth_benchmark(
     other_objects: bool = True,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
-    sensor_artifacts: bool = False,
+    sensor_artifacts: bool = True,
 ) -> dict:
     """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 
     Without ``model`` the default model is used (:mod:`scenelabel.experiments.default_model`,
     built on first use). The returned dict's ``table`` is the summary to print.
-    ``sensor_artifacts`` goes to :func:`iter_bench_scenes` (off: the published figures).
+    ``sensor_artifacts`` goes to :func:`iter_bench_scenes`.
     """
     from scenelabel.eval.report import write_json
     from scenelabel.experiments.default_model import load_default_model

@@ -29,6 +29,21 @@ DEPTH_RANGE = (0.3, 8.0)  # metres; hits nearer or farther are dropped like a Ki
 _LOOK_JITTER = 0.05  # metres of random offset of the look-at point
 _CLEARANCE = 0.3  # cameras keep this far (metres) from every object footprint
 
+NOISE_KINDS = ("gaussian", "kinect")
+"""Sensor noise of a capture: isotropic Gaussian, or the Kinect's (depth-dependent along the ray,
+with its disparity levels and missing and flying pixels)."""
+NOISE_SIGMA_RANGE = (0.001, 0.004)
+"""Metres: the range from which the Gaussian noise's sigma of a capture is drawn."""
+
+
+def draw_noise(rng: np.random.Generator) -> dict:
+    """A capture's sensor noise drawn at random: a kind of :data:`NOISE_KINDS` and a sigma of
+    :data:`NOISE_SIGMA_RANGE`, as :func:`capture` keyword arguments."""
+    kind = str(rng.choice(NOISE_KINDS))
+    sigma = float(rng.uniform(*NOISE_SIGMA_RANGE))
+    return {"noise_sigma": sigma, "depth_noise": kind == "kinect", "sensor_artifacts": kind == "kinect"}
+
+
 # Kinect sensor artifacts (``capture(sensor_artifacts=True)``).
 DISPARITY_STEP = 0.0028
 """Inverse-depth step (1 / metre) of the Kinect's disparity levels: 2.8 mm at 1 m, 7 cm at 5 m

@@ -32,13 +32,15 @@ from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, 
 from scenelabel.geometry.windows import Box, voxelize_window, window_shape
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 from scenelabel.parallel import parallel_map
-from scenelabel.synth.capture import DISTANCES, capture
+from scenelabel.synth.capture import DISTANCES, capture, draw_noise
 from scenelabel.synth.models import CLASSES, ModelLibrary
 from scenelabel.synth.scenes import PlacedObject, VirtualScene, make_scene, scene_kind
 from scenelabel.types import CameraIntrinsics, PointCloud, VoxelGrid
 
 FORMAT = "scenelabel.samples"
-FORMAT_VERSION = 2  # 2: estimated normals, as the labeller's; other-object negatives placed as its windows
+# 2: estimated normals, as the labeller's; other-object negatives placed as its windows.
+# 3: each capture's sensor noise drawn (Gaussian or Kinect with its artifacts), as the benchmark's.
+FORMAT_VERSION = 3
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
 WINDOW_MARGIN = 0.15
@@ -210,7 +212,7 @@ def _scene_clouds(
 ) -> list[PointCloud]:
     """The cloud each planned window is cut from: one capture per scene."""
     region = _reach(np.array([p[1] for p in plan]), np.asarray(task.size))
-    fused = capture(scene, stride=task.stride, random_state=rng, region=region).cloud
+    fused = capture(scene, stride=task.stride, random_state=rng, region=region, **draw_noise(rng)).cloud
     return [_as_scanned(_crop(fused, region))] * len(plan)
 
 
@@ -223,7 +225,12 @@ def _window_clouds(
         region = _reach(center[None], np.asarray(task.size))
         clouds.append(
             _as_scanned(
-                _crop(capture(scene, stride=task.stride, random_state=rng, target=center, region=region).cloud, region)
+                _crop(
+                    capture(
+                        scene, stride=task.stride, random_state=rng, target=center, region=region, **draw_noise(rng)
+                    ).cloud,
+                    region,
+                )
             )
         )
     return clouds
