@@ -417,54 +417,78 @@ def _instances(view: FrameView, min_pixels: int) -> list[tuple[int, int, np.ndar
     return out
 
 
-def _examples(
-    views: Sequence[FrameView],
-    maps: Sequence[_CellMaps],
-    label_set: LabelSet,
-    name: str,
+def _view_examples(
+    view: FrameView,
+    maps: _CellMaps,
+    target: int,
     size: np.ndarray,
     rng: np.random.Generator,
-    negatives_per_view: int,
+    negatives: int,
     scorer: VoxelClassifier | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Window features and 0/1 targets of one class over the training views.
+) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """Window features and 0/1 targets of the class ``target`` in one training view.
 
     Positives are centred on the class's instances (and one pixel step off); negatives are
     grid windows whose centre is on no instance of the class: drawn at random, or, with a
-    ``scorer``, the best-scoring ones (hard negatives).
+    ``scorer``, the best-scoring ones (hard negatives; then no positives are returned).
     """
-    target = label_set.id_of(name)
     features, ys = [], []
-    for view, m in zip(views, maps):
-        rows, cols, depths = [], [], []
-        for _, label, where in _instances(view, 30):
-            if label != target:
-                continue
-            r, c = (where.min(axis=0) + where.max(axis=0)) / 2
-            z = float(np.median(view.depth[where[:, 0], where[:, 1]]))
-            for dr, dc in ((0, 0), (-_STEP, 0), (_STEP, 0), (0, -_STEP), (0, _STEP)):
-                rows.append(r + dr)
-                cols.append(c + dc)
-                depths.append(z)
-        if rows:
-            pos = _windows_at(view, np.array(rows), np.array(cols), np.array(depths), size)
-            features.append(_window_features(m, pos))
-            ys.append(np.ones(len(rows), np.int64))
-        grid = _grid_windows(view, size)
-        off = view.fields["label"][grid.rows, grid.cols] != target
-        candidates = np.flatnonzero(off)
-        if not len(candidates):
+    rows, cols, depths = [], [], []
+    for _, label, where in _instances(view, 30) if scorer is None else ():
+        if label != target:
             continue
+        r, c = (where.min(axis=0) + where.max(axis=0)) / 2
+        z = float(np.median(view.depth[where[:, 0], where[:, 1]]))
+        for dr, dc in ((0, 0), (-_STEP, 0), (_STEP, 0), (0, -_STEP), (0, _STEP)):
+            rows.append(r + dr)
+            cols.append(c + dc)
+            depths.append(z)
+    if rows:
+        pos = _windows_at(view, np.array(rows), np.array(cols), np.array(depths), size)
+        features.append(_window_features(maps, pos))
+        ys.append(np.ones(len(rows), np.int64))
+    grid = _grid_windows(view, size)
+    candidates = np.flatnonzero(view.fields["label"][grid.rows, grid.cols] != target)
+    if len(candidates):
         if scorer is None:
-            chosen = rng.choice(candidates, size=min(negatives_per_view, len(candidates)), replace=False)
+            chosen = rng.choice(candidates, size=min(negatives, len(candidates)), replace=False)
         else:
             sub = _Windows(*(getattr(grid, f)[candidates] for f in ("rows", "cols", "depth", "height", "width")))
-            scores = _window_scores(m, sub, scorer)
-            chosen = candidates[np.argsort(-scores)[:negatives_per_view]]
+            chosen = candidates[np.argsort(-_window_scores(maps, sub, scorer))[:negatives]]
         neg = _Windows(*(getattr(grid, f)[chosen] for f in ("rows", "cols", "depth", "height", "width")))
-        features.append(_window_features(m, neg))
+        features.append(_window_features(maps, neg))
         ys.append(np.zeros(len(chosen), np.int64))
-    return np.concatenate(features), np.concatenate(ys)
+    return features, ys
+
+
+def _examples(
+    views: Sequence[FrameView],
+    kind: str,
+    hmp: HMP2D | None,
+    targets: dict[str, int],
+    sizes: dict[str, np.ndarray],
+    random_state: int,
+    negatives: int,
+    scorers: dict[str, VoxelClassifier] | None = None,
+) -> dict[str, tuple[np.ndarray, np.ndarray]]:
+    """Every class's window features and targets over the training views (:func:`_view_examples`);
+    classes without a window are left out.
+
+    One view's cell maps are held at a time (a few hundred MB each at 640 x 480), so memory does
+    not grow with the number of frames; each view and class draws from its own random stream.
+    """
+    gathered = {name: ([], []) for name in targets}
+    for i, view in enumerate(views):
+        maps = cell_maps(view, kind, hmp)
+        for j, (name, target) in enumerate(targets.items()):
+            rng = np.random.default_rng([random_state, i, j])
+            scorer = None if scorers is None else scorers[name]
+            features, ys = _view_examples(view, maps, target, sizes[name], rng, negatives, scorer)
+            gathered[name][0].extend(features)
+            gathered[name][1].extend(ys)
+    return {
+        name: (np.concatenate(features), np.concatenate(ys)) for name, (features, ys) in gathered.items() if features
+    }
 
 
 def train_detectors(
@@ -515,19 +539,25 @@ def train_detectors(
         if not hasattr(hmp, "dictionaries_"):
             say(f"  HMP2D dictionaries from {len(views)} frames")
             hmp.fit([v.stack for v in views])
-    maps = [cell_maps(v, kind, hmp) for v in views]
-    rng = np.random.default_rng(random_state)
-    classifiers, sizes = {}, {}
-    for name, size3d in window_sizes.items():
-        size = image_window_size(size3d)
-        x, y = _examples(views, maps, label_set, name, size, rng, negatives_per_view)
+    sizes = {name: image_window_size(size3d) for name, size3d in window_sizes.items()}
+    targets = {name: label_set.id_of(name) for name in window_sizes}
+    first = _examples(views, kind, hmp, targets, sizes, random_state, negatives_per_view)
+    seen = {}
+    for name in targets:
+        x, y = first.get(name, (None, np.zeros(0)))
         if y.sum() < 2:
             say(f"  {name}: {int(y.sum())} instances seen in the frames, no detector")
             continue
         # The first SVM only searches for hard negatives: no held-out calibration for it.
-        clf = VoxelClassifier(C=C, calibration_cv=0, random_state=random_state).fit(x, y)
-        hard_x, hard_y = _examples(views, maps, label_set, name, size, rng, negatives_per_view, scorer=clf)
-        hard_x, hard_y = hard_x[hard_y == 0], hard_y[hard_y == 0]
+        seen[name] = VoxelClassifier(C=C, calibration_cv=0, random_state=random_state).fit(x, y)
+    if not seen:
+        raise InvalidInputError("no class was seen often enough in the frames to train a detector")
+    hard = _examples(
+        views, kind, hmp, {n: targets[n] for n in seen}, sizes, random_state + 1, negatives_per_view, scorers=seen
+    )
+    classifiers = {}
+    for name in seen:
+        (x, y), (hard_x, hard_y) = first[name], hard.get(name, (np.zeros((0, first[name][0].shape[1])), np.zeros(0)))
         y_all = np.concatenate([y, hard_y])
         clf = VoxelClassifier(C=C, random_state=random_state).fit(np.concatenate([x, hard_x]), y_all)
         # Calibrated at equal priors, as the voxel classifiers' half-positive windows are: a
@@ -535,7 +565,4 @@ def train_detectors(
         clf.shift_prior(np.log((y_all == 0).sum() / y_all.sum()))
         say(f"  {name}: {int(y.sum())} positive windows, {int((y == 0).sum()) + len(hard_y)} negatives")
         classifiers[name] = clf
-        sizes[name] = size
-    if not classifiers:
-        raise InvalidInputError("no class was seen often enough in the frames to train a detector")
-    return ImageDetectors(kind, classifiers, sizes, hmp=hmp if kind == "hmp2d" else None)
+    return ImageDetectors(kind, classifiers, {n: sizes[n] for n in classifiers}, hmp=hmp if kind == "hmp2d" else None)
