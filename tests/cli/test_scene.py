@@ -391,3 +391,21 @@ def test_evaluate_maps_segment_ids_and_refuses_another_scheme_without_a_map(tmp_
     figures = json.loads((tmp_path / "f.json").read_text())
     # Table: points 0, 1, 5 (5 predicted background = table side); objects: points 2, 3.
     assert figures["per_class"]["precision"] == [1.0, 1.0] and figures["per_class"]["recall"] == [1.0, 1.0]
+
+
+def test_bench_scenes_synth_passes_its_options_on(tmp_path, monkeypatch, capsys):
+    import scenelabel.experiments.synth_bench as synth_bench
+
+    seen = {}
+
+    def fake(**kwargs):
+        seen.update(kwargs)
+        return {"table": "the table"}
+
+    monkeypatch.setattr(synth_bench, "run_synth_benchmark", fake)
+    out = tmp_path / "synth.json"
+    args = ["-q", "bench", "scenes", "--dataset", "synth", "--scenes", "2,1", "--seed", "5", "-o", str(out)]
+    assert main(args + ["--sensor-artifacts"]) == 0
+    assert seen["counts"] == (2, 1) and seen["seed"] == 5 and seen["sensor_artifacts"] is True
+    assert seen["out"] == out and "the table" in capsys.readouterr().out
+    assert main(args) == 0 and seen["sensor_artifacts"] is False

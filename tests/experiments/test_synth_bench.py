@@ -53,11 +53,11 @@ def test_scenes_one_at_a_time_are_the_same_scenes_and_frames_lose_their_truth():
         np.testing.assert_array_equal(a.frames[0].depth, b.frames[0].depth)
 
 
-def test_sensor_artifacts_by_default_and_only_with_kinect_noise():
+def test_sensor_artifacts_only_when_asked_and_only_with_kinect_noise():
     from scenelabel.synth.capture import DISPARITY_STEP
 
-    plain = make_bench_scenes((2, 0), stride_factor=8, with_frames=True, sensor_artifacts=False)
-    sensed = make_bench_scenes((2, 0), stride_factor=8, with_frames=True)
+    plain = make_bench_scenes((2, 0), stride_factor=8, with_frames=True)
+    sensed = make_bench_scenes((2, 0), stride_factor=8, with_frames=True, sensor_artifacts=True)
     assert [s.settings.noise for s in plain] == ["gaussian", "kinect"]  # one of each, or the test says nothing
     assert not any(s.settings.sensor_artifacts for s in plain)
     assert [s.settings.sensor_artifacts for s in sensed] == [False, True]

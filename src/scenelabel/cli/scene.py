@@ -223,6 +223,12 @@ def register(commands, group) -> None:
     )
     p.add_argument("--seed", type=int, default=None, help="synth only: scene seed (default: the benchmark's own)")
     p.add_argument(
+        "--sensor-artifacts",
+        action="store_true",
+        help="synth only: the Kinect-noise scenes get the sensor's disparity levels and missing and "
+        "flying pixels too, as one raw frame has them (a fused scan averages them away)",
+    )
+    p.add_argument(
         "--no-other-objects",
         dest="other_objects",
         action="store_false",
@@ -442,6 +448,7 @@ def _bench_scenes(args) -> int:
             log=stage,
             seed=BENCH_SEED if args.seed is None else args.seed,
             other_objects=args.other_objects,
+            sensor_artifacts=args.sensor_artifacts,
         )
     else:
         from scenelabel.experiments.mosd import run_mosd_benchmark

@@ -104,7 +104,7 @@ def iter_bench_scenes(
     prefix: str = "",
     stride_factor: int = 1,
     with_frames: bool = False,
-    sensor_artifacts: bool = True,
+    sensor_artifacts: bool = False,
 ) -> Iterator[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings, made one
     at a time (only the current one is held).
@@ -124,12 +124,13 @@ def iter_bench_scenes(
         Multiplies each drawn pixel stride (quick runs and tests; 1 for the benchmark).
     with_frames : bool
         Keep each capture's RGB-D frames (for the image detectors), without their truth fields.
-    sensor_artifacts : bool, default True
+    sensor_artifacts : bool, default False
         Give the scenes drawn with Kinect noise the sensor's other artifacts too (disparity
         levels, missing returns at grazing angles and depth edges, flying pixels:
-        :func:`~scenelabel.synth.capture.capture` ``sensor_artifacts``), as the training
-        captures have them. False makes the scenes of the benchmark before it had them (each
-        scene has its own stream, so the Gaussian-noise scenes are the same either way).
+        :func:`~scenelabel.synth.capture.capture` ``sensor_artifacts``), as a single raw frame
+        has them. Off by default: a fused reconstruction averages them away, while a union of
+        raw frames keeps, at 3-5 m, floors terraced in 2.5-7 cm steps (each scene has its own
+        stream, so the Gaussian-noise scenes are the same either way).
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
@@ -415,7 +416,7 @@ def run_synth_benchmark(
     other_objects: bool = True,
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
-    sensor_artifacts: bool = True,
+    sensor_artifacts: bool = False,
 ) -> dict:
     """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 

@@ -10,11 +10,17 @@ HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.
    the blob in x/y and at its mid-height (as the training windows are centred on objects),
    turned along the blob's principal axis and across it (the better response counts); the
    responses go to all the blob's voxels;
-5. where a blob comes out a table or a coffee table, find its top (the highest large
-   horizontal surface), cut the voxels above the top into blobs the same way and evaluate the
-   tabletop classifiers on them, their windows standing on the top;
+5. where a blob may be a table or a coffee table, find its top (the highest large horizontal
+   surface), cut the voxels above the top into blobs the same way, and those further where
+   their points part (objects a few millimetres apart share voxels), and evaluate the tabletop
+   classifiers on them, their windows standing on the top; a blob whose top holds objects so
+   recognised, each the size of its class, is read as the table; slender blobs under a table's
+   top (its legs, parted from it where the top hid its own underside) are the table;
 6. turn the responses into a distribution over background + classes per voxel and minimise the
-   MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label.
+   MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label, except
+   the points of a support's voxels that lie above its surface's noise (the lowest centimetres
+   of what stands there), which take the label of what stands above them
+   (:mod:`scenelabel.scene.contacts`).
 
 A second mode, ``"tabletop"``, is for a view of a table top without a floor (a single Kinect
 frame such as those of mOSD): the dominant plane is the support, its points are ``table``, and
@@ -563,10 +569,10 @@ def label_scene(
     eq. 3 (normal distances guarded at 0.05) it costs more to cut a small object from the table
     it stands on than all its voxels' evidence gains, and the MRF merges every tabletop object
     into its support. ``scenelabel demo`` therefore chooses lambda on validation scenes made with
-    the training library (never its test scenes) and stores it in the model. On its four
-    validation scenes the per-point macro precision / recall was 99.1 / 89.8 % at lambda = 0.5,
-    99.1 / 90.0 % at 1.5, 99.0 / 90.2 % at 3, 88.8 / 83.4 % at 5, 88.7 / 83.5 % at 10 and
-    58.1 / 50.9 % at the paper's 50: hence :data:`DEFAULT_LAMBDA` = 3 for models without one.
+    the training library (never its test scenes) and stores it in the model; its report
+    (``report.json``, ``lambda_sweep_on_validation``) has the sweep. :data:`DEFAULT_LAMBDA` = 3,
+    for models without one, lies in the flat part of the sweeps the demo has printed (lambda
+    1.5-3), below where small objects start to merge into their tables.
     The floor's voxels are not MRF nodes
     (the paper removes the ground plane first).
     """
