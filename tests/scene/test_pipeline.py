@@ -298,6 +298,20 @@ def test_feet_of_the_objects_on_the_table_take_their_class(model):
         assert foot.any() and (result.labels[foot] == c).mean() > 0.9
 
 
+def test_what_stands_on_a_top_larger_than_any_tabletop_object_is_the_table(model):
+    room = make_room(np.random.default_rng(3))
+    hutch = _box_surface((0.0, 0.25, TABLE_TOP + 0.25), (0.9, 0.08, 0.5), "table")
+    xyz, normals, labels = (
+        np.concatenate([a, b]) for a, b in zip((room.xyz, room.normals, room.fields["label"]), hutch)
+    )
+    room = PointCloud(xyz.astype(np.float32), normals=normals, fields={"label": labels.astype(np.int32)})
+    result = label_scene(room, model, voxel_size=0.03, ground="min-z")
+    on_top = (labels == LABELS.id_of("table")) & (xyz[:, 2] > TABLE_TOP + 0.05)
+    assert (result.labels[on_top] == LABELS.id_of("table")).mean() > 0.9
+    can = LABELS.id_of("can")
+    assert (result.labels[labels == can] == can).mean() > 0.8  # the objects beside it are still looked at
+
+
 def test_a_table_holding_recognised_objects_is_read_as_a_table():
     from scenelabel.scene.pipeline import _held_up
 

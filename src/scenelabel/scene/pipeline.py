@@ -92,6 +92,11 @@ _LEG_GAP = 0.15
 # their spacing (within these metres): a few millimetres between them merge their voxels.
 _PIECE_SPACINGS = 2.5
 _PIECE_RADIUS = (0.004, 0.012)
+# What stands on a table's top and is wider than twice the largest tabletop window or higher
+# than 1.5 times it is part of the table: a few touching objects are narrower, and an object
+# up to half again its class's window high (the windows are sized to the class, not to each
+# instance).
+_CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
 # Metres of the surroundings that pictures show around what was labelled, per mode.
@@ -916,9 +921,12 @@ def classify_blobs(
         furniture.append(len(results))
         results.append(result)
         if result.label in tables and parts:
+            largest = np.max([model.window_sizes[c] for c in tabletop], axis=0)
             for part, distribution in parts:
-                probs[part.voxels] = distribution
-                results.append(part)
+                # Larger than any tabletop object (a hutch, a shelf above the top): the table's own.
+                if _fits(part.voxels, part.support_height, centres, largest * _CLUSTER_SIZE):
+                    probs[part.voxels] = distribution
+                    results.append(part)
             tops.append((height, lo, hi, probs[voxels[~on_top]].mean(axis=0), result.label))
             contacts.append(
                 find_contacts(
@@ -1311,13 +1319,18 @@ def _piece_radius(xyz: np.ndarray) -> float:
     return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
 
 
-def _is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
-    """Whether a part classified on a top is the size of an object of its class: no higher than
-    the class's window and no wider than its side (a sofa's back or a chair's is neither)."""
-    size = window_sizes[part.label]
-    xyz = centres[part.voxels]
+def _fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray) -> bool:
+    """Whether the voxels standing on ``support_height`` fit a window of ``size``: no higher, and
+    no wider (footprint diagonal) than its side."""
+    xyz = centres[voxels]
     width = float(np.linalg.norm(xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)))
-    return float(xyz[:, 2].max()) - part.support_height <= size[2] and width <= size[0]
+    return float(xyz[:, 2].max()) - support_height <= size[2] and width <= size[0]
+
+
+def _is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
+    """Whether a part classified on a top is the size of an object of its class (a sofa's back or
+    a chair's is not)."""
+    return _fits(part.voxels, part.support_height, centres, window_sizes[part.label])
 
 
 def _held_up(
