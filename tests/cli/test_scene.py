@@ -372,7 +372,7 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
             main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
         )
     assert len(builds) == 1
-    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny-r2"
+    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny-r3"
     assert (where / "manifest.json").is_file() and not list(where.parent.glob(".tiny-build-*"))
     capsys.readouterr()
     assert main(["model", "--where"]) == 0 and capsys.readouterr().out.strip() == str(where)

@@ -322,6 +322,20 @@ def test_a_table_holding_recognised_objects_is_read_as_a_table():
     assert labels.names[int(np.argmax(combine_probabilities(p, labels)))] == "coffee_table"
 
 
+def test_an_object_has_the_top_all_around_it_and_a_seat_back_does_not():
+    from scenelabel.scene.pipeline import BlobResult, _surrounded
+
+    g = np.arange(0.0, 0.6, 0.02)
+    top = np.array([(x, y, 0.45) for x in g for y in g])
+    mug = np.array([(x, y, 0.5) for x in (0.28, 0.3, 0.32) for y in (0.28, 0.3, 0.32)])
+    back = np.array([(x, 0.58, z) for x in g for z in (0.5, 0.6, 0.7)])
+    centres = np.concatenate([top, mug, back])
+    surface = np.arange(len(top))
+    blob = lambda rows: BlobResult(rows, "tabletop", {}, "coffee_mug", 0.45)  # noqa: E731
+    assert _surrounded(blob(len(top) + np.arange(len(mug))), centres, surface)
+    assert not _surrounded(blob(len(top) + len(mug) + np.arange(len(back))), centres, surface)
+
+
 def test_table_top_is_the_highest_large_surface():
     from scenelabel.scene.pipeline import _table_top
 

@@ -22,8 +22,9 @@ from typing import Callable
 from scenelabel.learn.model import SceneModel
 
 CONFIG_VARIABLE = "SCENELABEL_DEFAULT_MODEL"
-# Bumped when the default model's training changes (2: image detectors and alpha).
-MODEL_REVISION = 2
+# Bumped when the default model's training changes (2: image detectors and alpha; 3: drawn
+# sensor noise in the training captures, detectors trained a frame at a time).
+MODEL_REVISION = 3
 
 
 def default_config() -> str:

@@ -97,6 +97,8 @@ _PIECE_RADIUS = (0.004, 0.012)
 # up to half again its class's window high (the windows are sized to the class, not to each
 # instance).
 _CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
+# An object on a table's top has the top around it within this (metres).
+_SURROUND = 0.1
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
 # Metres of the surroundings that pictures show around what was labelled, per mode.
@@ -915,7 +917,12 @@ def classify_blobs(
                 parts = _top_parts(
                     objects, grid, index, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
-                if any(_is_object(part, centres, model.window_sizes) for part, _ in parts if part.label in tabletop):
+                surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
+                if any(
+                    _is_object(part, centres, model.window_sizes) and _surrounded(part, centres, surface)
+                    for part, _ in parts
+                    if part.label in tabletop
+                ):
                     p, slid = _held_up(p, slid, tables)
         result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
         furniture.append(len(results))
@@ -1333,11 +1340,25 @@ def _is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np
     return _fits(part.voxels, part.support_height, centres, window_sizes[part.label])
 
 
+def _surrounded(part: BlobResult, centres: np.ndarray, surface: np.ndarray) -> bool:
+    """Whether the top's surface voxels ``surface`` lie all around a part, within
+    :data:`_SURROUND` of its footprint, in each of eight directions: an object stands on a top,
+    where a chair's or a sofa's back rises from the edge of its seat."""
+    xy = centres[part.voxels, :2]
+    centre = xy.mean(axis=0)
+    radius = float(np.sqrt(((xy - centre) ** 2).sum(axis=1).max()))
+    offsets = centres[surface, :2] - centre
+    distance = np.sqrt((offsets**2).sum(axis=1))
+    ring = offsets[(distance > radius) & (distance <= radius + _SURROUND)]
+    sectors = np.floor((np.arctan2(ring[:, 1], ring[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int) % 8
+    return len(np.unique(sectors)) == 8
+
+
 def _held_up(
     p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
 ) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """The responses of a blob whose top holds objects the tabletop classifiers recognise, each
-    the size of its class (:func:`_is_object`).
+    """The responses of a blob whose top holds objects the tabletop classifiers recognise, the
+    size of their class (:func:`_is_object`) and with the top all around them (:func:`_surrounded`).
 
     Something that holds objects up and that a table classifier accepts is that table: the
     other furniture classes' responses are capped below half the best table response (a coffee
