@@ -8,6 +8,7 @@ import numpy as np
 from scipy import ndimage
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.types import VoxelGrid
@@ -276,8 +277,6 @@ def point_clusters(xyz: np.ndarray, radius: float) -> np.ndarray:
     ndarray, shape (N,), int64
         Cluster id per point, numbered 0, 1, ... in the order of each cluster's first point.
     """
-    from scipy.spatial import cKDTree
-
     xyz = np.asarray(xyz, dtype=np.float64)
     if radius <= 0:
         raise InvalidInputError(f"radius must be > 0, got {radius}")
@@ -320,8 +319,6 @@ def split_blob(
     list of ndarray, int64
         The parts' voxels, largest first; ``[voxels]`` when the points hold together.
     """
-    from scipy.spatial import cKDTree
-
     voxels = np.asarray(voxels, dtype=np.int64)
     clusters = point_clusters(xyz, radius)
     if clusters.max(initial=0) == 0:

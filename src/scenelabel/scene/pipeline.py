@@ -45,6 +45,7 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
+from scipy.spatial import cKDTree
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, orient_outward, surface_normals
@@ -890,6 +891,8 @@ def classify_blobs(
     centres = grid.voxels.centers()
     # Contacts reach across the support's top voxel layer from the tolerance's height.
     reach = tolerance + grid.voxels.voxel_size
+    # Larger than this is no tabletop object, nor a few touching ones (see _CLUSTER_SIZE).
+    cluster = np.max([model.window_sizes[c] for c in tabletop], axis=0) * _CLUSTER_SIZE if tabletop else None
     contacts = []
     furniture: list[int] = []  # results of the blobs on the ground, by position in ``results``
     tops: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]] = []  # the tables' tops and labels
@@ -915,7 +918,7 @@ def classify_blobs(
             if on_top.any() and max(p[c] for c in tables) >= 0.5:
                 objects = objects or _Windows(model, grid.cloud, tabletop)
                 parts = _top_parts(
-                    objects, grid, index, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
+                    objects, grid, index, centres, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
                 surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
                 if any(
@@ -928,10 +931,9 @@ def classify_blobs(
         furniture.append(len(results))
         results.append(result)
         if result.label in tables and parts:
-            largest = np.max([model.window_sizes[c] for c in tabletop], axis=0)
             for part, distribution in parts:
                 # Larger than any tabletop object (a hutch, a shelf above the top): the table's own.
-                if _fits(part.voxels, part.support_height, centres, largest * _CLUSTER_SIZE):
+                if _fits(part.voxels, part.support_height, centres, cluster):
                     probs[part.voxels] = distribution
                     results.append(part)
             tops.append((height, lo, hi, probs[voxels[~on_top]].mean(axis=0), result.label))
@@ -1286,6 +1288,7 @@ def _top_parts(
     objects: "_Windows",
     grid: SceneGrid,
     index: _PointIndex,
+    centres: np.ndarray,
     voxels: np.ndarray,
     height: float,
     labels: LabelSet,
@@ -1294,8 +1297,8 @@ def _top_parts(
     turn_normals: bool,
 ) -> list[tuple[BlobResult, np.ndarray]]:
     """The blobs of ``voxels`` (what stands on a top at ``height``) with the tabletop classifiers'
-    distributions (:func:`_assign`)."""
-    xyz, normals, centres = grid.cloud.xyz, grid.cloud.normals, grid.voxels.centers()
+    distributions (:func:`_assign`); ``centres`` are the grid's voxel centres."""
+    xyz, normals = grid.cloud.xyz, grid.cloud.normals
     mask = np.zeros(len(grid.voxels), dtype=bool)
     mask[voxels] = True
     pieces = []
@@ -1319,8 +1322,6 @@ def _top_parts(
 def _piece_radius(xyz: np.ndarray) -> float:
     """How far apart two points of one object may lie: :data:`_PIECE_SPACINGS` times the points'
     median spacing (at most 2 000 of them sampled), within :data:`_PIECE_RADIUS`."""
-    from scipy.spatial import cKDTree
-
     sample = xyz[:: max(1, len(xyz) // 2000)]
     spacing = float(np.median(cKDTree(xyz).query(sample, k=2)[0][:, 1]))
     return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
