@@ -14,7 +14,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
-from scenelabel.scene.pipeline import combine_probabilities, label_scene
+from scenelabel.scene.pipeline import _Windows, combine_probabilities, label_scene
 from scenelabel.types import LabelSet, PointCloud
 
 LABELS = LabelSet.from_names(["can", "box", "chair", "table"])
@@ -436,3 +436,30 @@ def test_image_evidence_from_frames_joins_the_data_term(model):
     said = []
     without = label_scene(room, model, voxel_size=0.03, ground="min-z", frames=[frame], log=said.append)
     assert without.image is None and any("no image detectors" in line for line in said)
+
+
+class _FlatModel:
+    """Stands in for a SceneModel in `_Windows`: every window's response is 0.1."""
+
+    resolution = 8
+    voxel_attributes = ("occupancy",)
+    window_sizes = {"can": np.array([0.1, 0.1, 0.12])}
+
+    def features(self, grids):
+        return np.zeros((len(grids), 1))
+
+    def class_probability(self, name, *, features):
+        return np.full(len(features), 0.1)
+
+
+def test_the_centred_window_counts_where_a_blob_may_be_one_object():
+    rng = np.random.default_rng(0)
+    voxel_xy = np.zeros((1, 2))
+    for radius, height, expected in ((0.055, 0.1, 0.9), (0.07, 0.1, 0.1), (0.055, 0.3, 0.1)):
+        # A can's blob 10 % wider than its window (noise, flying points) keeps the centred
+        # window's response (0.9; every sliding window's is 0.1); one 40 % wider may hold two
+        # cans, and one as wide but far higher is no can: only the sliding windows count.
+        angle = rng.uniform(0, 2 * np.pi, 400)
+        xyz = np.c_[radius * np.cos(angle), radius * np.sin(angle), rng.uniform(0, height, 400)]
+        windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
+        assert windows.slide(xyz, voxel_xy, 0.0, centred={"can": 0.9})["can"][0] == pytest.approx(expected)

@@ -80,6 +80,12 @@ _OBJECT_COLOR = (150, 120, 200)
 # A sliding window claims the voxels within its side over this: the half-diagonal of the
 # class's footprint, which the window side exceeds by 15 % (synth.samples.WINDOW_MARGIN).
 _CLAIM_DIVISOR = 2.3
+# A blob at most this many window sides wide and window heights high may still be one object
+# of the class: its noise and flying points reach a little past the window (a soda can's blob
+# 10 % wider than its window was lost whole to off-centre windows). The window centred on it
+# then counts among the sliding ones; two touching objects reach 1.2 sides and more, and a
+# bookshelf a little wider than a chair's window is much higher.
+_ONE_OBJECT = 1.15
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint of some window centre.
 _SLIDE_STEP = 0.4
@@ -901,7 +907,7 @@ def classify_blobs(
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
         p = sampler.probabilities(xyz[points], 0.0)
-        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0)
+        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0, centred=p)
         top = _table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
         parts: list[BlobResult] = []
@@ -1178,15 +1184,20 @@ class _Windows:
             )
         return {name: out[name] for name in classes}
 
-    def slide(self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float) -> dict[str, np.ndarray]:
+    def slide(
+        self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float, centred: dict[str, float]
+    ) -> dict[str, np.ndarray]:
         """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
 
         A blob wider than one object of a class (touching objects, an object against a larger
-        one) may hold several things: that class's window slides over it on a grid of
-        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws,
-        standing on the support, as the paper's detectors slide over images. Each voxel of the blob takes the
+        one) may hold several things: that class's
+        window slides over it on a grid of :data:`_SLIDE_STEP` of the window's side, along the
+        blob's principal axes, at two yaws, standing on the support, as the paper's detectors
+        slide over images. Each voxel of the blob takes the
         best response of the windows centred within an object's half-footprint of it
-        (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window.
+        (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob that
+        may still be one object of the class (:data:`_ONE_OBJECT`) counts the window centred on
+        it among them (:meth:`probabilities`, its responses ``centred``).
 
         Returns
         -------
@@ -1198,7 +1209,8 @@ class _Windows:
         frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
         local = (points[:, :2] - centre) @ frame
         lo, hi = local.min(axis=0), local.max(axis=0)
-        jobs, grids, positions = [], [], {}
+        blob_height = float(points[:, 2].max()) - support_height
+        jobs, grids, positions, headed = [], [], {}, set()
         for name in self.classes:
             size = self.model.window_sizes[name]
             side = float(size[0])
@@ -1212,6 +1224,9 @@ class _Windows:
             near = ((grid_uv[:, None, :] - local[None, :: max(1, len(local) // 2000), :]) ** 2).sum(-1).min(axis=1)
             grid_uv = grid_uv[near <= step**2]
             world = centre + grid_uv @ frame.T
+            # One object of the class, noise and all, is at most a little wider and higher.
+            if ((hi - lo) <= side * _ONE_OBJECT).all() and blob_height <= size[2] * _ONE_OBJECT:
+                headed.add(name)
             positions[name] = world
             reach = self.reach[name]
             # The scene's points that any of these windows can reach, gathered once.
@@ -1239,6 +1254,8 @@ class _Windows:
                 .reshape(len(world), len(yaws))
                 .max(axis=1)
             )
+            if name in headed:
+                world, p = np.vstack([centre, world]), np.r_[centred[name], p]
             d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
             claim = d2 <= (float(self.model.window_sizes[name][0]) / _CLAIM_DIVISOR) ** 2
             best = np.where(claim, p[None, :], -1.0).max(axis=1)
@@ -1314,7 +1331,7 @@ def _top_parts(
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], height)
         q = objects.probabilities(xyz[points], height)
-        slid = objects.slide(xyz[points], centres[part, :2], height)
+        slid = objects.slide(xyz[points], centres[part, :2], height, centred=q)
         parts.append(_assign(part, q, "tabletop", height, labels, slid, rest))
     return parts
 
