@@ -1190,14 +1190,13 @@ class _Windows:
         """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
 
         A blob wider than one object of a class (touching objects, an object against a larger
-        one) may hold several things: that class's
-        window slides over it on a grid of :data:`_SLIDE_STEP` of the window's side, along the
-        blob's principal axes, at two yaws, standing on the support, as the paper's detectors
-        slide over images. Each voxel of the blob takes the
-        best response of the windows centred within an object's half-footprint of it
-        (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob that
-        may still be one object of the class (:data:`_ONE_OBJECT`) counts the window centred on
-        it among them (:meth:`probabilities`, its responses ``centred``).
+        one) may hold several things: that class's window slides over it on a grid of
+        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws,
+        standing on the support, as the paper's detectors slide over images. Each voxel of the
+        blob takes the best response of the windows centred within an object's half-footprint
+        of it (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob
+        that may still be one object of the class (:data:`_ONE_OBJECT`) counts the window
+        centred on it among them (:meth:`probabilities`, its responses ``centred``).
 
         Returns
         -------
