@@ -59,6 +59,7 @@ def model():
         12,
         ("normal",),
         params={"note": "test"},
+        object_lengths={"slab": 0.4},
     )
     return model, grids
 
@@ -71,6 +72,7 @@ def test_round_trip_gives_identical_predictions(model, tmp_path):
     assert back.classes == ("box", "slab") and back.classes_of("tabletop") == ("box",)
     assert back.resolution == 12 and back.voxel_attributes == ("normal",) and back.params == {"note": "test"}
     np.testing.assert_array_equal(back.window_sizes["slab"], [0.5, 0.5, 0.1])
+    assert back.object_lengths == {"slab": 0.4}
     for name in scene_model.classes:
         np.testing.assert_array_equal(back.class_probability(name, grids), scene_model.class_probability(name, grids))
     # The classifiers tell the shapes apart (the model is not a constant).

@@ -444,6 +444,7 @@ class _FlatModel:
     resolution = 8
     voxel_attributes = ("occupancy",)
     window_sizes = {"can": np.array([0.1, 0.1, 0.12])}
+    object_lengths = {"can": 0.06}
 
     def features(self, grids):
         return np.zeros((len(grids), 1))
@@ -463,3 +464,13 @@ def test_the_centred_window_counts_where_a_blob_may_be_one_object():
         xyz = np.c_[radius * np.cos(angle), radius * np.sin(angle), rng.uniform(0, height, 400)]
         windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
         assert windows.slide(xyz, voxel_xy, 0.0, centred={"can": 0.9})["can"][0] == pytest.approx(expected)
+
+
+def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
+    rng = np.random.default_rng(0)
+    for length, expected in ((0.06, 0.1), (0.04, 0.1), (0.03, 0.0)):
+        # The model's cans are 6 cm long at the least: a blob of that length or a part of one
+        # gets the window's response (0.1); a blob half as long, as high, is no can.
+        xyz = np.c_[rng.uniform(-length / 2, length / 2, 400), rng.uniform(-0.01, 0.01, 400), rng.uniform(0, 0.12, 400)]
+        windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
+        assert windows.probabilities(xyz, 0.0)["can"] == pytest.approx(expected)

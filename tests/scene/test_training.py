@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pytest
 from conftest import tiny_hmp3d
@@ -32,6 +34,11 @@ def test_model_records_label_set_windows_and_parameters(samples):
     assert model.params["hmp3d"]["n_atoms"] == (8, 16)
     assert model.params["samples"]["windows"] == {"soda_can": 8, "table": 8}
     assert any("dictionaries" in line for line in lines)
+    # The smaller objects' length: among the long sides of the objects the positives centred on.
+    positives = load_samples(samples, "soda_can")
+    sides = positives.meta["object_size"][positives.targets == 1, :2].max(axis=1)
+    assert sides.min() <= model.object_lengths["soda_can"] <= np.median(sides)
+    assert 0.05 < model.object_lengths["soda_can"] < 0.08 and 0.8 < model.object_lengths["table"] < 1.9
     # The built-in colours carry over for the built-in class names.
     from scenelabel.synth.scenes import LABELS
 
@@ -39,6 +46,19 @@ def test_model_records_label_set_windows_and_parameters(samples):
     windows = load_samples(samples, "table")
     p = model.class_probability("table", windows.grids)
     assert np.all((p > 0) & (p < 1))
+
+
+def test_samples_that_do_not_record_object_sizes_give_no_length(samples, tmp_path):
+    # Shards written before the format recorded them (version 3) load with NaN sizes.
+    old = tmp_path / "old"
+    shutil.copytree(samples, old)
+    for shard in (old / "table").glob("*.npz"):
+        with np.load(shard) as data:
+            arrays = {k: data[k] for k in data.files if k != "object_size"}
+        np.savez(shard, **arrays)
+    assert np.isnan(load_samples(old, "table").meta["object_size"]).all()
+    model = train_scene_model(old, dictionary_windows=6, random_state=0, **TINY)
+    assert set(model.object_lengths) == {"soda_can"}
 
 
 def test_unknown_class_and_missing_folder_are_refused(samples, tmp_path):

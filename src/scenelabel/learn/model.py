@@ -63,7 +63,11 @@ PARAMS_SCHEMA = Obj(
         ),
         "hmp3d_folder": Str(min_len=1, max_len=255),
     },
-    optional={"mrf": _MRF_SCHEMA, "image_detectors_folder": Str(min_len=1, max_len=255)},
+    optional={
+        "mrf": _MRF_SCHEMA,
+        "image_detectors_folder": Str(min_len=1, max_len=255),
+        "object_lengths": MapOf(Num(1e-4, 100.0)),
+    },
 )
 
 
@@ -104,6 +108,11 @@ class SceneModel:
     detectors : ImageDetectors, optional
         Sliding-window detectors over RGB-D frames (HMP3D section V.A.1), whose per-pixel
         distributions join the voxel classifiers' in the MRF's data term.
+    object_lengths : dict of str -> float
+        The longer horizontal side (metres) of each class's smaller training objects (see
+        :func:`~scenelabel.scene.training.train_scene_model`): the labeller takes no blob much
+        shorter for one of the class. Classes without an entry (models trained before it was
+        recorded) have no such bound.
     """
 
     hmp: HMP3D
@@ -118,6 +127,7 @@ class SceneModel:
     mrf_alpha: float | None = None
     mrf_selection: dict[str, Any] = field(default_factory=dict)
     detectors: Any = None
+    object_lengths: dict[str, float] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         classes = tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
@@ -139,6 +149,10 @@ class SceneModel:
         self.groups = {c: self.groups[c] for c in classes}
         self.window_sizes = {c: np.asarray(self.window_sizes[c], dtype=np.float64).reshape(3) for c in classes}
         self.voxel_attributes = tuple(self.voxel_attributes)
+        unknown = sorted(set(self.object_lengths) - set(classes))
+        if unknown:
+            raise InvalidInputError(f"object lengths of {unknown} are not classes of the model")
+        self.object_lengths = {c: float(self.object_lengths[c]) for c in classes if c in self.object_lengths}
         if self.detectors is not None and not set(self.detectors.classes) <= set(classes):
             raise InvalidInputError(
                 f"image detectors of {sorted(set(self.detectors.classes) - set(classes))} are not classes of the model"
@@ -179,6 +193,7 @@ class SceneModel:
             "resolution": int(self.resolution),
             "voxel_attributes": list(self.voxel_attributes),
             "params": self.params,
+            **({"object_lengths": dict(self.object_lengths)} if self.object_lengths else {}),
             **({"mrf": self._mrf_entry()} if self.mrf_lambda is not None or self.mrf_alpha is not None else {}),
         }
 
@@ -264,6 +279,7 @@ class SceneModel:
                 mrf_alpha=mrf.pop("alpha", None),
                 mrf_selection=mrf,
                 detectors=detectors,
+                object_lengths=p.get("object_lengths", {}),
             )
         except InvalidInputError as exc:
             raise data.error(f"inconsistent scene model ({exc})") from None

@@ -91,6 +91,11 @@ _ONE_OBJECT = 1.15
 _SLIDE_STEP = 0.4
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
+# Nor is a blob shorter, along its longer side, than this share of the class's smaller objects
+# (the model's object_lengths): a cabinet or a floor plant for a sofa. A partial view keeps more
+# of an object's length. Tables are exempt: a top hides its underside, so their legs and
+# pedestals come apart from them, shorter than any table, and are labelled on their own.
+_SHORTER = 0.6
 # A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
 # to within this of the top's height.
 _LEG_WIDTH = 0.2
@@ -1091,8 +1096,9 @@ class _PointIndex:
         return self.order[np.arange(lengths.sum()) + offsets]
 
 
-def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
-    """Window centre (x, y) and the yaws to try: the blob's principal axis and across it."""
+def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float], float]:
+    """Window centre (x, y), the yaws to try (the blob's principal axis and across it), and the
+    blob's length along the longer of them."""
     mean = xy.mean(axis=0)
     if len(xy) >= 3:
         _, vectors = np.linalg.eigh(np.cov((xy - mean).T))
@@ -1103,7 +1109,7 @@ def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
     local = (xy - mean) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
     mid = (local.min(axis=0) + local.max(axis=0)) / 2
     centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
-    return centre, [yaw, yaw + np.pi / 2]
+    return centre, [yaw, yaw + np.pi / 2], float((local.max(axis=0) - local.min(axis=0)).max())
 
 
 class _Windows:
@@ -1118,6 +1124,9 @@ class _Windows:
         self.cloud = scene.select(_thin(scene.xyz, pitch))
         self.xyz = self.cloud.xyz.astype(np.float64)
         self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
+        self.shortest = {
+            c: 0.0 if c in SUPPORT_CLASSES else _SHORTER * model.object_lengths.get(c, 0.0) for c in self.classes
+        }
 
     def _standing_windows(
         self,
@@ -1156,7 +1165,7 @@ class _Windows:
         classes = self.classes if classes is None else tuple(classes)
         if not classes:
             return {}
-        centre, yaws = _placements(points[:, :2])
+        centre, yaws, length = _placements(points[:, :2])
         height = float(points[:, 2].max()) - support_height
         offsets = self.xyz[:, :2] - centre
         dist2 = np.einsum("ij,ij->i", offsets, offsets)
@@ -1166,8 +1175,8 @@ class _Windows:
         out = {}
         for name in classes:
             size = self.model.window_sizes[name]
-            if height < _SPECK * size[2] and diagonal < _SPECK * size[0]:
-                out[name] = 0.0  # a speck far smaller than any object of the class: no window needed
+            if length < self.shortest[name] or (height < _SPECK * size[2] and diagonal < _SPECK * size[0]):
+                out[name] = 0.0  # far smaller than the objects of the class: no window needed
                 continue
             nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
             grids += self._standing_windows(nearby, centre, height, support_height, size, yaws)
@@ -1203,7 +1212,7 @@ class _Windows:
         dict of str -> ndarray, shape (len(voxel_xy),)
             Only the classes that slid; the others keep the single centred window's response.
         """
-        centre, yaws = _placements(points[:, :2])
+        centre, yaws, _ = _placements(points[:, :2])
         axis = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
         frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
         local = (points[:, :2] - centre) @ frame

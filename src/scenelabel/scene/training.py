@@ -83,7 +83,8 @@ def train_scene_model(
     -------
     SceneModel
         With the label set background + classes (colours of the built-in label set where the
-        names match), each class's window size, the samples' resolution and every parameter.
+        names match), each class's window size and smaller objects' length
+        (:func:`_smaller_objects_length`), the samples' resolution and every parameter.
     """
     say = log or (lambda message: None)
     started = time.perf_counter()
@@ -136,6 +137,7 @@ def train_scene_model(
 
     label_set = _label_set(classes)
     window_sizes = {name: np.asarray(sets[name].window_size, dtype=np.float64) for name in classes}
+    lengths = {name: _smaller_objects_length(sets[name]) for name in classes}
     voxel_attributes = tuple(dict.fromkeys(a for group in hmp.attributes for a in group))
     params = {
         "hmp3d": {k: v for k, v in hmp.get_params().items() if k not in ("n_jobs", "scheduler")},
@@ -153,6 +155,7 @@ def train_scene_model(
         resolution=resolution,
         voxel_attributes=voxel_attributes,
         params=params,
+        object_lengths={name: length for name, length in lengths.items() if length is not None},
     )
 
 
@@ -228,6 +231,19 @@ def _common_resolution(samples_dir, sets) -> int:
     if len(values) != 1:
         raise InvalidInputError(f"{samples_dir}: classes were voxelised at different resolutions {sorted(values)}")
     return values.pop()
+
+
+def _smaller_objects_length(samples) -> float | None:
+    """The longer horizontal side of a class's smaller objects: the 5th percentile over the
+    objects its positive windows are centred on (a few odd models aside, the smallest). None
+    where the samples do not record the objects' sizes (format version 3 and older)."""
+    sizes = samples.meta.get("object_size")
+    if sizes is None or len(sizes) == 0:
+        return None
+    sizes = np.asarray(sizes, dtype=np.float64).reshape(-1, 3)[np.asarray(samples.targets) == 1]
+    long_sides = sizes[:, :2].max(axis=1)
+    long_sides = long_sides[np.isfinite(long_sides)]
+    return float(np.percentile(long_sides, 5)) if len(long_sides) else None
 
 
 def _dictionary_windows(samples, limit: int | None, rng: np.random.Generator) -> list:

@@ -40,7 +40,8 @@ from scenelabel.types import CameraIntrinsics, PointCloud, VoxelGrid
 FORMAT = "scenelabel.samples"
 # 2: estimated normals, as the labeller's; other-object negatives placed as its windows.
 # 3: each capture's sensor noise drawn (Gaussian or Kinect with its artifacts), as the benchmark's.
-FORMAT_VERSION = 3
+# 4: the size of the object each window is centred on (the classes' smallest objects, for the labeller).
+FORMAT_VERSION = 4
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
 WINDOW_MARGIN = 0.15
@@ -259,7 +260,19 @@ def _make_shard(task: _ShardTask) -> dict:
     need = {"positive": task.positives, **task.negatives}
     asked = sum(need.values())
     rows: dict[str, list] = {
-        k: [] for k in ("kind", "source", "center", "yaw", "offset", "coverage", "instance", "scene", "n_points")
+        k: []
+        for k in (
+            "kind",
+            "source",
+            "center",
+            "yaw",
+            "offset",
+            "coverage",
+            "instance",
+            "object_size",
+            "scene",
+            "n_points",
+        )
     }
     grids: list[VoxelGrid] = []
     scenes = 0
@@ -291,6 +304,7 @@ def _make_shard(task: _ShardTask) -> dict:
             rows["offset"].append(offset)
             rows["coverage"].append(coverage)
             rows["instance"].append(0 if obj is None else obj.instance_id)
+            rows["object_size"].append(np.full(3, np.nan) if obj is None else obj.size)
             rows["scene"].append(scenes - 1)
             rows["n_points"].append(int(inside.sum()))
     summary = _write_shard(path, task, grids, rows, scenes, time.perf_counter() - start)
@@ -319,6 +333,7 @@ def _write_shard(path: Path, task: _ShardTask, grids: list[VoxelGrid], rows: dic
         "offset": np.array(rows["offset"], np.float32),
         "coverage": np.array(rows["coverage"], np.float32),
         "instance": np.array(rows["instance"], np.int32),
+        "object_size": np.array(rows["object_size"], np.float32).reshape(-1, 3),
         "scene": np.array(rows["scene"], np.int32),
         "n_points": np.array(rows["n_points"], np.int32),
     }
@@ -521,7 +536,8 @@ class SampleSet:
     manifest : dict
     meta : dict of str -> ndarray
         Per window: ``center`` (3,), ``yaw``, ``offset`` (fraction of the side), ``coverage``,
-        ``instance``, ``scene``, ``n_points``.
+        ``instance``, ``object_size`` (3,: the bounding-box extents of the object it is centred on,
+        metres; NaN for none, and in shards of format version 3 and older), ``scene``, ``n_points``.
     """
 
     grids: list[VoxelGrid]
@@ -587,6 +603,7 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
             "offset",
             "coverage",
             "instance",
+            "object_size",
             "scene",
             "n_points",
         )
@@ -620,6 +637,7 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
             columns["source_class"].append(arrays["source_class"].astype(object))
             for key in ("center", "yaw", "offset", "coverage", "instance", "scene", "n_points"):
                 columns[key].append(arrays[key])
+            columns["object_size"].append(arrays.get("object_size", np.full((n, 3), np.nan, np.float32)))
     joined = {k: np.concatenate(v) if v else np.zeros(0) for k, v in columns.items()}
     return SampleSet(
         grids,
@@ -628,5 +646,5 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
         joined["source_class"].astype(str),
         sizes,
         manifest,
-        {k: joined[k] for k in ("center", "yaw", "offset", "coverage", "instance", "scene", "n_points")},
+        {k: joined[k] for k in ("center", "yaw", "offset", "coverage", "instance", "object_size", "scene", "n_points")},
     )
