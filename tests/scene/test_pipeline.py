@@ -468,9 +468,11 @@ def test_the_centred_window_counts_where_a_blob_may_be_one_object():
 
 def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
     rng = np.random.default_rng(0)
-    for length, expected in ((0.06, 0.1), (0.04, 0.1), (0.03, 0.0)):
+    for length, flying, expected in ((0.06, 0, 0.1), (0.04, 0, 0.1), (0.03, 0, 0.0), (0.03, 3, 0.0)):
         # The model's cans are 6 cm long at the least: a blob of that length or a part of one
-        # gets the window's response (0.1); a blob half as long, as high, is no can.
+        # gets the window's response (0.1); a blob half as long, as high, is no can, and a few
+        # flying points 10 cm off it do not make it longer.
         xyz = np.c_[rng.uniform(-length / 2, length / 2, 400), rng.uniform(-0.01, 0.01, 400), rng.uniform(0, 0.12, 400)]
+        xyz[:flying, 0] = 0.1
         windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
         assert windows.probabilities(xyz, 0.0)["can"] == pytest.approx(expected)

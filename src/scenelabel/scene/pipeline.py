@@ -1098,7 +1098,8 @@ class _PointIndex:
 
 def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float], float]:
     """Window centre (x, y), the yaws to try (the blob's principal axis and across it), and the
-    blob's length along the longer of them."""
+    blob's length along the longer of them, between its 1st and 99th percentiles (the noise and
+    flying points at depth edges widen a blob's full extent by tens of centimetres)."""
     mean = xy.mean(axis=0)
     if len(xy) >= 3:
         _, vectors = np.linalg.eigh(np.cov((xy - mean).T))
@@ -1109,7 +1110,8 @@ def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float], float]:
     local = (xy - mean) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
     mid = (local.min(axis=0) + local.max(axis=0)) / 2
     centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
-    return centre, [yaw, yaw + np.pi / 2], float((local.max(axis=0) - local.min(axis=0)).max())
+    length = float((np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)).max())
+    return centre, [yaw, yaw + np.pi / 2], length
 
 
 class _Windows:
