@@ -456,10 +456,11 @@ class _FlatModel:
 def test_the_centred_window_counts_where_a_blob_may_be_one_object():
     rng = np.random.default_rng(0)
     voxel_xy = np.zeros((1, 2))
-    for radius, height, expected in ((0.055, 0.1, 0.9), (0.07, 0.1, 0.1), (0.055, 0.3, 0.1)):
+    for radius, height, expected in ((0.055, 0.1, 0.9), (0.07, 0.1, 0.1), (0.055, 0.17, 0.1)):
         # A can's blob 10 % wider than its window (noise, flying points) keeps the centred
         # window's response (0.9; every sliding window's is 0.1); one 40 % wider may hold two
-        # cans, and one as wide but far higher is no can: only the sliding windows count.
+        # cans, and one as wide but 40 % higher than the window is no one can: only the sliding
+        # windows count.
         angle = rng.uniform(0, 2 * np.pi, 400)
         xyz = np.c_[radius * np.cos(angle), radius * np.sin(angle), rng.uniform(0, height, 400)]
         windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
@@ -476,3 +477,14 @@ def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
         xyz[:flying, 0] = 0.1
         windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
         assert windows.probabilities(xyz, 0.0)["can"] == pytest.approx(expected)
+
+
+def test_a_sliding_window_under_something_much_taller_than_the_class_does_not_count():
+    rng = np.random.default_rng(0)
+    # Three can windows long: a can-high slab, then a wall three can heights high. The windows
+    # over the wall see only its bottom and count as 0; those over the slab keep their 0.1.
+    x = rng.uniform(0, 0.3, 2000)
+    xyz = np.c_[x, rng.uniform(-0.03, 0.03, 2000), rng.uniform(0, np.where(x < 0.15, 0.1, 0.4))]
+    windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
+    p = windows.slide(xyz, np.array([[0.01, 0.0], [0.29, 0.0]]), 0.0, centred={"can": 0.9})["can"]
+    np.testing.assert_allclose(p, [0.1, 0.0])

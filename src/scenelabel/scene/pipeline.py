@@ -86,6 +86,11 @@ _CLAIM_DIVISOR = 2.3
 # then counts among the sliding ones; two touching objects reach 1.2 sides and more, and a
 # bookshelf a little wider than a chair's window is much higher.
 _ONE_OBJECT = 1.15
+# A sliding window under which more than this share of the blob's points rise above one object
+# of the class (_ONE_OBJECT window heights) sees only the bottom of something taller: a coffee
+# table's window on a sofa sees a seat, its back and arms cut off above the window. Its
+# response does not count.
+_TALLER = 0.25
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint of some window centre.
 _SLIDE_STEP = 0.4
@@ -1207,7 +1212,8 @@ class _Windows:
         blob takes the best response of the windows centred within an object's half-footprint
         of it (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob
         that may still be one object of the class (:data:`_ONE_OBJECT`) counts the window
-        centred on it among them (:meth:`probabilities`, its responses ``centred``).
+        centred on it among them (:meth:`probabilities`, its responses ``centred``). A window
+        standing under something much taller than the class (:data:`_TALLER`) counts as 0.
 
         Returns
         -------
@@ -1220,7 +1226,7 @@ class _Windows:
         local = (points[:, :2] - centre) @ frame
         lo, hi = local.min(axis=0), local.max(axis=0)
         blob_height = float(points[:, 2].max()) - support_height
-        jobs, grids, positions, headed = [], [], {}, set()
+        jobs, grids, positions, headed, taller = [], [], {}, set(), {}
         for name in self.classes:
             size = self.model.window_sizes[name]
             side = float(size[0])
@@ -1246,13 +1252,17 @@ class _Windows:
                 )
             )
             region_xy = self.xyz[region, :2]
+            covered = []
             for xy in world:
                 offsets = region_xy - xy
                 nearby = self.cloud.select(region[np.einsum("ij,ij->i", offsets, offsets) <= reach**2])
                 under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
                 height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
+                above = points[under, 2] > support_height + size[2] * _ONE_OBJECT
+                covered.append(bool(under.any()) and float(above.mean()) > _TALLER)
                 grids += self._standing_windows(nearby, xy, height, support_height, size, yaws)
                 jobs += [name] * len(yaws)
+            taller[name] = np.array(covered, dtype=bool)
         if not grids:
             return {}
         features = self.model.features(grids)
@@ -1264,6 +1274,7 @@ class _Windows:
                 .reshape(len(world), len(yaws))
                 .max(axis=1)
             )
+            p = np.where(taller[name], 0.0, p)
             if name in headed:
                 world, p = np.vstack([centre, world]), np.r_[centred[name], p]
             d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
