@@ -443,8 +443,9 @@ class _FlatModel:
 
     resolution = 8
     voxel_attributes = ("occupancy",)
-    window_sizes = {"can": np.array([0.1, 0.1, 0.12])}
-    object_lengths = {"can": 0.06}
+    window_sizes = {"can": np.array([0.1, 0.1, 0.12]), "stool": np.array([0.6, 0.6, 0.5])}
+    object_lengths = {"can": 0.06, "stool": 0.4}
+    groups = {"can": "tabletop", "stool": "furniture"}
 
     def features(self, grids):
         return np.zeros((len(grids), 1))
@@ -469,14 +470,18 @@ def test_the_centred_window_counts_where_a_blob_may_be_one_object():
 
 def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
     rng = np.random.default_rng(0)
-    for length, flying, expected in ((0.06, 0, 0.1), (0.04, 0, 0.1), (0.03, 0, 0.0), (0.03, 3, 0.0)):
-        # The model's cans are 6 cm long at the least: a blob of that length or a part of one
-        # gets the window's response (0.1); a blob half as long, as high, is no can, and a few
-        # flying points 10 cm off it do not make it longer.
-        xyz = np.c_[rng.uniform(-length / 2, length / 2, 400), rng.uniform(-0.01, 0.01, 400), rng.uniform(0, 0.12, 400)]
-        xyz[:flying, 0] = 0.1
-        windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
-        assert windows.probabilities(xyz, 0.0)["can"] == pytest.approx(expected)
+    for length, flying, expected in ((0.4, 0, 0.1), (0.27, 0, 0.1), (0.2, 0, 0.0), (0.2, 3, 0.0)):
+        # The model's stools are 40 cm long at the least: a blob of that length or a part of
+        # one gets the window's response (0.1); a blob half as long, as high, is no stool, and a
+        # few flying points 60 cm off it do not make it longer.
+        xyz = np.c_[rng.uniform(-length / 2, length / 2, 400), rng.uniform(-0.05, 0.05, 400), rng.uniform(0, 0.45, 400)]
+        xyz[:flying, 0] = 0.6
+        windows = _Windows(_FlatModel(), PointCloud(xyz), ["stool", "can"])
+        assert windows.probabilities(xyz, 0.0, classes=["stool"])["stool"] == pytest.approx(expected)
+    # Tabletop objects are cut apart by their points (a box's face alone): no bound for them.
+    can_face = np.c_[rng.uniform(-0.01, 0.01, 400), rng.uniform(-0.005, 0.005, 400), rng.uniform(0, 0.12, 400)]
+    windows = _Windows(_FlatModel(), PointCloud(can_face), ["can"])
+    assert windows.probabilities(can_face, 0.0)["can"] == pytest.approx(0.1)
 
 
 def test_a_sliding_window_under_something_much_taller_than_the_class_does_not_count():

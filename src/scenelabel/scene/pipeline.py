@@ -96,10 +96,12 @@ _TALLER = 0.25
 _SLIDE_STEP = 0.4
 # A blob lower and narrower than this share of a class's window is no object of the class.
 _SPECK = 0.2
-# Nor is a blob shorter, along its longer side, than this share of the class's smaller objects
-# (the model's object_lengths): a cabinet or a floor plant for a sofa. A partial view keeps more
-# of an object's length. Tables are exempt: a top hides its underside, so their legs and
-# pedestals come apart from them, shorter than any table, and are labelled on their own.
+# Nor is a blob on the ground shorter, along its longer side, than this share of its furniture
+# class's smaller objects (the model's object_lengths): a cabinet or a floor plant for a sofa. A
+# partial view keeps more of an object's length. Tables are exempt: a top hides its underside,
+# so their legs and pedestals come apart from them, shorter than any table, and are labelled on
+# their own; so are the tabletop classes, whose objects are cut apart by their points and may
+# come as a box's face.
 _SHORTER = 0.6
 # A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
 # to within this of the top's height.
@@ -1131,9 +1133,8 @@ class _Windows:
         self.cloud = scene.select(_thin(scene.xyz, pitch))
         self.xyz = self.cloud.xyz.astype(np.float64)
         self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
-        self.shortest = {
-            c: 0.0 if c in SUPPORT_CLASSES else _SHORTER * model.object_lengths.get(c, 0.0) for c in self.classes
-        }
+        bounded = {c for c in self.classes if model.groups[c] == "furniture" and c not in SUPPORT_CLASSES}
+        self.shortest = {c: _SHORTER * model.object_lengths.get(c, 0.0) if c in bounded else 0.0 for c in self.classes}
 
     def _standing_windows(
         self,
