@@ -44,6 +44,9 @@ FORMAT = "scenelabel.samples"
 FORMAT_VERSION = 4
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
+WINDOW_META = ("center", "yaw", "offset", "coverage", "instance", "object_size", "scene", "n_points")
+"""What a shard records of each window besides its voxels, target and source (``SampleSet.meta``)."""
+
 WINDOW_MARGIN = 0.15
 """Relative margin of a window over its class's typical yaw-invariant footprint and height."""
 
@@ -259,21 +262,7 @@ def _make_shard(task: _ShardTask) -> dict:
     size = np.asarray(task.size)
     need = {"positive": task.positives, **task.negatives}
     asked = sum(need.values())
-    rows: dict[str, list] = {
-        k: []
-        for k in (
-            "kind",
-            "source",
-            "center",
-            "yaw",
-            "offset",
-            "coverage",
-            "instance",
-            "object_size",
-            "scene",
-            "n_points",
-        )
-    }
+    rows: dict[str, list] = {k: [] for k in ("kind", "source", *WINDOW_META)}
     grids: list[VoxelGrid] = []
     scenes = 0
     while sum(need.values()) > 0 and scenes < _MAX_SCENES_PER_WINDOW * asked + 2:
@@ -592,22 +581,7 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
     if missing:
         raise InvalidInputError(f"{out_dir}: no samples of {', '.join(missing)}; it has {', '.join(available)}")
     grids: list[VoxelGrid] = []
-    columns: dict[str, list] = {
-        k: []
-        for k in (
-            "classes",
-            "targets",
-            "source_class",
-            "center",
-            "yaw",
-            "offset",
-            "coverage",
-            "instance",
-            "object_size",
-            "scene",
-            "n_points",
-        )
-    }
+    columns: dict[str, list] = {k: [] for k in ("classes", "targets", "source_class", *WINDOW_META)}
     sizes = {}
     for name in wanted:
         info = available[name]
@@ -646,5 +620,5 @@ def load_samples(out_dir, class_name: str | Iterable[str] | None = None) -> Samp
         joined["source_class"].astype(str),
         sizes,
         manifest,
-        {k: joined[k] for k in ("center", "yaw", "offset", "coverage", "instance", "object_size", "scene", "n_points")},
+        {k: joined[k] for k in WINDOW_META},
     )
