@@ -1103,10 +1103,8 @@ class _PointIndex:
         return self.order[np.arange(lengths.sum()) + offsets]
 
 
-def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float], float]:
-    """Window centre (x, y), the yaws to try (the blob's principal axis and across it), and the
-    blob's length along the longer of them, between its 1st and 99th percentiles (the noise and
-    flying points at depth edges widen a blob's full extent by tens of centimetres)."""
+def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
+    """Window centre (x, y) and the yaws to try: the blob's principal axis and across it."""
     mean = xy.mean(axis=0)
     if len(xy) >= 3:
         _, vectors = np.linalg.eigh(np.cov((xy - mean).T))
@@ -1117,8 +1115,15 @@ def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float], float]:
     local = (xy - mean) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
     mid = (local.min(axis=0) + local.max(axis=0)) / 2
     centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
-    length = float((np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)).max())
-    return centre, [yaw, yaw + np.pi / 2], length
+    return centre, [yaw, yaw + np.pi / 2]
+
+
+def _principal_length(xy: np.ndarray, yaw: float) -> float:
+    """The blob's length along the longer of its axes at ``yaw`` and across it, between its 1st
+    and 99th percentiles (the noise and flying points at depth edges widen a blob's full extent
+    by tens of centimetres)."""
+    local = xy @ np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    return float((np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)).max())
 
 
 class _Windows:
@@ -1173,7 +1178,9 @@ class _Windows:
         classes = self.classes if classes is None else tuple(classes)
         if not classes:
             return {}
-        centre, yaws, length = _placements(points[:, :2])
+        centre, yaws = _placements(points[:, :2])
+        bounded = any(self.shortest[name] > 0 for name in classes)
+        length = _principal_length(points[:, :2], yaws[0]) if bounded else np.inf
         height = float(points[:, 2].max()) - support_height
         offsets = self.xyz[:, :2] - centre
         dist2 = np.einsum("ij,ij->i", offsets, offsets)
@@ -1221,7 +1228,7 @@ class _Windows:
         dict of str -> ndarray, shape (len(voxel_xy),)
             Only the classes that slid; the others keep the single centred window's response.
         """
-        centre, yaws, _ = _placements(points[:, :2])
+        centre, yaws = _placements(points[:, :2])
         axis = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
         frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
         local = (points[:, :2] - centre) @ frame
@@ -1255,27 +1262,30 @@ class _Windows:
             region_xy = self.xyz[region, :2]
             covered = []
             for xy in world:
+                under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
+                z = points[under, 2] - support_height
+                covered.append(len(z) > 0 and float((z > size[2] * _ONE_OBJECT).mean()) > _TALLER)
+                if covered[-1]:
+                    continue  # its response would not count: no window needed
                 offsets = region_xy - xy
                 nearby = self.cloud.select(region[np.einsum("ij,ij->i", offsets, offsets) <= reach**2])
-                under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
-                height = float(points[under, 2].max()) - support_height if under.any() else float(size[2])
-                above = points[under, 2] > support_height + size[2] * _ONE_OBJECT
-                covered.append(bool(under.any()) and float(above.mean()) > _TALLER)
+                height = float(z.max()) if len(z) else float(size[2])
                 grids += self._standing_windows(nearby, xy, height, support_height, size, yaws)
                 jobs += [name] * len(yaws)
             taller[name] = np.array(covered, dtype=bool)
-        if not grids:
+        if not positions:
             return {}
-        features = self.model.features(grids)
+        features = self.model.features(grids) if grids else None
         jobs = np.asarray(jobs)
         out = {}
         for name, world in positions.items():
-            p = (
-                self.model.class_probability(name, features=features[jobs == name])
-                .reshape(len(world), len(yaws))
-                .max(axis=1)
-            )
-            p = np.where(taller[name], 0.0, p)
+            p = np.zeros(len(world))
+            if (~taller[name]).any():
+                p[~taller[name]] = (
+                    self.model.class_probability(name, features=features[jobs == name])
+                    .reshape(-1, len(yaws))
+                    .max(axis=1)
+                )
             if name in headed:
                 world, p = np.vstack([centre, world]), np.r_[centred[name], p]
             d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
