@@ -493,3 +493,16 @@ def test_a_sliding_window_under_something_much_taller_than_the_class_does_not_co
     windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
     p = windows.slide(xyz, np.array([[0.01, 0.0], [0.29, 0.0]]), 0.0, centred={"can": 0.9})["can"]
     np.testing.assert_allclose(p, [0.1, 0.0])
+
+
+def test_the_centred_window_on_something_much_taller_than_the_class_does_not_count():
+    rng = np.random.default_rng(0)
+    for tall_share, expected in ((0.0, 0.1), (0.1, 0.1), (0.6, 0.0)):
+        # A stool's footprint with a share of its points up to three stool windows high: a few
+        # (a lamp's stem beside it, flying points) leave the window's response (0.1); a
+        # bookshelf, most of it above the window, is no stool.
+        n_tall = int(400 * tall_share)
+        z = np.r_[rng.uniform(0, 0.45, 400 - n_tall), rng.uniform(0.6, 1.5, n_tall)]
+        xyz = np.c_[rng.uniform(-0.2, 0.2, 400), rng.uniform(-0.15, 0.15, 400), z]
+        windows = _Windows(_FlatModel(), PointCloud(xyz), ["stool"])
+        assert windows.probabilities(xyz, 0.0)["stool"] == pytest.approx(expected)

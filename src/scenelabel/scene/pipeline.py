@@ -86,10 +86,10 @@ _CLAIM_DIVISOR = 2.3
 # then counts among the sliding ones; two touching objects reach 1.2 sides and more, and a
 # bookshelf a little wider than a chair's window is much higher.
 _ONE_OBJECT = 1.15
-# A sliding window under which more than this share of the blob's points rise above one object
-# of the class (_ONE_OBJECT window heights) sees only the bottom of something taller: a coffee
-# table's window on a sofa sees a seat, its back and arms cut off above the window. Its
-# response does not count.
+# A window under which more than this share of the blob's points rise above one object of the
+# class (_ONE_OBJECT window heights) sees only the bottom of something taller: a coffee table's
+# window on a sofa sees a seat, its back and arms cut off above the window, and on a bookshelf
+# its lowest shelves. Its response does not count (see _under_taller).
 _TALLER = 0.25
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint of some window centre.
@@ -1118,6 +1118,13 @@ def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
     return centre, [yaw, yaw + np.pi / 2]
 
 
+def _under_taller(heights: np.ndarray, window_height: float) -> bool:
+    """Whether a window ``window_height`` high sees only the bottom of what stands under it:
+    more than :data:`_TALLER` of the points' ``heights`` above the support rise above one object
+    of its class (:data:`_ONE_OBJECT` window heights)."""
+    return len(heights) > 0 and float((heights > window_height * _ONE_OBJECT).mean()) > _TALLER
+
+
 def _principal_length(xy: np.ndarray, yaw: float) -> float:
     """The blob's length along the longer of its axes at ``yaw`` and across it, between its 1st
     and 99th percentiles (the noise and flying points at depth edges widen a blob's full extent
@@ -1173,7 +1180,9 @@ class _Windows:
     ) -> dict[str, float]:
         """Best-yaw ``p_vox`` of each class for the blob of ``points`` (levelled, (M, 3)).
 
-        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out.
+        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out. A
+        class gets 0 without a window where the blob is far smaller than its objects, or much
+        taller (:func:`_under_taller`, as a sliding window under something taller).
         """
         classes = self.classes if classes is None else tuple(classes)
         if not classes:
@@ -1181,7 +1190,8 @@ class _Windows:
         centre, yaws = _placements(points[:, :2])
         bounded = any(self.shortest[name] > 0 for name in classes)
         length = _principal_length(points[:, :2], yaws[0]) if bounded else np.inf
-        height = float(points[:, 2].max()) - support_height
+        heights = points[:, 2] - support_height
+        height = float(heights.max())
         offsets = self.xyz[:, :2] - centre
         dist2 = np.einsum("ij,ij->i", offsets, offsets)
         keep = np.ones(len(dist2), dtype=bool) if drop is None else ~drop
@@ -1192,6 +1202,9 @@ class _Windows:
             size = self.model.window_sizes[name]
             if length < self.shortest[name] or (height < _SPECK * size[2] and diagonal < _SPECK * size[0]):
                 out[name] = 0.0  # far smaller than the objects of the class: no window needed
+                continue
+            if _under_taller(heights, float(size[2])):
+                out[name] = 0.0  # the bottom of something much taller than the class
                 continue
             nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
             grids += self._standing_windows(nearby, centre, height, support_height, size, yaws)
@@ -1264,7 +1277,7 @@ class _Windows:
             for xy in world:
                 under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
                 z = points[under, 2] - support_height
-                covered.append(len(z) > 0 and float((z > size[2] * _ONE_OBJECT).mean()) > _TALLER)
+                covered.append(_under_taller(z, float(size[2])))
                 if covered[-1]:
                     continue  # its response would not count: no window needed
                 offsets = region_xy - xy
