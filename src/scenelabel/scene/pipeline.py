@@ -918,8 +918,9 @@ def classify_blobs(
         points = index.points_of(voxels)
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
-        p = sampler.probabilities(xyz[points], 0.0)
-        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0, centred=p)
+        placement = _placements(xyz[points, :2])
+        p = sampler.probabilities(xyz[points], 0.0, placement=placement)
+        slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0, centred=p, placement=placement)
         top = _table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
         parts: list[BlobResult] = []
@@ -1177,17 +1178,19 @@ class _Windows:
         *,
         classes: Sequence[str] | None = None,
         drop: np.ndarray | None = None,
+        placement: tuple[np.ndarray, list[float]] | None = None,
     ) -> dict[str, float]:
         """Best-yaw ``p_vox`` of each class for the blob of ``points`` (levelled, (M, 3)).
 
-        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out. A
-        class gets 0 without a window where the blob is far smaller than its objects, or much
-        taller (:func:`_under_taller`, as a sliding window under something taller).
+        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out;
+        ``placement`` is the blob's :func:`_placements` where the caller has it. A class gets 0
+        without a window where the blob is far smaller than its objects, or much taller
+        (:func:`_under_taller`, as a sliding window under something taller).
         """
         classes = self.classes if classes is None else tuple(classes)
         if not classes:
             return {}
-        centre, yaws = _placements(points[:, :2])
+        centre, yaws = _placements(points[:, :2]) if placement is None else placement
         bounded = any(self.shortest[name] > 0 for name in classes)
         length = _principal_length(points[:, :2], yaws[0]) if bounded else np.inf
         heights = points[:, 2] - support_height
@@ -1222,7 +1225,12 @@ class _Windows:
         return {name: out[name] for name in classes}
 
     def slide(
-        self, points: np.ndarray, voxel_xy: np.ndarray, support_height: float, centred: dict[str, float]
+        self,
+        points: np.ndarray,
+        voxel_xy: np.ndarray,
+        support_height: float,
+        centred: dict[str, float],
+        placement: tuple[np.ndarray, list[float]] | None = None,
     ) -> dict[str, np.ndarray]:
         """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
 
@@ -1235,13 +1243,14 @@ class _Windows:
         that may still be one object of the class (:data:`_ONE_OBJECT`) counts the window
         centred on it among them (:meth:`probabilities`, its responses ``centred``). A window
         standing under something much taller than the class (:data:`_TALLER`) counts as 0.
+        ``placement`` is as in :meth:`probabilities`.
 
         Returns
         -------
         dict of str -> ndarray, shape (len(voxel_xy),)
             Only the classes that slid; the others keep the single centred window's response.
         """
-        centre, yaws = _placements(points[:, :2])
+        centre, yaws = _placements(points[:, :2]) if placement is None else placement
         axis = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
         frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
         local = (points[:, :2] - centre) @ frame
@@ -1375,8 +1384,9 @@ def _top_parts(
         points = index.points_of(part)
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], height)
-        q = objects.probabilities(xyz[points], height)
-        slid = objects.slide(xyz[points], centres[part, :2], height, centred=q)
+        placement = _placements(xyz[points, :2])
+        q = objects.probabilities(xyz[points], height, placement=placement)
+        slid = objects.slide(xyz[points], centres[part, :2], height, centred=q, placement=placement)
         parts.append(_assign(part, q, "tabletop", height, labels, slid, rest))
     return parts
 
