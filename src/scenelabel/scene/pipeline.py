@@ -1126,11 +1126,17 @@ def _under_taller(heights: np.ndarray, window_height: float) -> bool:
     return len(heights) > 0 and float((heights > window_height * _ONE_OBJECT).mean()) > _TALLER
 
 
+def _yaw_frame(yaw: float) -> np.ndarray:
+    """The 2 x 2 matrix whose columns are the horizontal axes at ``yaw`` and across it
+    (``xy @ frame`` gives coordinates along them)."""
+    return np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+
+
 def _principal_length(xy: np.ndarray, yaw: float) -> float:
     """The blob's length along the longer of its axes at ``yaw`` and across it, between its 1st
     and 99th percentiles (the noise and flying points at depth edges widen a blob's full extent
     by tens of centimetres)."""
-    local = xy @ np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
+    local = xy @ _yaw_frame(yaw)
     return float((np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)).max())
 
 
@@ -1251,8 +1257,7 @@ class _Windows:
             Only the classes that slid; the others keep the single centred window's response.
         """
         centre, yaws = _placements(points[:, :2]) if placement is None else placement
-        axis = np.array([np.cos(yaws[0]), np.sin(yaws[0])])
-        frame = np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
+        frame = _yaw_frame(yaws[0])
         local = (points[:, :2] - centre) @ frame
         lo, hi = local.min(axis=0), local.max(axis=0)
         blob_height = float(points[:, 2].max()) - support_height
