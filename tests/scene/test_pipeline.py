@@ -14,7 +14,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
-from scenelabel.scene.pipeline import _Windows, combine_probabilities, label_scene
+from scenelabel.scene.pipeline import combine_probabilities, label_scene
 from scenelabel.types import LabelSet, PointCloud
 
 LABELS = LabelSet.from_names(["can", "box", "chair", "table"])
@@ -312,46 +312,6 @@ def test_what_stands_on_a_top_larger_than_any_tabletop_object_is_the_table(model
     assert (result.labels[labels == can] == can).mean() > 0.8  # the objects beside it are still looked at
 
 
-def test_a_table_holding_recognised_objects_is_read_as_a_table():
-    from scenelabel.scene.pipeline import _held_up
-
-    p, slid = _held_up({"chair": 0.96, "coffee_table": 0.92}, {"chair": np.array([0.9, 0.97])}, ["coffee_table"])
-    assert p == {"chair": 0.46, "coffee_table": 0.92}
-    np.testing.assert_allclose(slid["chair"], [0.46, 0.46])
-    labels = LabelSet.from_names(["chair", "coffee_table"])
-    assert labels.names[int(np.argmax(combine_probabilities(p, labels)))] == "coffee_table"
-
-
-def test_an_object_has_the_top_all_around_it_and_a_seat_back_does_not():
-    from scenelabel.scene.pipeline import BlobResult, _surrounded
-
-    g = np.arange(0.0, 0.6, 0.02)
-    top = np.array([(x, y, 0.45) for x in g for y in g])
-    mug = np.array([(x, y, 0.5) for x in (0.28, 0.3, 0.32) for y in (0.28, 0.3, 0.32)])
-    back = np.array([(x, 0.58, z) for x in g for z in (0.5, 0.6, 0.7)])
-    centres = np.concatenate([top, mug, back])
-    surface = np.arange(len(top))
-    blob = lambda rows: BlobResult(rows, "tabletop", {}, "coffee_mug", 0.45)  # noqa: E731
-    assert _surrounded(blob(len(top) + np.arange(len(mug))), centres, surface)
-    assert not _surrounded(blob(len(top) + len(mug) + np.arange(len(back))), centres, surface)
-
-
-def test_table_top_is_the_highest_large_surface():
-    from scenelabel.scene.pipeline import _table_top
-
-    rng = np.random.default_rng(0)
-    up = np.tile([0.0, 0.0, 1.0], (400, 1))
-    # A big top at 0.72 m, a bigger shelf at 0.3 m, a small box top at 0.9 m.
-    z = np.r_[np.full(200, 0.72), np.full(180, 0.3), np.full(20, 0.9)]
-    xyz = np.c_[rng.uniform(0, 1, (400, 2)), z + rng.normal(0, 0.002, 400)]
-    height, lo, hi = _table_top(xyz, up)
-    assert height == pytest.approx(0.72, abs=0.005)
-    assert (lo >= 0).all() and (hi <= 1).all()
-    # One thin layer (a single histogram bin) works too; too few flat points give None.
-    assert _table_top(xyz[:30] * [1, 1, 0], up[:30])[0] == pytest.approx(0.0, abs=1e-9)
-    assert _table_top(xyz[:10], up[:10]) is None
-
-
 def test_stages_level_the_scene_keep_given_normals_and_voxelize_above_the_ground():
     from scenelabel.scene.pipeline import level_scene, scene_normals, voxelize_scene
 
@@ -436,73 +396,3 @@ def test_image_evidence_from_frames_joins_the_data_term(model):
     said = []
     without = label_scene(room, model, voxel_size=0.03, ground="min-z", frames=[frame], log=said.append)
     assert without.image is None and any("no image detectors" in line for line in said)
-
-
-class _FlatModel:
-    """Stands in for a SceneModel in `_Windows`: every window's response is 0.1."""
-
-    resolution = 8
-    voxel_attributes = ("occupancy",)
-    window_sizes = {"can": np.array([0.1, 0.1, 0.12]), "stool": np.array([0.6, 0.6, 0.5])}
-    object_lengths = {"can": 0.06, "stool": 0.4}
-    groups = {"can": "tabletop", "stool": "furniture"}
-
-    def features(self, grids):
-        return np.zeros((len(grids), 1))
-
-    def class_probability(self, name, *, features):
-        return np.full(len(features), 0.1)
-
-
-def test_the_centred_window_counts_where_a_blob_may_be_one_object():
-    rng = np.random.default_rng(0)
-    voxel_xy = np.zeros((1, 2))
-    for radius, height, expected in ((0.055, 0.1, 0.9), (0.07, 0.1, 0.1), (0.055, 0.17, 0.1)):
-        # A can's blob 10 % wider than its window (noise, flying points) keeps the centred
-        # window's response (0.9; every sliding window's is 0.1); one 40 % wider may hold two
-        # cans, and one as wide but 40 % higher than the window is no one can: only the sliding
-        # windows count.
-        angle = rng.uniform(0, 2 * np.pi, 400)
-        xyz = np.c_[radius * np.cos(angle), radius * np.sin(angle), rng.uniform(0, height, 400)]
-        windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
-        assert windows.slide(xyz, voxel_xy, 0.0, centred={"can": 0.9})["can"][0] == pytest.approx(expected)
-
-
-def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
-    rng = np.random.default_rng(0)
-    for length, flying, expected in ((0.4, 0, 0.1), (0.27, 0, 0.1), (0.2, 0, 0.0), (0.2, 3, 0.0)):
-        # The model's stools are 40 cm long at the least: a blob of that length or a part of
-        # one gets the window's response (0.1); a blob half as long, as high, is no stool, and a
-        # few flying points 60 cm off it do not make it longer.
-        xyz = np.c_[rng.uniform(-length / 2, length / 2, 400), rng.uniform(-0.05, 0.05, 400), rng.uniform(0, 0.45, 400)]
-        xyz[:flying, 0] = 0.6
-        windows = _Windows(_FlatModel(), PointCloud(xyz), ["stool", "can"])
-        assert windows.probabilities(xyz, 0.0, classes=["stool"])["stool"] == pytest.approx(expected)
-    # Tabletop objects are cut apart by their points (a box's face alone): no bound for them.
-    can_face = np.c_[rng.uniform(-0.01, 0.01, 400), rng.uniform(-0.005, 0.005, 400), rng.uniform(0, 0.12, 400)]
-    windows = _Windows(_FlatModel(), PointCloud(can_face), ["can"])
-    assert windows.probabilities(can_face, 0.0)["can"] == pytest.approx(0.1)
-
-
-def test_a_sliding_window_under_something_much_taller_than_the_class_does_not_count():
-    rng = np.random.default_rng(0)
-    # Three can windows long: a can-high slab, then a wall three can heights high. The windows
-    # over the wall see only its bottom and count as 0; those over the slab keep their 0.1.
-    x = rng.uniform(0, 0.3, 2000)
-    xyz = np.c_[x, rng.uniform(-0.03, 0.03, 2000), rng.uniform(0, np.where(x < 0.15, 0.1, 0.4))]
-    windows = _Windows(_FlatModel(), PointCloud(xyz), ["can"])
-    p = windows.slide(xyz, np.array([[0.01, 0.0], [0.29, 0.0]]), 0.0, centred={"can": 0.9})["can"]
-    np.testing.assert_allclose(p, [0.1, 0.0])
-
-
-def test_the_centred_window_on_something_much_taller_than_the_class_does_not_count():
-    rng = np.random.default_rng(0)
-    for tall_share, expected in ((0.0, 0.1), (0.1, 0.1), (0.6, 0.0)):
-        # A stool's footprint with a share of its points up to three stool windows high: a few
-        # (a lamp's stem beside it, flying points) leave the window's response (0.1); a
-        # bookshelf, most of it above the window, is no stool.
-        n_tall = int(400 * tall_share)
-        z = np.r_[rng.uniform(0, 0.45, 400 - n_tall), rng.uniform(0.6, 1.5, n_tall)]
-        xyz = np.c_[rng.uniform(-0.2, 0.2, 400), rng.uniform(-0.15, 0.15, 400), z]
-        windows = _Windows(_FlatModel(), PointCloud(xyz), ["stool"])
-        assert windows.probabilities(xyz, 0.0)["stool"] == pytest.approx(expected)

@@ -9,13 +9,15 @@ HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.
 4. evaluate every furniture classifier on each blob: a window of the class's size, centred on
    the blob in x/y and at its mid-height (as the training windows are centred on objects),
    turned along the blob's principal axis and across it (the better response counts); the
-   responses go to all the blob's voxels;
+   responses go to all the blob's voxels, and a blob wider than one object of a class has that
+   class's window slid over it (:mod:`scenelabel.scene.blob_windows`);
 5. where a blob may be a table or a coffee table, find its top (the highest large horizontal
    surface), cut the voxels above the top into blobs the same way, and those further where
    their points part (objects a few millimetres apart share voxels), and evaluate the tabletop
    classifiers on them, their windows standing on the top; a blob whose top holds objects so
    recognised, each the size of its class, is read as the table; slender blobs under a table's
-   top (its legs, parted from it where the top hid its own underside) are the table;
+   top (its legs, parted from it where the top hid its own underside) are the table
+   (:mod:`scenelabel.scene.tables`);
 6. turn the responses into a distribution over background + classes per voxel and minimise the
    MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label, except
    the points of a support's voxels that lie above its surface's noise (the lowest centimetres
@@ -45,7 +47,6 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, orient_outward, surface_normals
@@ -53,11 +54,22 @@ from scenelabel.geometry.planes import NoPlaneFoundError, Plane, find_ground_pla
 from scenelabel.geometry.segment import blobs as segment_blobs
 from scenelabel.geometry.segment import split_blob
 from scenelabel.geometry.voxelize import MAX_VOXELS_PER_AXIS, voxelize
-from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
+from scenelabel.scene.blob_windows import BlobWindows, blob_placement
 from scenelabel.scene.contacts import Contacts, find_contacts
 from scenelabel.scene.fusion import image_evidence
 from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_voxels_mrf
+from scenelabel.scene.tables import (
+    CLUSTER_SIZE,
+    above_top,
+    fits,
+    held_up,
+    is_object,
+    leg_of_table,
+    piece_radius,
+    surrounded,
+    table_top,
+)
 from scenelabel.types import LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
 
 MODES = ("floor", "tabletop")
@@ -71,55 +83,10 @@ DEFAULT_LAMBDA = 3.0
 
 # Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
 PROBABILITY_FLOOR = 1e-4
-# A horizontal surface: normal within this angle of +z.
-_HORIZONTAL_DEG = 20.0
 OBJECT_LABEL = "object"
 """The label of things that stand on the ground or a support but fit none of the model's classes."""
 _OBJECT_COLOR = (150, 120, 200)
 
-# A sliding window claims the voxels within its side over this: the half-diagonal of the
-# class's footprint, which the window side exceeds by 15 % (synth.samples.WINDOW_MARGIN).
-_CLAIM_DIVISOR = 2.3
-# A blob at most this many window sides wide and window heights high may still be one object
-# of the class: its noise and flying points reach a little past the window (a soda can's blob
-# 10 % wider than its window was lost whole to off-centre windows). The window centred on it
-# then counts among the sliding ones; two touching objects reach 1.2 sides and more, and a
-# bookshelf a little wider than a chair's window is much higher.
-_ONE_OBJECT = 1.15
-# A window under which more than this share of the blob's points rise above one object of the
-# class (_ONE_OBJECT window heights) sees only the bottom of something taller: a coffee table's
-# window on a sofa sees a seat, its back and arms cut off above the window, and on a bookshelf
-# its lowest shelves. Its response does not count (see _under_taller).
-_TALLER = 0.25
-# Sliding windows step by this share of their side: every voxel of a blob then lies within a
-# claimed half-footprint of some window centre.
-_SLIDE_STEP = 0.4
-# A blob lower and narrower than this share of a class's window is no object of the class.
-_SPECK = 0.2
-# Nor is a blob on the ground shorter, along its longer side, than this share of its furniture
-# class's smaller objects (the model's object_lengths): a cabinet or a floor plant for a sofa. A
-# partial view keeps more of an object's length. Tables are exempt: a top hides its underside,
-# so their legs and pedestals come apart from them, shorter than any table, and are labelled on
-# their own; so are the tabletop classes, whose objects are cut apart by their points and may
-# come as a box's face.
-_SHORTER = 0.6
-# A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
-# to within this of the top's height.
-_LEG_WIDTH = 0.2
-_LEG_GAP = 0.15
-# Objects on a table top are cut apart where their points part by more than this many times
-# their spacing (within these metres): a few millimetres between them merge their voxels.
-_PIECE_SPACINGS = 2.5
-_PIECE_RADIUS = (0.004, 0.012)
-# What stands on a table's top and is wider than twice the largest tabletop window or higher
-# than 1.5 times it is part of the table: a few touching objects are narrower, and an object
-# up to half again its class's window high (the windows are sized to the class, not to each
-# instance).
-_CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
-# An object on a table's top has the top around it within this (metres).
-_SURROUND = 0.1
-# Height bins (metres) of the search for a table's top.
-_TOP_BIN = 0.01
 # Metres of the surroundings that pictures show around what was labelled, per mode.
 _FRAME_MARGIN = {"floor": 0.5, "tabletop": 0.1}
 
@@ -902,15 +869,15 @@ def classify_blobs(
     group = "furniture" if mode == "floor" else "tabletop"
     index = _PointIndex(xyz, grid.voxels.point_voxel, n_vox)
     results: list[BlobResult] = []
-    sampler = _Windows(model, grid.cloud, model.classes_of(group))
+    sampler = BlobWindows(model, grid.cloud, model.classes_of(group))
     tabletop = model.classes_of("tabletop")
-    objects: _Windows | None = None  # the tabletop classifiers' windows, made when a table is found
+    objects: BlobWindows | None = None  # the tabletop classifiers' windows, made when a table is found
     tables = [c for c in SUPPORT_CLASSES if c in model.classes_of(group)] if mode == "floor" and tabletop else []
     centres = grid.voxels.centers()
     # Contacts reach across the support's top voxel layer from the tolerance's height.
     reach = tolerance + grid.voxels.voxel_size
-    # Larger than this is no tabletop object, nor a few touching ones (see _CLUSTER_SIZE).
-    cluster = np.max([model.window_sizes[c] for c in tabletop], axis=0) * _CLUSTER_SIZE if tabletop else None
+    # Larger than this is no tabletop object, nor a few touching ones (see CLUSTER_SIZE).
+    cluster = np.max([model.window_sizes[c] for c in tabletop], axis=0) * CLUSTER_SIZE if tabletop else None
     contacts = []
     furniture: list[int] = []  # results of the blobs on the ground, by position in ``results``
     tops: list[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]] = []  # the tables' tops and labels
@@ -918,41 +885,41 @@ def classify_blobs(
         points = index.points_of(voxels)
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], 0.0)
-        placement = _placements(xyz[points, :2])
+        placement = blob_placement(xyz[points, :2])
         p = sampler.probabilities(xyz[points], 0.0, placement=placement)
         slid = sampler.slide(xyz[points], centres[voxels, :2], 0.0, centred=p, placement=placement)
-        top = _table_top(xyz[points], normals[points]) if tables else None
+        top = table_top(xyz[points], normals[points]) if tables else None
         on_top = np.zeros(len(voxels), dtype=bool)
         parts: list[BlobResult] = []
         if top is not None:
             height, lo, hi = top
-            on_top = _above_top(centres[voxels], height + tolerance, lo, hi)
+            on_top = above_top(centres[voxels], height + tolerance, lo, hi)
             if on_top.any() and not on_top.all():
                 # Table classifiers learned bare tables: look again with what stands on the top
                 # taken away, and keep the better response.
                 below = index.points_of(voxels[~on_top])
-                hidden = _above_top(sampler.xyz, height + tolerance, lo, hi)
+                hidden = above_top(sampler.xyz, height + tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
                 p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
             if on_top.any() and max(p[c] for c in tables) >= 0.5:
-                objects = objects or _Windows(model, grid.cloud, tabletop)
+                objects = objects or BlobWindows(model, grid.cloud, tabletop)
                 parts = _top_parts(
                     objects, grid, index, centres, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
                 surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
                 if any(
-                    _is_object(part, centres, model.window_sizes) and _surrounded(part, centres, surface)
+                    is_object(part, centres, model.window_sizes) and surrounded(part, centres, surface)
                     for part, _ in parts
                     if part.label in tabletop
                 ):
-                    p, slid = _held_up(p, slid, tables)
+                    p, slid = held_up(p, slid, tables)
         result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
         furniture.append(len(results))
         results.append(result)
         if result.label in tables and parts:
             for part, distribution in parts:
                 # Larger than any tabletop object (a hutch, a shelf above the top): the table's own.
-                if _fits(part.voxels, part.support_height, centres, cluster):
+                if fits(part.voxels, part.support_height, centres, cluster):
                     probs[part.voxels] = distribution
                     results.append(part)
             tops.append((height, lo, hi, probs[voxels[~on_top]].mean(axis=0), result.label))
@@ -967,7 +934,7 @@ def classify_blobs(
                 )
             )
     for i in furniture:
-        results[i] = _leg_of_table(results[i], probs, centres, tops, grid.voxels.voxel_size)
+        results[i] = leg_of_table(results[i], probs, centres, tops, grid.voxels.voxel_size)
     support = ~grid.standing
     if mode == "tabletop" and "table" in labels.names:
         support &= grid.on_support >= 0.5
@@ -1104,235 +1071,6 @@ class _PointIndex:
         return self.order[np.arange(lengths.sum()) + offsets]
 
 
-def _placements(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
-    """Window centre (x, y) and the yaws to try: the blob's principal axis and across it."""
-    mean = xy.mean(axis=0)
-    if len(xy) >= 3:
-        _, vectors = np.linalg.eigh(np.cov((xy - mean).T))
-        axis = vectors[:, -1]
-    else:
-        axis = np.array([1.0, 0.0])
-    yaw = float(np.arctan2(axis[1], axis[0]))
-    local = (xy - mean) @ np.array([[axis[0], -axis[1]], [axis[1], axis[0]]])
-    mid = (local.min(axis=0) + local.max(axis=0)) / 2
-    centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
-    return centre, [yaw, yaw + np.pi / 2]
-
-
-def _under_taller(heights: np.ndarray, window_height: float) -> bool:
-    """Whether a window ``window_height`` high sees only the bottom of what stands under it:
-    more than :data:`_TALLER` of the points' ``heights`` above the support rise above one object
-    of its class (:data:`_ONE_OBJECT` window heights)."""
-    return len(heights) > 0 and float((heights > window_height * _ONE_OBJECT).mean()) > _TALLER
-
-
-def _yaw_frame(yaw: float) -> np.ndarray:
-    """The 2 x 2 matrix whose columns are the horizontal axes at ``yaw`` and across it
-    (``xy @ frame`` gives coordinates along them)."""
-    return np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])
-
-
-def _principal_length(xy: np.ndarray, yaw: float) -> float:
-    """The blob's length along the longer of its axes at ``yaw`` and across it, between its 1st
-    and 99th percentiles (the noise and flying points at depth edges widen a blob's full extent
-    by tens of centimetres)."""
-    local = xy @ _yaw_frame(yaw)
-    return float((np.percentile(local, 99, axis=0) - np.percentile(local, 1, axis=0)).max())
-
-
-class _Windows:
-    """Classifier windows of some classes cut from one scene (thinned once for all blobs)."""
-
-    def __init__(self, model: SceneModel, scene: PointCloud, classes: Sequence[str]) -> None:
-        self.model = model
-        self.classes = tuple(classes)
-        # Windows see at most a couple of points per window voxel: thinning the cloud to half
-        # the finest window voxel of these classes changes little but the time spent cropping.
-        pitch = min((float(model.window_sizes[c].max()) / model.resolution for c in self.classes), default=1.0) / 2
-        self.cloud = scene.select(_thin(scene.xyz, pitch))
-        self.xyz = self.cloud.xyz.astype(np.float64)
-        self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
-        bounded = {c for c in self.classes if model.groups[c] == "furniture" and c not in SUPPORT_CLASSES}
-        self.shortest = {c: _SHORTER * model.object_lengths.get(c, 0.0) if c in bounded else 0.0 for c in self.classes}
-
-    def _standing_windows(
-        self,
-        nearby: PointCloud,
-        xy: np.ndarray,
-        height: float,
-        support_height: float,
-        size: np.ndarray,
-        yaws: Sequence[float],
-    ) -> list:
-        """The voxelised windows of one class at ``xy``, one per yaw, standing on the support.
-
-        As the training windows: centred at the object's mid-height (``height`` above the
-        support, at most the window's), so the support's surface is inside the bottom margin.
-        """
-        centre = (xy[0], xy[1], support_height + min(height, size[2]) / 2)
-        return [
-            voxelize_window(
-                nearby, Box(centre, size, yaw), resolution=self.model.resolution, attributes=self.model.voxel_attributes
-            )
-            for yaw in yaws
-        ]
-
-    def probabilities(
-        self,
-        points: np.ndarray,
-        support_height: float,
-        *,
-        classes: Sequence[str] | None = None,
-        drop: np.ndarray | None = None,
-        placement: tuple[np.ndarray, list[float]] | None = None,
-    ) -> dict[str, float]:
-        """Best-yaw ``p_vox`` of each class for the blob of ``points`` (levelled, (M, 3)).
-
-        The windows stand on ``support_height``; ``drop`` masks thinned points to leave out;
-        ``placement`` is the blob's :func:`_placements` where the caller has it. A class gets 0
-        without a window where the blob is far smaller than its objects, or much taller
-        (:func:`_under_taller`, as a sliding window under something taller).
-        """
-        classes = self.classes if classes is None else tuple(classes)
-        if not classes:
-            return {}
-        centre, yaws = _placements(points[:, :2]) if placement is None else placement
-        bounded = any(self.shortest[name] > 0 for name in classes)
-        length = _principal_length(points[:, :2], yaws[0]) if bounded else np.inf
-        heights = points[:, 2] - support_height
-        height = float(heights.max())
-        offsets = self.xyz[:, :2] - centre
-        dist2 = np.einsum("ij,ij->i", offsets, offsets)
-        keep = np.ones(len(dist2), dtype=bool) if drop is None else ~drop
-        diagonal = float(np.linalg.norm(points[:, :2].max(axis=0) - points[:, :2].min(axis=0)))
-        jobs, grids = [], []
-        out = {}
-        for name in classes:
-            size = self.model.window_sizes[name]
-            if length < self.shortest[name] or (height < _SPECK * size[2] and diagonal < _SPECK * size[0]):
-                out[name] = 0.0  # far smaller than the objects of the class: no window needed
-                continue
-            if _under_taller(heights, float(size[2])):
-                out[name] = 0.0  # the bottom of something much taller than the class
-                continue
-            nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
-            grids += self._standing_windows(nearby, centre, height, support_height, size, yaws)
-            jobs += [name] * len(yaws)
-        if grids:
-            features = self.model.features(grids)
-            jobs = np.asarray(jobs)
-            out.update(
-                {
-                    name: float(self.model.class_probability(name, features=features[jobs == name]).max())
-                    for name in classes
-                    if name not in out
-                }
-            )
-        return {name: out[name] for name in classes}
-
-    def slide(
-        self,
-        points: np.ndarray,
-        voxel_xy: np.ndarray,
-        support_height: float,
-        centred: dict[str, float],
-        placement: tuple[np.ndarray, list[float]] | None = None,
-    ) -> dict[str, np.ndarray]:
-        """Per-voxel ``p_vox`` of each class whose object is smaller than the blob of ``points``.
-
-        A blob wider than one object of a class (touching objects, an object against a larger
-        one) may hold several things: that class's window slides over it on a grid of
-        :data:`_SLIDE_STEP` of the window's side, along the blob's principal axes, at two yaws,
-        standing on the support, as the paper's detectors slide over images. Each voxel of the
-        blob takes the best response of the windows centred within an object's half-footprint
-        of it (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob
-        that may still be one object of the class (:data:`_ONE_OBJECT`) counts the window
-        centred on it among them (:meth:`probabilities`, its responses ``centred``). A window
-        standing under something much taller than the class (:data:`_TALLER`) counts as 0.
-        ``placement`` is as in :meth:`probabilities`.
-
-        Returns
-        -------
-        dict of str -> ndarray, shape (len(voxel_xy),)
-            Only the classes that slid; the others keep the single centred window's response.
-        """
-        centre, yaws = _placements(points[:, :2]) if placement is None else placement
-        frame = _yaw_frame(yaws[0])
-        local = (points[:, :2] - centre) @ frame
-        lo, hi = local.min(axis=0), local.max(axis=0)
-        blob_height = float(points[:, 2].max()) - support_height
-        jobs, grids, positions, headed, taller = [], [], {}, set(), {}
-        for name in self.classes:
-            size = self.model.window_sizes[name]
-            side = float(size[0])
-            if ((hi - lo) <= side).all():
-                continue
-            step = side * _SLIDE_STEP
-            u = np.arange(lo[0], hi[0] + step / 2, step)
-            v = np.arange(lo[1], hi[1] + step / 2, step)
-            grid_uv = np.stack(np.meshgrid(u, v, indexing="ij"), -1).reshape(-1, 2)
-            # Keep positions with some of the blob under them (not the empty corners of a bend).
-            near = ((grid_uv[:, None, :] - local[None, :: max(1, len(local) // 2000), :]) ** 2).sum(-1).min(axis=1)
-            grid_uv = grid_uv[near <= step**2]
-            world = centre + grid_uv @ frame.T
-            # One object of the class, noise and all, is at most a little wider and higher.
-            if ((hi - lo) <= side * _ONE_OBJECT).all() and blob_height <= size[2] * _ONE_OBJECT:
-                headed.add(name)
-            positions[name] = world
-            reach = self.reach[name]
-            # The scene's points that any of these windows can reach, gathered once.
-            region = np.flatnonzero(
-                ((self.xyz[:, :2] >= world.min(axis=0) - reach) & (self.xyz[:, :2] <= world.max(axis=0) + reach)).all(
-                    axis=1
-                )
-            )
-            region_xy = self.xyz[region, :2]
-            covered = []
-            for xy in world:
-                under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
-                z = points[under, 2] - support_height
-                covered.append(_under_taller(z, float(size[2])))
-                if covered[-1]:
-                    continue  # its response would not count: no window needed
-                offsets = region_xy - xy
-                nearby = self.cloud.select(region[np.einsum("ij,ij->i", offsets, offsets) <= reach**2])
-                height = float(z.max()) if len(z) else float(size[2])
-                grids += self._standing_windows(nearby, xy, height, support_height, size, yaws)
-                jobs += [name] * len(yaws)
-            taller[name] = np.array(covered, dtype=bool)
-        if not positions:
-            return {}
-        features = self.model.features(grids) if grids else None
-        jobs = np.asarray(jobs)
-        out = {}
-        for name, world in positions.items():
-            p = np.zeros(len(world))
-            if (~taller[name]).any():
-                p[~taller[name]] = (
-                    self.model.class_probability(name, features=features[jobs == name])
-                    .reshape(-1, len(yaws))
-                    .max(axis=1)
-                )
-            if name in headed:
-                world, p = np.vstack([centre, world]), np.r_[centred[name], p]
-            d2 = ((voxel_xy[:, None, :] - world[None, :, :]) ** 2).sum(-1)
-            claim = d2 <= (float(self.model.window_sizes[name][0]) / _CLAIM_DIVISOR) ** 2
-            best = np.where(claim, p[None, :], -1.0).max(axis=1)
-            out[name] = np.where(best >= 0, best, p[np.argmin(d2, axis=1)])
-        return out
-
-
-def _above_top(xyz: np.ndarray, height: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
-    """Mask of positions above ``height`` within the x/y box ``lo``-``hi`` (what stands on a top)."""
-    return (xyz[:, 2] > height) & (xyz[:, :2] >= lo).all(axis=1) & (xyz[:, :2] <= hi).all(axis=1)
-
-
-def _thin(xyz: np.ndarray, pitch: float) -> np.ndarray:
-    """Indices, ascending, of one point per occupied cell of a ``pitch``-metre grid."""
-    grid = voxelize(PointCloud(xyz), voxel_size=pitch, attributes=())
-    return np.sort(np.unique(grid.point_voxel, return_index=True)[1])
-
-
 def _assign(
     voxels: np.ndarray,
     p: dict[str, float],
@@ -1361,7 +1099,7 @@ def _assign(
 
 
 def _top_parts(
-    objects: "_Windows",
+    objects: BlobWindows,
     grid: SceneGrid,
     index: _PointIndex,
     centres: np.ndarray,
@@ -1380,7 +1118,7 @@ def _top_parts(
     pieces = []
     for blob in segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=mask):
         points = index.points_of(blob)
-        radius = _piece_radius(xyz[points])
+        radius = piece_radius(xyz[points])
         pieces += split_blob(
             blob, grid.voxels.point_voxel[points], xyz[points], centres[blob], radius, min_voxels=min_blob_voxels
         )
@@ -1389,91 +1127,11 @@ def _top_parts(
         points = index.points_of(part)
         if turn_normals:
             normals[points] = _turned_outward(xyz[points], normals[points], height)
-        placement = _placements(xyz[points, :2])
+        placement = blob_placement(xyz[points, :2])
         q = objects.probabilities(xyz[points], height, placement=placement)
         slid = objects.slide(xyz[points], centres[part, :2], height, centred=q, placement=placement)
         parts.append(_assign(part, q, "tabletop", height, labels, slid, rest))
     return parts
-
-
-def _piece_radius(xyz: np.ndarray) -> float:
-    """How far apart two points of one object may lie: :data:`_PIECE_SPACINGS` times the points'
-    median spacing (at most 2 000 of them sampled), within :data:`_PIECE_RADIUS`."""
-    sample = xyz[:: max(1, len(xyz) // 2000)]
-    spacing = float(np.median(cKDTree(xyz).query(sample, k=2)[0][:, 1]))
-    return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
-
-
-def _fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray) -> bool:
-    """Whether the voxels standing on ``support_height`` fit a window of ``size``: no higher, and
-    no wider (footprint diagonal) than its side."""
-    xyz = centres[voxels]
-    width = float(np.linalg.norm(xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)))
-    return float(xyz[:, 2].max()) - support_height <= size[2] and width <= size[0]
-
-
-def _is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
-    """Whether a part classified on a top is the size of an object of its class (a sofa's back or
-    a chair's is not)."""
-    return _fits(part.voxels, part.support_height, centres, window_sizes[part.label])
-
-
-def _surrounded(part: BlobResult, centres: np.ndarray, surface: np.ndarray) -> bool:
-    """Whether the top's surface voxels ``surface`` lie all around a part, within
-    :data:`_SURROUND` of its footprint, in each of eight directions: an object stands on a top,
-    where a chair's or a sofa's back rises from the edge of its seat."""
-    xy = centres[part.voxels, :2]
-    centre = xy.mean(axis=0)
-    radius = float(np.sqrt(((xy - centre) ** 2).sum(axis=1).max()))
-    offsets = centres[surface, :2] - centre
-    distance = np.sqrt((offsets**2).sum(axis=1))
-    ring = offsets[(distance > radius) & (distance <= radius + _SURROUND)]
-    sectors = np.floor((np.arctan2(ring[:, 1], ring[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int) % 8
-    return len(np.unique(sectors)) == 8
-
-
-def _held_up(
-    p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
-) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """The responses of a blob whose top holds objects the tabletop classifiers recognise, the
-    size of their class (:func:`_is_object`) and with the top all around them (:func:`_surrounded`).
-
-    Something that holds objects up and that a table classifier accepts is that table: the
-    other furniture classes' responses are capped below half the best table response (a coffee
-    table laden with a box, a bowl and a can otherwise reads as a chair seat).
-    """
-    cap = max(p[c] for c in tables) / 2
-    return (
-        {c: v if c in tables else min(v, cap) for c, v in p.items()},
-        {c: v if c in tables else np.minimum(v, cap) for c, v in slid.items()},
-    )
-
-
-def _leg_of_table(
-    result: BlobResult,
-    probs: np.ndarray,
-    centres: np.ndarray,
-    tops: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]],
-    voxel_size: float,
-) -> BlobResult:
-    """A slender blob standing under a table's top, up to just below it, is one of its legs.
-
-    The top hides its own underside from sensors above it, so a leg can come apart from its
-    table on the voxel grid and be classified alone, where no furniture window fits it. Such a
-    blob takes the table's distribution (written into ``probs``) and label.
-    """
-    if result.label in {label for *_, label in tops}:
-        return result
-    xyz = centres[result.voxels]
-    lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
-    if np.linalg.norm(hi - lo) > _LEG_WIDTH:
-        return result
-    for height, top_lo, top_hi, distribution, label in tops:
-        inside = (lo >= top_lo - voxel_size).all() and (hi <= top_hi + voxel_size).all()
-        if inside and height - _LEG_GAP <= xyz[:, 2].max() <= height:
-            probs[result.voxels] = distribution
-            return replace(result, label=label)
-    return result
 
 
 def combine_probabilities_per_voxel(
@@ -1507,28 +1165,6 @@ def combine_probabilities(p: dict[str, float], labels: LabelSet, rest: int | Non
         background, 0 elsewhere (see :func:`label_scene`'s Notes).
     """
     return combine_probabilities_per_voxel({name: np.array([value]) for name, value in p.items()}, labels, 1, rest)[0]
-
-
-def _table_top(xyz: np.ndarray, normals: np.ndarray):
-    """Height and x/y extent of a table blob's top: its highest large horizontal surface.
-
-    Horizontal points (normal within 20 degrees of vertical) are histogrammed by height in
-    1 cm bins; the top is the highest bin holding at least a third of the fullest bin (so the
-    top of a cereal box on the table, or a shelf under it, does not win). Returns
-    ``(height, lo (2,), hi (2,))`` or None when the blob has too few horizontal points.
-    """
-    flat = np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))
-    z = xyz[flat, 2]
-    if len(z) < 20:
-        return None
-    bins = np.floor(z / _TOP_BIN).astype(np.int64)
-    counts = np.bincount(bins - bins.min())
-    padded = np.pad(counts, 1)
-    smooth = padded[:-2] + padded[1:-1] + padded[2:]
-    level = bins.min() + int(np.flatnonzero(smooth >= smooth.max() / 3)[-1])
-    near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
-    top = xyz[flat][near]
-    return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
 
 
 def with_object_label(labels: LabelSet) -> LabelSet:

@@ -1,0 +1,146 @@
+"""Tables in a labelled scene: their tops, what stands on them, and their legs.
+
+A blob read as a table or a coffee table is looked at again by the scene pipeline: its top is
+found (:func:`table_top`), what stands above it is cut into objects (:func:`piece_radius` sets
+how far apart their points part), an object the size of its class (:func:`is_object`) with the
+top all around it (:func:`surrounded`) makes the blob a table (:func:`held_up`), and slender
+blobs under a top are its legs (:func:`leg_of_table`).
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from scenelabel.scene.pipeline import BlobResult
+
+# A horizontal surface: normal within this angle of +z.
+_HORIZONTAL_DEG = 20.0
+# A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
+# to within this of the top's height.
+_LEG_WIDTH = 0.2
+_LEG_GAP = 0.15
+# Objects on a table top are cut apart where their points part by more than this many times
+# their spacing (within these metres): a few millimetres between them merge their voxels.
+_PIECE_SPACINGS = 2.5
+_PIECE_RADIUS = (0.004, 0.012)
+# What stands on a table's top and is wider than twice the largest tabletop window or higher
+# than 1.5 times it is part of the table: a few touching objects are narrower, and an object
+# up to half again its class's window high (the windows are sized to the class, not to each
+# instance).
+CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
+# An object on a table's top has the top around it within this (metres).
+_SURROUND = 0.1
+# Height bins (metres) of the search for a table's top.
+_TOP_BIN = 0.01
+
+
+def above_top(xyz: np.ndarray, height: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mask of positions above ``height`` within the x/y box ``lo``-``hi`` (what stands on a top)."""
+    return (xyz[:, 2] > height) & (xyz[:, :2] >= lo).all(axis=1) & (xyz[:, :2] <= hi).all(axis=1)
+
+
+def piece_radius(xyz: np.ndarray) -> float:
+    """How far apart two points of one object may lie: :data:`_PIECE_SPACINGS` times the points'
+    median spacing (at most 2 000 of them sampled), within :data:`_PIECE_RADIUS`."""
+    sample = xyz[:: max(1, len(xyz) // 2000)]
+    spacing = float(np.median(cKDTree(xyz).query(sample, k=2)[0][:, 1]))
+    return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
+
+
+def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray) -> bool:
+    """Whether the voxels standing on ``support_height`` fit a window of ``size``: no higher, and
+    no wider (footprint diagonal) than its side."""
+    xyz = centres[voxels]
+    width = float(np.linalg.norm(xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)))
+    return float(xyz[:, 2].max()) - support_height <= size[2] and width <= size[0]
+
+
+def is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
+    """Whether a part classified on a top is the size of an object of its class (a sofa's back or
+    a chair's is not)."""
+    return fits(part.voxels, part.support_height, centres, window_sizes[part.label])
+
+
+def surrounded(part: BlobResult, centres: np.ndarray, surface: np.ndarray) -> bool:
+    """Whether the top's surface voxels ``surface`` lie all around a part, within
+    :data:`_SURROUND` of its footprint, in each of eight directions: an object stands on a top,
+    where a chair's or a sofa's back rises from the edge of its seat."""
+    xy = centres[part.voxels, :2]
+    centre = xy.mean(axis=0)
+    radius = float(np.sqrt(((xy - centre) ** 2).sum(axis=1).max()))
+    offsets = centres[surface, :2] - centre
+    distance = np.sqrt((offsets**2).sum(axis=1))
+    ring = offsets[(distance > radius) & (distance <= radius + _SURROUND)]
+    sectors = np.floor((np.arctan2(ring[:, 1], ring[:, 0]) + np.pi) / (2 * np.pi) * 8).astype(int) % 8
+    return len(np.unique(sectors)) == 8
+
+
+def held_up(
+    p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """The responses of a blob whose top holds objects the tabletop classifiers recognise, the
+    size of their class (:func:`is_object`) and with the top all around them (:func:`surrounded`).
+
+    Something that holds objects up and that a table classifier accepts is that table: the
+    other furniture classes' responses are capped below half the best table response (a coffee
+    table laden with a box, a bowl and a can otherwise reads as a chair seat).
+    """
+    cap = max(p[c] for c in tables) / 2
+    return (
+        {c: v if c in tables else min(v, cap) for c, v in p.items()},
+        {c: v if c in tables else np.minimum(v, cap) for c, v in slid.items()},
+    )
+
+
+def leg_of_table(
+    result: BlobResult,
+    probs: np.ndarray,
+    centres: np.ndarray,
+    tops: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]],
+    voxel_size: float,
+) -> BlobResult:
+    """A slender blob standing under a table's top, up to just below it, is one of its legs.
+
+    The top hides its own underside from sensors above it, so a leg can come apart from its
+    table on the voxel grid and be classified alone, where no furniture window fits it. Such a
+    blob takes the table's distribution (written into ``probs``) and label.
+    """
+    if result.label in {label for *_, label in tops}:
+        return result
+    xyz = centres[result.voxels]
+    lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
+    if np.linalg.norm(hi - lo) > _LEG_WIDTH:
+        return result
+    for height, top_lo, top_hi, distribution, label in tops:
+        inside = (lo >= top_lo - voxel_size).all() and (hi <= top_hi + voxel_size).all()
+        if inside and height - _LEG_GAP <= xyz[:, 2].max() <= height:
+            probs[result.voxels] = distribution
+            return replace(result, label=label)
+    return result
+
+
+def table_top(xyz: np.ndarray, normals: np.ndarray):
+    """Height and x/y extent of a table blob's top: its highest large horizontal surface.
+
+    Horizontal points (normal within 20 degrees of vertical) are histogrammed by height in
+    1 cm bins; the top is the highest bin holding at least a third of the fullest bin (so the
+    top of a cereal box on the table, or a shelf under it, does not win). Returns
+    ``(height, lo (2,), hi (2,))`` or None when the blob has too few horizontal points.
+    """
+    flat = np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))
+    z = xyz[flat, 2]
+    if len(z) < 20:
+        return None
+    bins = np.floor(z / _TOP_BIN).astype(np.int64)
+    counts = np.bincount(bins - bins.min())
+    padded = np.pad(counts, 1)
+    smooth = padded[:-2] + padded[1:-1] + padded[2:]
+    level = bins.min() + int(np.flatnonzero(smooth >= smooth.max() / 3)[-1])
+    near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
+    top = xyz[flat][near]
+    return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
