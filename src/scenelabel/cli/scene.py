@@ -15,6 +15,10 @@ _HMP3D = "scenelabel.features.hmp:HMP3D"
 _HMP3D_OPTIONS = ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter", "pool_size", "layer2_patch")
 
 
+# Where `bench scenes` finds each real data set by default.
+_BENCH_ROOTS = {"mosd": Path("../shared/data/pcl-mosd"), "office": Path("../shared/data/bobkov-office-segmentation")}
+
+
 def register(commands, group) -> None:
     """Add the scene-labelling subcommands."""
     p = commands.add_parser(
@@ -192,17 +196,24 @@ def register(commands, group) -> None:
     p = bench.add_parser(
         "scenes",
         help="label real scenes with the synthetic-only model and score them",
-        description="Label the real Kinect table-top scenes of mOSD with a model trained on synthetic "
-        "data only (tabletop mode) and score per point how well table and objects are told apart.",
+        description="Label scenes the model never saw and score them per point and per object: the real "
+        "Kinect table-top frames of mOSD (tabletop mode: table against objects), fresh synthetic scenes, or "
+        "a real office scan (floor mode: chairs and a table).",
     )
     p.add_argument(
         "--dataset",
-        choices=("mosd", "synth"),
+        choices=("mosd", "synth", "office"),
         default="mosd",
         help="mosd: the real Kinect table-top frames; synth: fresh synthetic scenes with seeds and shapes "
-        "apart from all training, captured with varied settings, positions and colours only",
+        "apart from all training, captured with varied settings, positions and colours only; office: a "
+        "real multi-view scan of a meeting room (chairs around a table), positions only",
     )
-    p.add_argument("--root", type=Path, default=Path("../shared/data/pcl-mosd"), help="dataset folder")
+    p.add_argument(
+        "--root",
+        type=Path,
+        default=None,
+        help="dataset folder (default " + ", ".join(f"{k}: {v}" for k, v in _BENCH_ROOTS.items()) + ")",
+    )
     p.add_argument(
         "--model",
         type=Path,
@@ -450,11 +461,22 @@ def _bench_scenes(args) -> int:
             other_objects=args.other_objects,
             sensor_artifacts=args.sensor_artifacts,
         )
+    elif args.dataset == "office":
+        from scenelabel.experiments.office import run_office_benchmark
+
+        result = run_office_benchmark(
+            args.root or _BENCH_ROOTS["office"], model=args.model, out=out, other_objects=args.other_objects, log=stage
+        )
     else:
         from scenelabel.experiments.mosd import run_mosd_benchmark
 
         result = run_mosd_benchmark(
-            args.root, model=args.model, out=out, use_mrf=not args.no_mrf, other_objects=args.other_objects, log=stage
+            args.root or _BENCH_ROOTS["mosd"],
+            model=args.model,
+            out=out,
+            use_mrf=not args.no_mrf,
+            other_objects=args.other_objects,
+            log=stage,
         )
     print(result["table"])
     print(f"results: {out}")

@@ -73,3 +73,13 @@ def load_default_model(
     if not is_built(folder):
         folder = build_default_model(config, n_jobs=n_jobs, log=log)
     return SceneModel.load(folder), folder
+
+
+def load_model(
+    folder: str | os.PathLike | None, *, log: Callable[[str], None] | None = None
+) -> tuple[SceneModel, Path]:
+    """The model saved in ``folder``, or the default model (:func:`load_default_model`) when
+    ``folder`` is None; and its folder."""
+    if folder is None:
+        return load_default_model(log=log)
+    return SceneModel.load(folder), Path(folder)

@@ -236,14 +236,11 @@ def run_mosd_benchmark(
     built on first use). The returned dict's ``table`` is the printed summary table.
     """
     from scenelabel.eval.report import format_table, write_json
-    from scenelabel.experiments.default_model import load_default_model
+    from scenelabel.experiments.default_model import load_model
 
     say = log or (lambda message: None)
     mosd_scenes(root)  # fail early, before any training, when the data is absent
-    if model is None:
-        scene_model, model = load_default_model(log=say)
-    else:
-        scene_model = SceneModel.load(model)
+    scene_model, model = load_model(model, log=say)
     say(
         f"labelling mOSD scenes in {root} with {model} (tabletop mode, MRF {'on' if use_mrf else 'off'}"
         f"{', other objects labelled object' if other_objects else ''})"

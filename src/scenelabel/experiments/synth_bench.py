@@ -19,7 +19,6 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
-from pathlib import Path
 from typing import Callable, Iterator, Sequence
 
 import numpy as np
@@ -425,17 +424,12 @@ def run_synth_benchmark(
     ``sensor_artifacts`` goes to :func:`iter_bench_scenes`.
     """
     from scenelabel.eval.report import write_json
-    from scenelabel.experiments.default_model import load_default_model
+    from scenelabel.experiments.default_model import load_model
     from scenelabel.experiments.demo import TABLE_ORDER, paper_table_one
-    from scenelabel.learn.model import SceneModel
     from scenelabel.synth.scenes import LABELS
 
     say = log or (lambda message: None)
-    if model is None:
-        scene_model, model_path = load_default_model(log=say)
-    else:
-        model_path = Path(model)
-        scene_model = SceneModel.load(model_path)
+    scene_model, model_path = load_model(model, log=say)
     if tuple(scene_model.label_set.names) != tuple(LABELS.names):
         raise InvalidInputError(
             f"{model_path}: the benchmark's truth uses the built-in classes "
