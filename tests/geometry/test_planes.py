@@ -86,6 +86,20 @@ def test_ground_is_below_the_table_and_levelled_to_z0():
     assert abs(np.linalg.norm(level.viewpoint[3:]) - 1) < 1e-12
 
 
+def test_a_plane_with_much_under_it_is_not_the_ground():
+    """Seats and a table top of a room scanned without its floor, their legs under them."""
+    rng = np.random.default_rng(3)
+    tops = _plane_points(rng, [0, 0, 1], -0.45, 4000, half=1.0)
+    legs = np.c_[rng.uniform(-1, 1, (1500, 2)), rng.uniform(0.0, 0.4, 1500)]
+    backs = np.c_[rng.uniform(-1, 1, (1500, 2)), rng.uniform(0.5, 0.9, 1500)]
+    with pytest.raises(NoPlaneFoundError, match="under it"):
+        find_ground_plane(np.concatenate([tops, legs, backs]), random_state=0)
+    # With its floor in view the floor is the ground, the legs standing on it.
+    floor = _plane_points(rng, [0, 0, 1], 0.0, 4000, half=1.5)
+    ground, _ = find_ground_plane(np.concatenate([tops, legs, backs, floor]), random_state=0)
+    assert abs(ground.offset) < 0.01
+
+
 def test_level_transform_flips_to_up_hint_and_handles_upside_down():
     transform = level_transform(Plane([0, 0, -1], 0.5))  # the plane z = 0.5, normal down
     np.testing.assert_allclose(transform[:3, :3], np.eye(3))

@@ -335,6 +335,19 @@ def test_stages_level_the_scene_keep_given_normals_and_voxelize_above_the_ground
     assert standing[floor].mean() < 0.01 and standing[~floor].mean() > 0.9
 
 
+def test_a_room_scanned_without_its_floor_stands_on_its_lowest_points():
+    from scenelabel.scene.pipeline import level_scene
+
+    room = make_room(np.random.default_rng(2))
+    standing = room.select(np.flatnonzero(room.fields["label"] != 0))  # the floor left out
+    said = []
+    scene = level_scene(standing, "floor", log=said.append)
+    # Not the table's top (its sides reach down under it): the lowest points, level with +z.
+    assert any("no floor found" in line for line in said)
+    np.testing.assert_allclose(scene.transform[:3, :3], np.eye(3))
+    assert abs(np.percentile(scene.xyz[:, 2], 0.1)) < 1e-9 and scene.xyz[:, 2].max() > 0.7
+
+
 def test_data_term_is_the_log_of_the_voxel_distribution_without_image_evidence():
     from scenelabel.scene.pipeline import voxel_data_term
 

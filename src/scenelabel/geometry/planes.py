@@ -221,10 +221,11 @@ def find_ground_plane(
     max_angle_deg: float = 30.0,
     min_fraction: float = 0.05,
     max_planes: int = 4,
+    max_below: float = 0.05,
     max_iterations: int = 1000,
     random_state: int | np.random.Generator | None = None,
 ) -> tuple[Plane, np.ndarray]:
-    """The ground: the lowest large plane roughly perpendicular to ``up_hint``.
+    """The ground: the lowest large plane roughly perpendicular to ``up_hint``, with nothing much under it.
 
     Parameters
     ----------
@@ -240,6 +241,11 @@ def find_ground_plane(
         A candidate plane must hold at least this fraction of the finite points.
     max_planes : int, default 4
         Most horizontal candidate planes extracted.
+    max_below : float, default 0.05
+        A candidate with more than this fraction of the finite points lying more than five
+        ``distance_threshold`` under it is not the ground: a floor has nothing under it but its
+        noise, where the seats and table tops of a scan without its floor have chairs' and
+        tables' legs.
     max_iterations, random_state
         As in :func:`fit_plane_ransac`.
 
@@ -255,9 +261,10 @@ def find_ground_plane(
     Heuristic: planes tilted at most ``max_angle_deg`` from ``up_hint`` are peeled off the
     cloud one after another by constrained RANSAC (removing each one's points within twice the
     threshold, so a noisy floor does not come back as a parallel twin), while they hold at
-    least ``min_fraction`` of the points; of these candidates the one whose inliers have the
-    lowest median height along ``up_hint`` is the ground. In a room this is the floor below
-    table tops; in a table-top scan with no floor in view it is the table.
+    least ``min_fraction`` of the points; of these candidates, those with little under them
+    (``max_below``), the one whose inliers have the lowest median height along ``up_hint`` is
+    the ground. In a room this is the floor below table tops; in a table-top scan with no floor
+    in view it is the table; a room scanned without its floor has none.
     """
     xyz = cloud.xyz if isinstance(cloud, PointCloud) else np.asarray(cloud)
     if xyz.ndim != 2 or xyz.shape[1] != 3:
@@ -283,12 +290,14 @@ def find_ground_plane(
             )
         except NoPlaneFoundError:
             break
-        candidates.append((float(np.median(xyz[remaining[inliers]] @ up)), plane))
+        under = float((plane.distance(xyz[finite]) < -5 * distance_threshold).mean())
+        if under <= max_below:
+            candidates.append((float(np.median(xyz[remaining[inliers]] @ up)), plane))
         remaining = remaining[np.abs(plane.distance(xyz[remaining])) > 2 * distance_threshold]
     if not candidates:
         raise NoPlaneFoundError(
             f"no plane within {max_angle_deg} degrees of up {up.round(3).tolist()} holds "
-            f"{min_fraction:.0%} of the points"
+            f"{min_fraction:.0%} of the points with at most {max_below:.0%} of them under it"
         )
     ground = min(candidates, key=lambda c: c[0])[1]
     with np.errstate(invalid="ignore"):

@@ -81,6 +81,9 @@ _CAMERA_UP = (0.0, -1.0, 0.0)
 # Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
 DEFAULT_LAMBDA = 3.0
 
+# The ground without a floor plane ("min-z", or a scan without its floor) lies at this
+# percentile of the heights: the lowest points less a few strays.
+_LOWEST_PERCENTILE = 0.1
 # Smallest probability any label keeps, so that -ln p stays finite in the MRF data term.
 PROBABILITY_FLOOR = 1e-4
 OBJECT_LABEL = "object"
@@ -490,7 +493,8 @@ def label_scene(
         ``scenelabel label`` does (:func:`resolve_mode`).
     ground : None, "auto", "min-z" or Plane
         The plane things stand on (the floor, or the support in tabletop mode). None and
-        ``"auto"`` find it by RANSAC (the lowest large plane facing ``up_hint`` in floor mode;
+        ``"auto"`` find it by RANSAC (the lowest large plane facing ``up_hint`` with little
+        under it in floor mode, else, in a room scanned without its floor, the lowest points;
         the largest plane, facing the sensor, in tabletop mode); ``"min-z"`` takes the scene as
         already level with the plane at the lowest z (0.1st percentile, against stray points);
         a :class:`Plane` is used as given.
@@ -576,7 +580,9 @@ def label_scene(
     timer = _StageTimer(log)
     voxel_size = _checked_voxel_size(cloud, mode, voxel_size)
     # Level first: estimated normals are then oriented in the levelled frame.
-    scene = level_scene(cloud, mode, ground=ground, up_hint=up_hint, tolerance=ground_tolerance, rng=random_state)
+    scene = level_scene(
+        cloud, mode, ground=ground, up_hint=up_hint, tolerance=ground_tolerance, rng=random_state, log=timer.say
+    )
     timer.lap("level")
     normals, estimated = scene_normals(scene, cloud, method=normals_method, k=normals_k)
     timer.lap("normals")
@@ -726,18 +732,22 @@ def level_scene(
     up_hint: Sequence[float] = _UP,
     tolerance: float = 0.02,
     rng: int | None = 0,
+    log: Callable[[str], None] | None = None,
 ) -> LevelledScene:
     """The ``level`` stage of :func:`label_scene`: the finite points moved so that the ground
     (floor mode) or the support (tabletop mode) is z = 0 with up along +z.
 
-    ``ground`` is as :func:`label_scene`'s; ``rng`` seeds RANSAC.
+    ``ground`` is as :func:`label_scene`'s; ``rng`` seeds RANSAC. In floor mode a scene whose
+    horizontal planes all have much under them (seats and table tops of a room scanned without
+    its floor: :func:`~scenelabel.geometry.planes.find_ground_plane`) is levelled at its lowest
+    points instead, level with ``up_hint``, and ``log`` says so.
     """
     valid = cloud.finite_mask()
     xyz = cloud.xyz[valid].astype(np.float64)
     sensor = None
     if cloud.viewpoint is not None and np.isfinite(np.asarray(cloud.viewpoint, dtype=np.float64)[:3]).all():
         sensor = np.asarray(cloud.viewpoint, dtype=np.float64)[:3]
-    transform = _levelling(xyz, mode, ground, up_hint, sensor, tolerance, rng)
+    transform = _levelling(xyz, mode, ground, up_hint, sensor, tolerance, rng, log or (lambda message: None))
     rotation, shift = transform[:3, :3], transform[:3, 3]
     return LevelledScene(
         valid=valid,
@@ -1028,6 +1038,7 @@ def _levelling(
     sensor: np.ndarray | None,
     tolerance: float,
     random_state: int | None,
+    say: Callable[[str], None],
 ) -> np.ndarray:
     """The 4 x 4 transform that puts the ground (or the support) at z = 0 with up along +z."""
     up = np.asarray(up_hint, dtype=np.float64)
@@ -1035,14 +1046,24 @@ def _levelling(
         return level_transform(ground, up_hint=up)
     if ground == "min-z":
         transform = np.eye(4)
-        transform[2, 3] = -float(np.percentile(xyz[:, 2], 0.1))
+        transform[2, 3] = -float(np.percentile(xyz[:, 2], _LOWEST_PERCENTILE))
         return transform
     if ground not in (None, "auto"):
         raise InvalidInputError(f"ground must be 'auto', 'min-z' or a Plane, got {ground!r}")
-    try:
-        if mode == "floor":
+    if mode == "floor":
+        try:
             plane, _ = find_ground_plane(xyz, up_hint=up, distance_threshold=tolerance, random_state=random_state)
-            return level_transform(plane, up_hint=up)
+        except NoPlaneFoundError as exc:
+            # A room scanned without its floor (or with too little of it): what stands lowest
+            # stands on the ground, level with the up hint.
+            up = up / np.linalg.norm(up)
+            plane = Plane(up, -float(np.percentile(xyz @ up, _LOWEST_PERCENTILE)))
+            say(
+                f"  no floor found ({exc}): the ground is taken at the lowest points, "
+                f"level with up {up.round(3).tolist()}"
+            )
+        return level_transform(plane, up_hint=up)
+    try:
         plane, _ = fit_plane_ransac(xyz, distance_threshold=tolerance / 2, random_state=random_state)
     except NoPlaneFoundError as exc:
         raise InvalidInputError(f"cannot level the scene: {exc}; give the ground as 'min-z' if it is level") from None
