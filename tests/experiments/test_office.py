@@ -17,12 +17,13 @@ LABELS = LabelSet.from_names(["chair", "table"])
 
 def test_the_truth_gives_the_named_segments_their_class_and_the_rest_background():
     segments = np.array([0, 6, 6, 16, 5, 8])
-    truth = office_truth(segments, {"chair": (6, 8), "table": (16,)}, LABELS)
+    truth = office_truth("room", segments, {"chair": (6, 8), "table": (16,)}, LABELS)
+    assert truth.name == "room"
     chair, table, background = LABELS.id_of("chair"), LABELS.id_of("table"), LABELS.background
     np.testing.assert_array_equal(truth.labels, [background, chair, chair, table, background, chair])
     np.testing.assert_array_equal(truth.instances, [0, 6, 6, 16, 0, 8])  # one object per named segment
     with pytest.raises(InvalidInputError, match="'sofa'"):
-        office_truth(segments, {"sofa": (4,)}, LABELS)
+        office_truth("room", segments, {"sofa": (4,)}, LABELS)
 
 
 def test_missing_scans_are_refused(tmp_path):
@@ -35,18 +36,23 @@ def root():
     return data_path("bobkov-office-segmentation")  # skips when the data is absent, before any training
 
 
-def test_the_named_segments_are_chairs_around_a_table(root):
-    """The naming of :data:`OFFICE_TRUTH` holds for the file at hand: sizes and places."""
+@pytest.fixture(scope="module")
+def scan(root):
+    """The scored scan, read once."""
     from scenelabel.io.pcd import read_pcd
 
-    cloud = read_pcd(root / "room2_gt_coarse.pcd")
-    segments = cloud.fields["label"].astype(np.int64)
-    floor = float(np.percentile(cloud.xyz[:, 2], 0.5))
-    table = cloud.xyz[np.isin(segments, OFFICE_TRUTH["room2_gt_coarse.pcd"]["table"])]
+    return read_pcd(root / "room2_gt_coarse.pcd")
+
+
+def test_the_named_segments_are_chairs_around_a_table(scan):
+    """The naming of :data:`OFFICE_TRUTH` holds for the file at hand: sizes and places."""
+    segments = scan.fields["label"].astype(np.int64)
+    floor = float(np.percentile(scan.xyz[:, 2], 0.5))
+    table = scan.xyz[np.isin(segments, OFFICE_TRUTH["room2_gt_coarse.pcd"]["table"])]
     lo, hi = table[:, :2].min(axis=0), table[:, :2].max(axis=0)
     assert sorted(np.round(hi - lo, 1)) == [1.5, 2.6]
     for chair in OFFICE_TRUTH["room2_gt_coarse.pcd"]["chair"]:
-        xyz = cloud.xyz[segments == chair]
+        xyz = scan.xyz[segments == chair]
         width = xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)
         assert 0.55 <= width.min() and width.max() <= 0.75
         assert 0.85 <= xyz[:, 2].max() - floor <= 1.0  # a chair's back
@@ -67,13 +73,13 @@ def model_dir(tmp_path_factory):
     return folder / "model"
 
 
-def test_the_office_scan_is_labelled_and_scored_per_point_and_per_object(root, model_dir, tmp_path):
+def test_the_office_scan_is_labelled_and_scored_per_point_and_per_object(root, scan, model_dir, tmp_path):
     out = tmp_path / "office.json"
     said = []
     result = run_office_benchmark(root, model=model_dir, out=out, log=said.append)
     mrf = result["methods"]["hmp3d_mrf"]
     support = dict(zip(mrf["points"]["names"], mrf["points"]["per_class"]["support"]))
-    segments = _segments(root)
+    segments = scan.fields["label"]
     for name, ids in OFFICE_TRUTH["room2_gt_coarse.pcd"].items():
         assert support[name] == np.isin(segments, ids).sum()
     assert support["background"] == len(segments) - support["chair"] - support["table"]
@@ -84,9 +90,3 @@ def test_the_office_scan_is_labelled_and_scored_per_point_and_per_object(root, m
         "room2_gt_coarse.pcd": {c: list(ids) for c, ids in OFFICE_TRUTH["room2_gt_coarse.pcd"].items()}
     }
     assert any(line.startswith("  room2_gt_coarse: 123692 points") for line in said)
-
-
-def _segments(root):
-    from scenelabel.io.pcd import read_pcd
-
-    return read_pcd(root / "room2_gt_coarse.pcd").fields["label"]

@@ -38,11 +38,13 @@ OFFICE_TRUTH: dict[str, dict[str, tuple[int, ...]]] = {
 METHODS = ("hmp3d", "hmp3d_mrf")  # the scan has no frames: the voxel rows only
 
 
-def office_truth(segments: np.ndarray, classes: dict[str, tuple[int, ...]], labels: LabelSet) -> BenchScene:
+def office_truth(name: str, segments: np.ndarray, classes: dict[str, tuple[int, ...]], labels: LabelSet) -> BenchScene:
     """The truth of a scan as the synthetic benchmark keeps it: class id and object id per point.
 
     Parameters
     ----------
+    name : str
+        The scan's name in the tables.
     segments : ndarray, shape (N,)
         The scan's object id per point.
     classes : dict of str -> tuple of int
@@ -59,13 +61,13 @@ def office_truth(segments: np.ndarray, classes: dict[str, tuple[int, ...]], labe
     segments = np.asarray(segments, dtype=np.int64)
     truth = np.full(len(segments), labels.background, dtype=np.int64)
     instances = np.zeros(len(segments), dtype=np.int64)
-    for name, ids in classes.items():
-        if name not in labels.names:
-            raise InvalidInputError(f"the office truth names {name!r}, which the model has no class for")
+    for class_name, ids in classes.items():
+        if class_name not in labels.names:
+            raise InvalidInputError(f"the office truth names {class_name!r}, which the model has no class for")
         mine = np.isin(segments, ids)
-        truth[mine] = labels.id_of(name)
+        truth[mine] = labels.id_of(class_name)
         instances[mine] = segments[mine]
-    return BenchScene("", "office", None, truth, instances, None)
+    return BenchScene(name, "office", None, truth, instances, None)
 
 
 def run_office_benchmark(
@@ -104,8 +106,7 @@ def run_office_benchmark(
         cloud = read_pcd(path)
         if "label" not in cloud.fields:
             raise InvalidInputError(f"{path}: no 'label' field; not a segmented office scan")
-        truth = office_truth(cloud.fields["label"], OFFICE_TRUTH[path.name], scene_model.label_set)
-        scenes.append(BenchScene(path.stem, "office", None, truth.labels, truth.instances, None))
+        scenes.append(office_truth(path.stem, cloud.fields["label"], OFFICE_TRUTH[path.name], scene_model.label_set))
         # Positions only, as the scan carries them: its segment ids are the truth.
         labeling = label_scene(PointCloud(cloud.xyz), scene_model, mode="floor", other_objects=other_objects)
         for method, labels in zip(METHODS, (labeling.labels_unary, labeling.labels)):

@@ -70,13 +70,14 @@ class BenchScene:
     ----------
     name : str
     kind : str
-    cloud : PointCloud
-        Positions and colours only.
+    cloud : PointCloud or None
+        Positions and colours only (None for a real scan scored from its truth alone).
     labels : ndarray, shape (N,), int64
         True class id per point (the built-in label set).
     instances : ndarray, shape (N,), int64
         True object id per point (0: floor and other background).
-    settings : CaptureSettings
+    settings : CaptureSettings or None
+        None for a real scan.
     frames : list of RGBDFrame
         The posed colour and depth frames of the capture (no per-pixel truth), when asked for.
     """

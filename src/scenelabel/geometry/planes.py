@@ -274,6 +274,7 @@ def find_ground_plane(
     min_points = max(3, int(np.ceil(min_fraction * finite.sum())))
     rng = np.random.default_rng(random_state)
     remaining = np.flatnonzero(finite)
+    finite_xyz = xyz[finite]
     candidates: list[tuple[float, Plane]] = []
     for _ in range(max_planes):
         if len(remaining) < min_points:
@@ -290,7 +291,7 @@ def find_ground_plane(
             )
         except NoPlaneFoundError:
             break
-        under = float((plane.distance(xyz[finite]) < -5 * distance_threshold).mean())
+        under = float((plane.distance(finite_xyz) < -5 * distance_threshold).mean())
         if under <= max_below:
             candidates.append((float(np.median(xyz[remaining[inliers]] @ up)), plane))
         remaining = remaining[np.abs(plane.distance(xyz[remaining])) > 2 * distance_threshold]

@@ -1045,9 +1045,7 @@ def _levelling(
     if isinstance(ground, Plane):
         return level_transform(ground, up_hint=up)
     if ground == "min-z":
-        transform = np.eye(4)
-        transform[2, 3] = -float(np.percentile(xyz[:, 2], _LOWEST_PERCENTILE))
-        return transform
+        return level_transform(_lowest_points_plane(xyz, np.array([0.0, 0.0, 1.0])))
     if ground not in (None, "auto"):
         raise InvalidInputError(f"ground must be 'auto', 'min-z' or a Plane, got {ground!r}")
     if mode == "floor":
@@ -1056,11 +1054,10 @@ def _levelling(
         except NoPlaneFoundError as exc:
             # A room scanned without its floor (or with too little of it): what stands lowest
             # stands on the ground, level with the up hint.
-            up = up / np.linalg.norm(up)
-            plane = Plane(up, -float(np.percentile(xyz @ up, _LOWEST_PERCENTILE)))
+            plane = _lowest_points_plane(xyz, up)
             say(
                 f"  no floor found ({exc}): the ground is taken at the lowest points, "
-                f"level with up {up.round(3).tolist()}"
+                f"level with up {plane.normal.round(3).tolist()}"
             )
         return level_transform(plane, up_hint=up)
     try:
@@ -1072,6 +1069,12 @@ def _levelling(
     if plane.normal @ facing < 0:
         plane = plane.flipped()
     return level_transform(plane, up_hint=plane.normal)
+
+
+def _lowest_points_plane(xyz: np.ndarray, up: np.ndarray) -> Plane:
+    """The plane perpendicular to ``up`` at the points' :data:`_LOWEST_PERCENTILE` height along it."""
+    up = up / np.linalg.norm(up)
+    return Plane(up, -float(np.percentile(xyz @ up, _LOWEST_PERCENTILE)))
 
 
 class _PointIndex:
