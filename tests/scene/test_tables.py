@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from scenelabel.scene.pipeline import BlobResult, combine_probabilities
-from scenelabel.scene.tables import held_up, surrounded, table_top
+from scenelabel.scene.tables import fits, held_up, leg_of_table, surrounded, table_top
 from scenelabel.types import LabelSet
 
 
@@ -28,6 +28,46 @@ def test_an_object_has_the_top_all_around_it_and_a_seat_back_does_not():
     blob = lambda rows: BlobResult(rows, "tabletop", {}, "coffee_mug", 0.45)  # noqa: E731
     assert surrounded(blob(len(top) + np.arange(len(mug))), centres, surface)
     assert not surrounded(blob(len(top) + len(mug) + np.arange(len(back))), centres, surface)
+
+
+def test_a_noisy_tops_specks_joined_to_an_object_do_not_widen_it():
+    # A cereal box on a top at 0.35 m, on a 2 cm grid, joined to a sparse layer of voxels just
+    # above the top where its noisy points scatter, 0.7 m across; and a hutch as wide as that
+    # all the way up.
+    g = np.arange(-0.35, 0.36, 0.02)
+    skin = np.array([(x, 0.0, 0.375) for x in g])
+    box = np.array([(x, y, z) for x in (-0.1, -0.06, -0.02, 0.02, 0.06, 0.1) for y in (-0.02, 0.02) for z in np.arange(0.375, 0.56, 0.02)])
+    hutch = np.array([(x, 0.0, z) for x in g for z in np.arange(0.375, 0.56, 0.02)])
+    cluster = np.array([0.6, 0.6, 0.46])
+    reach = 0.04
+    with_skin = np.concatenate([skin, box])
+    assert not fits(np.arange(len(with_skin)), 0.35, with_skin, cluster)
+    assert fits(np.arange(len(with_skin)), 0.35, with_skin, cluster, reach)
+    assert not fits(np.arange(len(hutch)), 0.35, hutch, cluster, reach)
+    # A flat thing of the lowest layer alone keeps its own footprint.
+    assert not fits(np.arange(len(skin)), 0.35, skin, cluster, reach)
+
+
+def test_what_holds_a_top_up_and_no_class_claims_is_the_table():
+    # A coffee table's top at 0.45 m over 1.0 x 0.6 m; under it, parted from it, four legs
+    # joined by a shelf at 0.12 m, seen up to 0.3 m (the top hides the rest).
+    g = np.arange(-0.4, 0.41, 0.02)
+    shelf = [(x, y, 0.13) for x in g for y in np.arange(-0.24, 0.25, 0.02)]
+    legs = [(sx * 0.4, sy * 0.24, z) for sx in (-1, 1) for sy in (-1, 1) for z in np.arange(0.01, 0.3, 0.02)]
+    centres = np.array(shelf + legs)
+    table = np.array([0.1, 0.9, 0.0])
+    tops = [(0.45, np.array([-0.5, -0.3]), np.array([0.5, 0.3]), table, "coffee_table")]
+    under = BlobResult(np.arange(len(centres)), "furniture", {"chair": 0.06}, "object", 0.0)
+    probs = np.zeros((len(centres), 3))
+    assert leg_of_table(under, probs, centres, tops, 0.02, "object").label == "coffee_table"
+    np.testing.assert_allclose(probs, np.tile(table, (len(centres), 1)))
+    # Claimed by a class, standing beyond the top, or rising above it: not the table's.
+    claimed = BlobResult(under.voxels, "furniture", {"chair": 0.9}, "chair", 0.0)
+    assert leg_of_table(claimed, probs, centres, tops, 0.02, "object").label == "chair"
+    beyond = centres + [0.3, 0.0, 0.0]
+    assert leg_of_table(under, probs, beyond, tops, 0.02, "object").label == "object"
+    above = centres * [1.0, 1.0, 2.0]
+    assert leg_of_table(under, probs, above, tops, 0.02, "object").label == "object"
 
 
 def testtable_top_is_the_highest_large_surface():

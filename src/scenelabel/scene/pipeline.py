@@ -918,7 +918,7 @@ def classify_blobs(
                 )
                 surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
                 if any(
-                    is_object(part, centres, model.window_sizes) and surrounded(part, centres, surface)
+                    is_object(part, centres, model.window_sizes, reach) and surrounded(part, centres, surface)
                     for part, _ in parts
                     if part.label in tabletop
                 ):
@@ -929,7 +929,7 @@ def classify_blobs(
         if result.label in tables and parts:
             for part, distribution in parts:
                 # Larger than any tabletop object (a hutch, a shelf above the top): the table's own.
-                if fits(part.voxels, part.support_height, centres, cluster):
+                if fits(part.voxels, part.support_height, centres, cluster, reach):
                     probs[part.voxels] = distribution
                     results.append(part)
             tops.append((height, lo, hi, probs[voxels[~on_top]].mean(axis=0), result.label))
@@ -944,7 +944,7 @@ def classify_blobs(
                 )
             )
     for i in furniture:
-        results[i] = leg_of_table(results[i], probs, centres, tops, grid.voxels.voxel_size)
+        results[i] = leg_of_table(results[i], probs, centres, tops, grid.voxels.voxel_size, labels.names[rest])
     support = ~grid.standing
     if mode == "tabletop" and "table" in labels.names:
         support &= grid.on_support >= 0.5

@@ -4,7 +4,7 @@ A blob read as a table or a coffee table is looked at again by the scene pipelin
 found (:func:`table_top`), what stands above it is cut into objects (:func:`piece_radius` sets
 how far apart their points part), an object the size of its class (:func:`is_object`) with the
 top all around it (:func:`surrounded`) makes the blob a table (:func:`held_up`), and slender
-blobs under a top are its legs (:func:`leg_of_table`).
+blobs under a top, and those no class claims, are what holds it up (:func:`leg_of_table`).
 """
 
 from __future__ import annotations
@@ -21,9 +21,10 @@ if TYPE_CHECKING:
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
 # A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
-# to within this of the top's height.
+# to within this of the top's height (the top and its shadow hide the rest: a pedestal's column
+# was seen up to 15 cm under its top).
 _LEG_WIDTH = 0.2
-_LEG_GAP = 0.15
+_LEG_GAP = 0.2
 # Objects on a table top are cut apart where their points part by more than this many times
 # their spacing (within these metres): a few millimetres between them merge their voxels.
 _PIECE_SPACINGS = 2.5
@@ -52,18 +53,25 @@ def piece_radius(xyz: np.ndarray) -> float:
     return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
 
 
-def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray) -> bool:
+def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray, skin: float = 0.0) -> bool:
     """Whether the voxels standing on ``support_height`` fit a window of ``size``: no higher, and
-    no wider (footprint diagonal) than its side."""
+    no wider (footprint diagonal) than its side.
+
+    The footprint is that of the voxels more than ``skin`` above the support (all of them when
+    none are): a noisy top's points scatter above it into the lowest voxel layer, and those
+    specks joined to an object would widen it by the top's width.
+    """
     xyz = centres[voxels]
-    width = float(np.linalg.norm(xyz[:, :2].max(axis=0) - xyz[:, :2].min(axis=0)))
+    body = xyz[xyz[:, 2] > support_height + skin]
+    foot = (body if len(body) else xyz)[:, :2]
+    width = float(np.linalg.norm(foot.max(axis=0) - foot.min(axis=0)))
     return float(xyz[:, 2].max()) - support_height <= size[2] and width <= size[0]
 
 
-def is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray]) -> bool:
+def is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray], skin: float = 0.0) -> bool:
     """Whether a part classified on a top is the size of an object of its class (a sofa's back or
-    a chair's is not)."""
-    return fits(part.voxels, part.support_height, centres, window_sizes[part.label])
+    a chair's is not); ``skin`` as for :func:`fits`."""
+    return fits(part.voxels, part.support_height, centres, window_sizes[part.label], skin)
 
 
 def surrounded(part: BlobResult, centres: np.ndarray, surface: np.ndarray) -> bool:
@@ -103,18 +111,22 @@ def leg_of_table(
     centres: np.ndarray,
     tops: Sequence[tuple[float, np.ndarray, np.ndarray, np.ndarray, str]],
     voxel_size: float,
+    unclaimed: str,
 ) -> BlobResult:
-    """A slender blob standing under a table's top, up to just below it, is one of its legs.
+    """A blob standing under a table's top, up to just below it, that is slender or that no
+    class claims (labelled ``unclaimed``), is the table's own: one of its legs, or its legs and
+    a shelf between them.
 
-    The top hides its own underside from sensors above it, so a leg can come apart from its
-    table on the voxel grid and be classified alone, where no furniture window fits it. Such a
-    blob takes the table's distribution (written into ``probs``) and label.
+    The top hides its own underside from sensors above it, so what holds it up can come apart
+    from its table on the voxel grid and be classified alone, where no furniture window fits it.
+    Such a blob takes the table's distribution (written into ``probs``) and label. A chair
+    pushed under a table is claimed and its back rises above the top.
     """
     if result.label in {label for *_, label in tops}:
         return result
     xyz = centres[result.voxels]
     lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
-    if np.linalg.norm(hi - lo) > _LEG_WIDTH:
+    if np.linalg.norm(hi - lo) > _LEG_WIDTH and result.label != unclaimed:
         return result
     for height, top_lo, top_hi, distribution, label in tops:
         inside = (lo >= top_lo - voxel_size).all() and (hi <= top_hi + voxel_size).all()
