@@ -36,8 +36,9 @@ def test_a_noisy_tops_specks_joined_to_an_object_do_not_widen_it():
     # all the way up.
     g = np.arange(-0.35, 0.36, 0.02)
     skin = np.array([(x, 0.0, 0.375) for x in g])
-    box = np.array([(x, y, z) for x in (-0.1, -0.06, -0.02, 0.02, 0.06, 0.1) for y in (-0.02, 0.02) for z in np.arange(0.375, 0.56, 0.02)])
-    hutch = np.array([(x, 0.0, z) for x in g for z in np.arange(0.375, 0.56, 0.02)])
+    layers = np.arange(0.375, 0.56, 0.02)
+    box = np.array([(x, y, z) for x in (-0.1, -0.06, -0.02, 0.02, 0.06, 0.1) for y in (-0.02, 0.02) for z in layers])
+    hutch = np.array([(x, 0.0, z) for x in g for z in layers])
     cluster = np.array([0.6, 0.6, 0.46])
     reach = 0.04
     with_skin = np.concatenate([skin, box])
