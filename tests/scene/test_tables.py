@@ -42,7 +42,7 @@ def test_a_noisy_tops_specks_joined_to_an_object_do_not_widen_it():
     cluster = np.array([0.6, 0.6, 0.46])
     reach = 0.04
     with_skin = np.concatenate([skin, box])
-    assert not fits(np.arange(len(with_skin)), 0.35, with_skin, cluster)
+    assert not fits(np.arange(len(with_skin)), 0.35, with_skin, cluster, 0.0)
     assert fits(np.arange(len(with_skin)), 0.35, with_skin, cluster, reach)
     assert not fits(np.arange(len(hutch)), 0.35, hutch, cluster, reach)
     # A flat thing of the lowest layer alone keeps its own footprint.

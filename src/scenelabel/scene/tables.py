@@ -22,7 +22,7 @@ if TYPE_CHECKING:
 _HORIZONTAL_DEG = 20.0
 # A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
 # to within this of the top's height (the top and its shadow hide the rest: a pedestal's column
-# was seen up to 15 cm under its top).
+# was seen to end 15 cm under its top).
 _LEG_WIDTH = 0.2
 _LEG_GAP = 0.2
 # Objects on a table top are cut apart where their points part by more than this many times
@@ -53,12 +53,12 @@ def piece_radius(xyz: np.ndarray) -> float:
     return float(np.clip(_PIECE_SPACINGS * spacing, *_PIECE_RADIUS))
 
 
-def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray, skin: float = 0.0) -> bool:
+def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: np.ndarray, skin: float) -> bool:
     """Whether the voxels standing on ``support_height`` fit a window of ``size``: no higher, and
     no wider (footprint diagonal) than its side.
 
     The footprint is that of the voxels more than ``skin`` above the support (all of them when
-    none are): a noisy top's points scatter above it into the lowest voxel layer, and those
+    none are; 0 measures them all): a noisy top's points scatter above it into the lowest voxel layer, and those
     specks joined to an object would widen it by the top's width.
     """
     xyz = centres[voxels]
@@ -68,7 +68,7 @@ def fits(voxels: np.ndarray, support_height: float, centres: np.ndarray, size: n
     return float(xyz[:, 2].max()) - support_height <= size[2] and width <= size[0]
 
 
-def is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray], skin: float = 0.0) -> bool:
+def is_object(part: BlobResult, centres: np.ndarray, window_sizes: dict[str, np.ndarray], skin: float) -> bool:
     """Whether a part classified on a top is the size of an object of its class (a sofa's back or
     a chair's is not); ``skin`` as for :func:`fits`."""
     return fits(part.voxels, part.support_height, centres, window_sizes[part.label], skin)
