@@ -69,6 +69,32 @@ def test_train_writes_a_model(model_dir):
     assert (model_dir / "image_detectors" / "hmp2d" / "manifest.json").is_file()
 
 
+def test_train_codes_the_attributes_asked_for_and_labels_clouds_with_and_without_colour(model_dir, scene_ply, tmp_path):
+    tiny = [a for a in TINY_TRAIN if a not in ("--detector-scenes", "3,1")]
+    model = tmp_path / "coloured"
+    args = ["-q", "train", "--samples", str(model_dir.parent / "samples"), "-o", str(model), *tiny]
+    assert main([*args, "--attributes", "normal,gray+rgb", "--detector-scenes", "0,0"]) == 0
+    manifest = json.loads((model / "manifest.json").read_text())
+    assert manifest["params"]["voxel_attributes"] == ["normal", "gray", "rgb"]
+    assert manifest["params"]["params"]["hmp3d"]["attributes"] == [["normal"], ["gray", "rgb"]]
+    assert "shape_classifier0.coef" in manifest["arrays"]
+
+    colourless = tmp_path / "scan.ply"
+    write_cloud(colourless, PointCloud(read_cloud(scene_ply).xyz))
+    for cloud in (colourless, scene_ply):
+        assert main(["-q", "label", str(cloud), "--model", str(model), "-o", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "scan.labelled.ply").is_file() and (tmp_path / "out" / "room.labelled.ply").is_file()
+
+
+def test_train_refuses_an_unknown_attribute(model_dir, tmp_path, capsys):
+    args = ["-q", "train", "--samples", str(model_dir.parent / "samples"), "-o", str(tmp_path / "m"), *TINY_TRAIN]
+    assert main([*args, "--attributes", "normal,depth"]) == 2
+    assert "depth" in capsys.readouterr().err
+    assert not (tmp_path / "m").exists()
+    with pytest.raises(SystemExit):
+        main([*args, "--attributes", "normal,"])
+
+
 def test_label_uses_the_image_detectors_on_the_scene_frames(model_dir, tmp_path):
     from scenelabel.synth.capture import write_capture
     from scenelabel.synth.scenes import LABELS
@@ -372,7 +398,9 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
             main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
         )
     assert len(builds) == 1
-    where = tmp_path / "cache" / "scenelabel" / "models" / "tiny-r3"
+    from scenelabel.experiments.default_model import MODEL_REVISION
+
+    where = tmp_path / "cache" / "scenelabel" / "models" / f"tiny-r{MODEL_REVISION}"
     assert (where / "manifest.json").is_file() and not list(where.parent.glob(".tiny-build-*"))
     capsys.readouterr()
     assert main(["model", "--where"]) == 0 and capsys.readouterr().out.strip() == str(where)

@@ -100,3 +100,49 @@ def test_an_interrupted_feature_pass_resumes_at_the_chunk_it_was_computing(sampl
     other = tiny_hmp3d(random_state=1).fit(grids)
     window_features(other, grids, checkpoints=store, chunk=3)
     assert calls == [3, 3, 2]
+
+
+def test_a_model_that_codes_colour_labels_a_colourless_cloud_as_its_shape_alone_would(samples, tmp_path):
+    from scenelabel.learn.model import SceneModel
+    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.synth.capture import capture
+    from scenelabel.synth.scenes import make_scene
+    from scenelabel.types import PointCloud
+
+    shape = train_scene_model(samples, dictionary_windows=6, random_state=0, hmp=tiny_hmp3d(random_state=0))
+    normal_and_gray = tiny_hmp3d(attributes=(("normal",), ("gray",)), random_state=0)
+    coloured = train_scene_model(samples, dictionary_windows=6, random_state=0, hmp=normal_and_gray)
+    assert shape.shape_classifiers == {} and set(coloured.shape_classifiers) == {"soda_can", "table"}
+    assert coloured.colour_attributes == ("gray",) and shape.without_colour() is shape
+    # The normal set's dictionaries come first from the same random stream, so its shape
+    # classifiers are the shape-only model's.
+    for name in shape.classes:
+        np.testing.assert_array_equal(coloured.shape_classifiers[name].coef_, shape.classifiers[name].coef_)
+    coloured.save(tmp_path / "coloured")
+    loaded = SceneModel.load(tmp_path / "coloured")
+    np.testing.assert_array_equal(loaded.shape_classifiers["table"].coef_, coloured.shape_classifiers["table"].coef_)
+
+    scene = make_scene("tabletop", ModelLibrary.builtin(5), np.random.default_rng(11))
+    captured = capture(scene, n_views=2, stride=8, random_state=1).cloud
+    bare = PointCloud(captured.xyz)
+    lines = []
+    by_colour = label_scene(bare, loaded, mode="floor", log=lines.append)
+    by_shape = label_scene(bare, shape, mode="floor")
+    assert any("no colour" in line for line in lines)
+    np.testing.assert_array_equal(by_colour.labels, by_shape.labels)
+    np.testing.assert_array_equal(by_colour.voxel_probabilities, by_shape.voxel_probabilities)
+    # With colour, the colour features take part.
+    full = PointCloud(captured.xyz, rgb=captured.rgb)
+    with_gray = label_scene(full, loaded, mode="floor").voxel_probabilities
+    assert not np.allclose(with_gray, label_scene(full, shape, mode="floor").voxel_probabilities)
+
+
+@pytest.mark.filterwarnings("ignore:held-out SVM scores")
+def test_a_colour_model_without_shape_classifiers_says_what_a_colourless_cloud_needs(samples):
+    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.types import PointCloud
+
+    coloured = train_scene_model(samples, dictionary_windows=6, random_state=0, hmp=tiny_hmp3d(attributes=(("gray",),)))
+    assert coloured.shape_classifiers == {}
+    with pytest.raises(InvalidInputError, match="no colour"):
+        label_scene(PointCloud(np.random.default_rng(0).random((500, 3))), coloured, mode="floor")

@@ -17,6 +17,15 @@ def int_pair(text: str) -> tuple[int, int]:
     return a, b
 
 
+def attribute_sets(text: str) -> tuple[tuple[str, ...], ...]:
+    """``"normal,gray+rgb"`` -> ``(("normal",), ("gray", "rgb"))``: HMP3D's voxel attribute sets,
+    each coded with its own dictionaries (``+`` joins attributes into one set)."""
+    sets = tuple(tuple(name.strip() for name in group.split("+")) for group in text.split(","))
+    if any(not name for group in sets for name in group):
+        raise argparse.ArgumentTypeError(f"expected attribute sets like normal,gray or normal,gray+rgb, got {text!r}")
+    return sets
+
+
 def add_jobs(parser: argparse.ArgumentParser, what: str = "worker processes") -> None:
     """``-j/--jobs``, spelled the same on every command that has workers."""
     parser.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help=f"{what} (default 1; -1 all cores)")
@@ -49,7 +58,10 @@ class _SignatureDefault:
 
     def __str__(self) -> str:
         value = self.value()
-        return ",".join(str(v) for v in value) if isinstance(value, tuple) else str(value)
+        if not isinstance(value, tuple):
+            return str(value)
+        # As the options spell them: HMP3D's attribute sets are a tuple of tuples.
+        return ",".join("+".join(v) if isinstance(v, tuple) else str(v) for v in value)
 
 
 class _LibraryDefaultOption(argparse.Action):

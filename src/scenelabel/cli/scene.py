@@ -6,13 +6,13 @@ import argparse
 import sys
 from pathlib import Path
 
-from scenelabel.cli._options import add_jobs, add_library_option, add_scheduler, given, int_pair
+from scenelabel.cli._options import add_jobs, add_library_option, add_scheduler, attribute_sets, given, int_pair
 from scenelabel.io.atomic import check_outputs, output_unit
 from scenelabel.progress import quiet_requested, stage
 
 # The estimator whose defaults the training options keep unless they are given.
 _HMP3D = "scenelabel.features.hmp:HMP3D"
-_HMP3D_OPTIONS = ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter", "pool_size", "layer2_patch")
+_HMP3D_OPTIONS = ("n_atoms", "n_nonzero_coefs", "n_patches", "ksvd_iter", "pool_size", "layer2_patch", "attributes")
 
 
 # Where `bench scenes` finds each real data set by default.
@@ -35,6 +35,15 @@ def register(commands, group) -> None:
     add_library_option(p, "--ksvd-iter", "ksvd_iter", _HMP3D, "K-SVD iterations per layer")
     add_library_option(p, "--pool-size", "pool_size", _HMP3D, "layer-1 pooling cell in voxels", type=int)
     add_library_option(p, "--layer2-patch", "layer2_patch", _HMP3D, "layer-2 patch in pooled cells", type=int)
+    add_library_option(
+        p,
+        "--attributes",
+        "attributes",
+        _HMP3D,
+        "voxel attributes, each set with its own dictionaries: comma-separated sets of occupancy, gray, "
+        "rgb, normal, + joining attributes into one set",
+        type=attribute_sets,
+    )
     p.add_argument("--dictionary-windows", type=int, default=None, help="windows per class for the dictionaries")
     p.add_argument("--classes", type=lambda s: s.split(","), default=None, help="comma-separated classes (default all)")
     p.add_argument("-C", type=float, default=1.0, help="SVM regularisation (default 1)")

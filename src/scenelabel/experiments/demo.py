@@ -143,6 +143,9 @@ class DemoConfig:
         train the image detectors.
     voxel_size : float
         Scene grid of segmentation and MRF, metres.
+    attributes : tuple of tuple of str
+        HMP3D's voxel attribute sets, each with its own dictionaries (paper: gray, RGB, occupancy
+        and normal; ``benchmarks/attributes.py`` measures them).
     """
 
     resolution: int
@@ -159,13 +162,14 @@ class DemoConfig:
     stride_factor: int
     detector_scenes: tuple[int, int] = (8, 8)
     voxel_size: float = 0.02
+    attributes: tuple[tuple[str, ...], ...] = (("normal",),)
 
 
 # Bumped when the demo's checkpoints change what they hold or how.
 CHECKPOINTS_VERSION = 1
 
 # The HMP3D parameters a DemoConfig sets.
-_HMP3D_SETTINGS = ("n_atoms", "n_nonzero_coefs", "pool_size", "layer2_patch", "n_patches", "ksvd_iter")
+_HMP3D_SETTINGS = ("n_atoms", "n_nonzero_coefs", "pool_size", "layer2_patch", "n_patches", "ksvd_iter", "attributes")
 
 CONFIGS: dict[str, DemoConfig] = {
     # Sized to finish in under ten minutes on two cores.
@@ -182,6 +186,10 @@ CONFIGS: dict[str, DemoConfig] = {
         test_scenes=(3, 3),
         validation_scenes=(2, 2),
         stride_factor=1,
+        # The surface normal and the gray level, each with its own dictionaries: chosen by
+        # benchmarks/attributes.py (docs/scene.md, "Voxel attributes"). Clouds without colour
+        # are labelled by the normal's features alone (SceneModel.without_colour).
+        attributes=(("normal",), ("gray",)),
     ),
     # The paper's settings (section V.A.1, HMP3D's defaults) with many more windows: hours on a laptop.
     "full": DemoConfig(

@@ -20,7 +20,7 @@ from typing import Any, Iterable, Sequence
 
 import numpy as np
 from numba import njit, prange
-from sklearn.base import BaseEstimator
+from sklearn.base import BaseEstimator, clone
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.features.codebook import Codebook, hmp_params_schema, open_hmp, save_hmp
@@ -427,8 +427,31 @@ class HMP3D(BaseEstimator):
     @property
     def n_features_(self) -> int:
         """Length of the feature vector: per attribute set, ``sum(l^3) * (M1' + M2')``."""
+        return int(sum(self._set_widths()))
+
+    def _set_widths(self) -> list[int]:
         cells = sum(level**3 for level in self.pyramid)
-        return sum(cells * sum(e.code_widths) for e in self._fitted_encoders())
+        return [cells * sum(e.code_widths) for e in self._fitted_encoders()]
+
+    def shape_sets(self) -> list[int]:
+        """Indices of the attribute sets without an intensity (``gray``, ``rgb``): those a cloud
+        without colour can still be coded with."""
+        return [i for i, names in enumerate(self._attribute_sets()) if not INTENSITY_ATTRIBUTES & set(names)]
+
+    def set_columns(self, sets: Sequence[int]) -> np.ndarray:
+        """The feature columns of the attribute sets ``sets`` (each set's features are one block)."""
+        starts = np.cumsum([0] + self._set_widths())
+        return np.concatenate([np.arange(starts[i], starts[i + 1]) for i in sets] or [np.zeros(0, np.int64)])
+
+    def restricted(self, sets: Sequence[int]) -> "HMP3D":
+        """A fitted copy coding only the attribute sets ``sets``: its features are those sets'
+        columns of this model's (:meth:`set_columns`), with the same dictionaries."""
+        encoders = self._fitted_encoders()
+        names = self._attribute_sets()
+        part = clone(self).set_params(attributes=tuple(names[i] for i in sets))
+        part._encoders = [encoders[i] for i in sets]
+        part.dictionaries_ = [self.dictionaries_[i] for i in sets]
+        return part
 
     def transform(self, grids: Sequence[VoxelGrid]) -> np.ndarray:
         """HMP3D features, shape (n_grids, n_features_), float32 (each layer's part has unit norm)."""

@@ -7,19 +7,20 @@ the class groups, the window sizes, the MRF's lambda and how it was chosen, the 
 parameters and the classifiers' arrays; the HMP3D dictionaries sit in the sub-folder ``hmp3d/``
 in their own model format. The whole folder is written atomically. Version 1 folders kept the
 lambda among the training parameters (``params["mrf"]``); they load into the same field.
+Version 3 adds the shape classifiers of a model that codes colour (:attr:`SceneModel.shape_classifiers`).
 """
 
 from __future__ import annotations
 
 import os
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from scenelabel.errors import InvalidInputError
-from scenelabel.features.hmp import HMP3D
+from scenelabel.features.hmp import HMP3D, INTENSITY_ATTRIBUTES
 from scenelabel.geometry.voxelize import ATTRIBUTES
 from scenelabel.io.modelfile import load_model, save_model
 from scenelabel.learn.voxel_classifier import VoxelClassifier
@@ -27,8 +28,9 @@ from scenelabel.schema import Int, List, MapOf, Null, Num, Obj, OneOf, Optional,
 from scenelabel.types import LABEL_SET_SCHEMA, LabelSet, VoxelGrid
 
 KIND = "SceneModel"
-# Version 2 keeps the MRF's lambda in an entry of its own instead of the training parameters.
-KIND_VERSION = 2
+# Version 2 keeps the MRF's lambda in an entry of its own instead of the training parameters;
+# version 3 may hold shape classifiers beside the classifiers.
+KIND_VERSION = 3
 HMP_FOLDER = "hmp3d"
 DETECTORS_FOLDER = "image_detectors"
 
@@ -113,6 +115,11 @@ class SceneModel:
         :func:`~scenelabel.scene.training.train_scene_model`): the labeller takes no blob much
         shorter for one of the class. Classes without an entry (models trained before it was
         recorded) have no such bound.
+    shape_classifiers : dict of str -> VoxelClassifier
+        For a model that codes the voxels' colour (``gray`` or ``rgb``) beside their shape: one
+        classifier per class on the features of its shape attribute sets alone
+        (:meth:`HMP3D.shape_sets`), trained on the same windows; :meth:`without_colour` labels
+        clouds that have no colour with them. Empty otherwise.
     """
 
     hmp: HMP3D
@@ -128,6 +135,7 @@ class SceneModel:
     mrf_selection: dict[str, Any] = field(default_factory=dict)
     detectors: Any = None
     object_lengths: dict[str, float] = field(default_factory=dict)
+    shape_classifiers: dict[str, VoxelClassifier] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
         classes = tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
@@ -153,6 +161,11 @@ class SceneModel:
         if unknown:
             raise InvalidInputError(f"object lengths of {unknown} are not classes of the model")
         self.object_lengths = {c: float(self.object_lengths[c]) for c in classes if c in self.object_lengths}
+        if self.shape_classifiers and set(self.shape_classifiers) != set(classes):
+            raise InvalidInputError(
+                f"shape classifiers {sorted(self.shape_classifiers)} must cover the classes {sorted(classes)}"
+            )
+        self.shape_classifiers = {c: self.shape_classifiers[c] for c in classes if self.shape_classifiers}
         if self.detectors is not None and not set(self.detectors.classes) <= set(classes):
             raise InvalidInputError(
                 f"image detectors of {sorted(set(self.detectors.classes) - set(classes))} are not classes of the model"
@@ -162,6 +175,37 @@ class SceneModel:
     def classes(self) -> tuple[str, ...]:
         """The object classes in label-id order (background excluded)."""
         return tuple(n for i, n in enumerate(self.label_set.names) if i != self.label_set.background)
+
+    @property
+    def colour_attributes(self) -> tuple[str, ...]:
+        """The colour attributes (``gray``, ``rgb``) the model's windows code, if any."""
+        return tuple(name for name in self.voxel_attributes if name in INTENSITY_ATTRIBUTES)
+
+    def without_colour(self) -> "SceneModel":
+        """The model for clouds without colour: its HMP3D restricted to the shape attribute sets,
+        with :attr:`shape_classifiers` as its classifiers (itself when it codes no colour).
+
+        Raises
+        ------
+        InvalidInputError
+            If the model codes colour and has no shape classifiers.
+        """
+        if not self.colour_attributes:
+            return self
+        if not self.shape_classifiers:
+            raise InvalidInputError(
+                f"the model codes the voxels' {' and '.join(self.colour_attributes)} and has no classifiers "
+                "of shape alone, and this cloud has no colour; label it with a model of shape attributes "
+                "(normal, occupancy: `scenelabel train --attributes`)"
+            )
+        hmp = self.hmp.restricted(self.hmp.shape_sets())
+        return replace(
+            self,
+            hmp=hmp,
+            classifiers=self.shape_classifiers,
+            shape_classifiers={},
+            voxel_attributes=tuple(dict.fromkeys(name for names in hmp.attributes for name in names)),
+        )
 
     def classes_of(self, group: str) -> tuple[str, ...]:
         """The classes of one group (``"furniture"`` or ``"tabletop"``), in label-id order."""
@@ -205,9 +249,11 @@ class SceneModel:
         """Write the model folder atomically (replacing ``path`` if it exists); the HMP3D part is a
         sub-model whose manifest the folder's checksums cover."""
         arrays: dict[str, np.ndarray] = {}
-        for i, name in enumerate(self.classes):
-            for key, value in self.classifiers[name].to_arrays().items():
-                arrays[f"classifier{i}.{key}"] = value
+        for prefix, classifiers in (("classifier", self.classifiers), ("shape_classifier", self.shape_classifiers)):
+            for i, name in enumerate(self.classes):
+                if name in classifiers:
+                    for key, value in classifiers[name].to_arrays().items():
+                        arrays[f"{prefix}{i}.{key}"] = value
         manifest = {
             **self.to_dict(),
             "classifier_params": {c: clf.get_params() for c, clf in self.classifiers.items()},
@@ -217,7 +263,9 @@ class SceneModel:
         if self.detectors is not None:
             manifest["image_detectors_folder"] = DETECTORS_FOLDER
             parts[DETECTORS_FOLDER] = self.detectors
-        return save_model(path, kind=KIND, kind_version=KIND_VERSION, params=manifest, arrays=arrays, parts=parts)
+        # A model without shape classifiers is what version 2 reads.
+        version = KIND_VERSION if self.shape_classifiers else 2
+        return save_model(path, kind=KIND, kind_version=version, params=manifest, arrays=arrays, parts=parts)
 
     @classmethod
     def load(cls, path: str | os.PathLike) -> "SceneModel":
@@ -244,17 +292,22 @@ class SceneModel:
         if not hmp_dir.is_dir():
             raise data.error(f"the HMP3D dictionaries ({p['hmp3d_folder']}/) are missing")
         hmp = HMP3D.load(hmp_dir)  # its errors name the sub-folder
-        expected = {f"classifier{i}.{key}" for i in range(len(classes)) for key in ("coef", "intercept", "platt")}
+        prefixes = ("classifier", "shape_classifier") if "shape_classifier0.coef" in data.arrays else ("classifier",)
+        keys = ("coef", "intercept", "platt")
+        expected = {f"{x}{i}.{key}" for x in prefixes for i in range(len(classes)) for key in keys}
         if set(data.arrays) != expected:
             raise data.error(f"arrays {sorted(set(data.arrays) ^ expected)[:5]} do not fit the {len(classes)} classes")
-        classifiers = {}
-        for i, name in enumerate(classes):
-            part = {
-                "coef": data.array(f"classifier{i}.coef", (hmp.n_features_,), np.float32),
-                "intercept": data.array(f"classifier{i}.intercept", (1,), np.float64),
-                "platt": data.array(f"classifier{i}.platt", (2,), np.float64),
-            }
-            classifiers[name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
+        widths = {"classifier": hmp.n_features_, "shape_classifier": len(hmp.set_columns(hmp.shape_sets()))}
+        sets: dict[str, dict[str, VoxelClassifier]] = {"classifier": {}, "shape_classifier": {}}
+        for prefix in prefixes:
+            for i, name in enumerate(classes):
+                part = {
+                    "coef": data.array(f"{prefix}{i}.coef", (widths[prefix],), np.float32),
+                    "intercept": data.array(f"{prefix}{i}.intercept", (1,), np.float64),
+                    "platt": data.array(f"{prefix}{i}.platt", (2,), np.float64),
+                }
+                sets[prefix][name] = VoxelClassifier.from_arrays(part, p["classifier_params"][name])
+        classifiers = sets["classifier"]
         params = dict(p["params"])
         mrf = dict(p.get("mrf") or params.pop("mrf", None) or {})  # version 1: among the training parameters
         detectors = None
@@ -280,6 +333,7 @@ class SceneModel:
                 mrf_selection=mrf,
                 detectors=detectors,
                 object_lengths=p.get("object_lengths", {}),
+                shape_classifiers=sets["shape_classifier"],
             )
         except InvalidInputError as exc:
             raise data.error(f"inconsistent scene model ({exc})") from None

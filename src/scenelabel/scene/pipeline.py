@@ -574,10 +574,13 @@ def label_scene(
     (the paper removes the ground plane first).
     """
     cloud = as_point_cloud(cloud)
+    timer = _StageTimer(log)
+    if cloud.rgb is None and model.colour_attributes:
+        model = model.without_colour()
+        timer.say("  the cloud has no colour: its windows are coded and classified by their shape alone")
     if lam is None:
         lam = DEFAULT_LAMBDA if model.mrf_lambda is None else float(model.mrf_lambda)
     mode, up_hint = resolve_mode(cloud, mode, up_hint)
-    timer = _StageTimer(log)
     voxel_size = _checked_voxel_size(cloud, mode, voxel_size)
     # Level first: estimated normals are then oriented in the levelled frame.
     scene = level_scene(

@@ -121,7 +121,10 @@ def train_scene_model(
         if checkpoints is not None:
             checkpoints.save(DICTIONARIES, part=hmp)
 
-    classifiers = {}
+    classifiers, shape_classifiers = {}, {}
+    # A model that codes colour also learns each class from its shape sets alone, for clouds
+    # without colour (SceneModel.without_colour).
+    coloured = len(hmp.shape_sets()) not in (0, len(hmp.attributes))
     with counter(sum(len(sets[name]) for name in classes), desc="HMP3D features", unit="windows") as bar:
         for name in classes:
             t = time.perf_counter()
@@ -130,6 +133,11 @@ def train_scene_model(
             clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
             train_accuracy = float((clf.predict(X) == y).mean())
             classifiers[name] = clf
+            if coloured:
+                shape = X[:, hmp.set_columns(hmp.shape_sets())]
+                shape_classifiers[name] = VoxelClassifier(
+                    C=C, calibration_cv=calibration_cv, random_state=random_state
+                ).fit(shape, y)
             say(
                 f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy "
                 f"{train_accuracy:.3f} ({time.perf_counter() - t:.1f} s)"
@@ -156,6 +164,7 @@ def train_scene_model(
         voxel_attributes=voxel_attributes,
         params=params,
         object_lengths={name: length for name, length in lengths.items() if length is not None},
+        shape_classifiers=shape_classifiers,
     )
 
 
