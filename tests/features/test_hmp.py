@@ -129,6 +129,12 @@ def test_attribute_sets_are_concatenated(grids):
     features = model.transform(with_gray)
     assert features.shape == (2, 2 * 36 * (8 + 16)) == (2, model.n_features_)
     assert np.linalg.norm(features[:, 36 * 24 :], axis=1).min() > 1.0
+    # Each set is one block of columns; the shape set alone is a model of its own.
+    assert model.shape_sets() == [0]
+    np.testing.assert_array_equal(model.set_columns([1]), np.arange(36 * 24, 2 * 36 * 24))
+    normal = model.restricted([0])
+    assert normal.attributes == (("normal",),) and normal.n_features_ == 36 * 24
+    np.testing.assert_array_equal(normal.transform(with_gray), features[:, model.set_columns([0])])
 
 
 def test_constant_intensity_has_nothing_to_learn_after_dc_removal():
