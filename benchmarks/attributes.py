@@ -60,15 +60,25 @@ def train_choices(demo: SceneModel, choices: list[str], n_jobs: int) -> dict[str
         model = train_demo_model(samples, replace(cfg, attributes=sets), seed=seed, n_jobs=n_jobs)
         seconds = time.perf_counter() - started
         models[choice] = (replace(model, mrf_lambda=demo.mrf_lambda, mrf_alpha=demo.mrf_alpha), seconds)
-        if choice == "normal":
-            # Equal to the last bit only with the demo's worker count: K-SVD's BLAS threads follow -j.
+        twin = _demo_classifiers(demo, sets)
+        if twin is not None:
+            # Equal to the last bit only with the demo's worker count (-j 1): otherwise the features
+            # differ in their last bits, and the linear SVMs amplify that.
             gap = max(
-                float(np.abs(model.classifiers[c].coef_ - demo.classifiers[c].coef_).max())
-                / float(np.abs(demo.classifiers[c].coef_).max())
-                for c in demo.classifiers
+                float(np.abs(model.classifiers[c].coef_ - twin[c].coef_).max()) / float(np.abs(twin[c].coef_).max())
+                for c in twin
             )
-            print(f"  normals alone: largest difference from the demo's classifier weights {100 * gap:.2g} %")
+            print(f"  largest difference from the demo's classifier weights of these attributes: {100 * gap:.2g} %")
     return models
+
+
+def _demo_classifiers(demo: SceneModel, sets: tuple[tuple[str, ...], ...]) -> dict | None:
+    """The demo model's classifiers trained on the attribute sets ``sets``, if it has them: its own,
+    or its shape classifiers."""
+    if sets == demo.hmp.attributes:
+        return demo.classifiers
+    shape = tuple(demo.hmp.attributes[i] for i in demo.hmp.shape_sets())
+    return demo.shape_classifiers if demo.shape_classifiers and sets == shape else None
 
 
 def synthetic(models: dict, counts: tuple[int, int], seed: int) -> dict[str, dict]:
@@ -83,10 +93,11 @@ def synthetic(models: dict, counts: tuple[int, int], seed: int) -> dict[str, dic
             seconds[choice] += time.perf_counter() - started
             predictions[choice].extend(labels["hmp3d_mrf"])
         scenes.append(replace(scene, cloud=PointCloud(np.zeros((0, 3), np.float32)), frames=[]))
-    names = next(iter(models.values()))[0].label_set.names
+    label_set = next(iter(models.values()))[0].label_set
     out = {}
     for choice in models:
-        scored = score_scenes(scenes, {"hmp3d_mrf": predictions[choice]}, names, 0)["methods"]["hmp3d_mrf"]
+        scored = score_scenes(scenes, {"hmp3d_mrf": predictions[choice]}, label_set.names, label_set.background)
+        scored = scored["methods"]["hmp3d_mrf"]
         scored["label_seconds"] = seconds[choice]
         out[choice] = scored
     return out

@@ -161,11 +161,12 @@ class SceneModel:
         if unknown:
             raise InvalidInputError(f"object lengths of {unknown} are not classes of the model")
         self.object_lengths = {c: float(self.object_lengths[c]) for c in classes if c in self.object_lengths}
-        if self.shape_classifiers and set(self.shape_classifiers) != set(classes):
-            raise InvalidInputError(
-                f"shape classifiers {sorted(self.shape_classifiers)} must cover the classes {sorted(classes)}"
-            )
-        self.shape_classifiers = {c: self.shape_classifiers[c] for c in classes if self.shape_classifiers}
+        if self.shape_classifiers:
+            if set(self.shape_classifiers) != set(classes):
+                raise InvalidInputError(
+                    f"shape classifiers {sorted(self.shape_classifiers)} must cover the classes {sorted(classes)}"
+                )
+            self.shape_classifiers = {c: self.shape_classifiers[c] for c in classes}
         if self.detectors is not None and not set(self.detectors.classes) <= set(classes):
             raise InvalidInputError(
                 f"image detectors of {sorted(set(self.detectors.classes) - set(classes))} are not classes of the model"

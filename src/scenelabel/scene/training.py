@@ -121,23 +121,24 @@ def train_scene_model(
         if checkpoints is not None:
             checkpoints.save(DICTIONARIES, part=hmp)
 
+    def new_classifier() -> VoxelClassifier:
+        return VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state)
+
     classifiers, shape_classifiers = {}, {}
     # A model that codes colour also learns each class from its shape sets alone, for clouds
     # without colour (SceneModel.without_colour).
-    coloured = len(hmp.shape_sets()) not in (0, len(hmp.attributes))
+    shape_sets = hmp.shape_sets()
+    shape_columns = hmp.set_columns(shape_sets) if len(shape_sets) not in (0, len(hmp.attributes)) else None
     with counter(sum(len(sets[name]) for name in classes), desc="HMP3D features", unit="windows") as bar:
         for name in classes:
             t = time.perf_counter()
             X = window_features(hmp, sets[name].grids, checkpoints=checkpoints, key=f"features-{name}", done=bar.update)
             y = np.asarray(sets[name].targets).astype(np.int64)
-            clf = VoxelClassifier(C=C, calibration_cv=calibration_cv, random_state=random_state).fit(X, y)
+            clf = new_classifier().fit(X, y)
             train_accuracy = float((clf.predict(X) == y).mean())
             classifiers[name] = clf
-            if coloured:
-                shape = X[:, hmp.set_columns(hmp.shape_sets())]
-                shape_classifiers[name] = VoxelClassifier(
-                    C=C, calibration_cv=calibration_cv, random_state=random_state
-                ).fit(shape, y)
+            if shape_columns is not None:
+                shape_classifiers[name] = new_classifier().fit(X[:, shape_columns], y)
             say(
                 f"  classifier {name}: {len(y)} windows, {X.shape[1]} features, training accuracy "
                 f"{train_accuracy:.3f} ({time.perf_counter() - t:.1f} s)"
