@@ -14,6 +14,7 @@ from scenelabel.errors import InvalidInputError
 from scenelabel.geometry.windows import Box, voxelize_window
 from scenelabel.learn.model import SceneModel
 from scenelabel.learn.voxel_classifier import VoxelClassifier
+from scenelabel.scene.blob_windows import BlobWindows
 from scenelabel.scene.pipeline import combine_probabilities, label_scene
 from scenelabel.types import LabelSet, PointCloud
 
@@ -310,6 +311,26 @@ def test_what_stands_on_a_top_larger_than_any_tabletop_object_is_the_table(model
     assert (result.labels[on_top] == LABELS.id_of("table")).mean() > 0.9
     can = LABELS.id_of("can")
     assert (result.labels[labels == can] == can).mean() > 0.8  # the objects beside it are still looked at
+
+
+def test_a_chair_whose_seat_alone_reads_as_a_table_stays_a_chair(model, monkeypatch):
+    # The look at a top with what stands on it taken away (``drop``) is made to call every
+    # seat a table: it counts for the table, whose can and box stand on its top, but not for
+    # the chair, whose back rises from the edge of its seat.
+    looked = BlobWindows.probabilities
+
+    def seats_are_tables(self, points, support_height, **kwargs):
+        if kwargs.get("drop") is not None:
+            return {c: 0.99 for c in kwargs["classes"]}
+        return looked(self, points, support_height, **kwargs)
+
+    monkeypatch.setattr(BlobWindows, "probabilities", seats_are_tables)
+    room = make_room(np.random.default_rng(3))
+    result = label_scene(room, model, voxel_size=0.03, ground="min-z")
+    truth = room.fields["label"]
+    for name in ("chair", "table"):
+        c = LABELS.id_of(name)
+        assert (result.labels[truth == c] == c).mean() > 0.8
 
 
 def test_stages_level_the_scene_keep_given_normals_and_voxelize_above_the_ground():

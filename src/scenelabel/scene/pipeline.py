@@ -907,24 +907,27 @@ def classify_blobs(
         if top is not None:
             height, lo, hi = top
             on_top = above_top(centres[voxels], height + tolerance, lo, hi)
+            bare = {}
             if on_top.any() and not on_top.all():
                 # Table classifiers learned bare tables: look again with what stands on the top
-                # taken away, and keep the better response.
+                # taken away; the better response counts once something is seen standing there.
                 below = index.points_of(voxels[~on_top])
                 hidden = above_top(sampler.xyz, height + tolerance, lo, hi)
                 bare = sampler.probabilities(xyz[below], 0.0, classes=tables, drop=hidden)
-                p = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
-            if on_top.any() and max(p[c] for c in tables) >= 0.5:
+            seen_bare = {c: max(v, bare.get(c, 0.0)) for c, v in p.items()}
+            if on_top.any() and max(seen_bare[c] for c in tables) >= 0.5:
                 objects = objects or BlobWindows(model, grid.cloud, tabletop)
                 parts = _top_parts(
                     objects, grid, index, centres, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
                 surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
-                if any(
-                    is_object(part, centres, model.window_sizes, reach) and surrounded(part, centres, surface)
-                    for part, _ in parts
-                    if part.label in tabletop
-                ):
+                standing = [part for part, _ in parts if surrounded(part, centres, surface)]
+                # Only what has the top all around it stands on it: a chair's back rises from the
+                # edge of its seat, and the seat and legs alone would read as a coffee table.
+                if standing:
+                    p = seen_bare
+                sizes = model.window_sizes
+                if any(is_object(part, centres, sizes, reach) for part in standing if part.label in tabletop):
                     p, slid = held_up(p, slid, tables)
         result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
         furniture.append(len(results))
