@@ -152,6 +152,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/attributes.json"))
     args = parser.parse_args()
     counts = tuple(int(n) for n in args.scenes.split(","))
+    if len(counts) != 2 or min(counts) < 0 or sum(counts) == 0:
+        parser.error(f"--scenes must be two counts, tabletop,furniture, with some scenes; got {args.scenes!r}")
     choices = args.choices.split("/")
 
     demo = SceneModel.load(args.model)
