@@ -69,7 +69,7 @@ def test_bad_inputs_are_refused():
         VoxelClassifier().fit(X, np.zeros(len(X)))  # one class only
     with pytest.raises(InvalidInputError):
         VoxelClassifier().fit(X, y * 2)
-    clf = VoxelClassifier().fit(X, y)
+    clf = VoxelClassifier(random_state=0).fit(X, y)
     with pytest.raises(InvalidInputError):
         clf.predict_proba(X[:, :5])
     with pytest.raises(InvalidInputError):
