@@ -31,10 +31,12 @@ from pathlib import Path
 
 import numpy as np
 
+from scenelabel.cli._options import int_pair
+from scenelabel.errors import InvalidInputError
 from scenelabel.eval.report import format_percent, format_table, write_json
 from scenelabel.experiments.demo import CONFIGS, train_demo_model
 from scenelabel.experiments.mosd import evaluate_mosd
-from scenelabel.experiments.synth_bench import iter_bench_scenes, label_bench_scenes, score_scenes
+from scenelabel.experiments.synth_bench import check_scene_counts, iter_bench_scenes, label_bench_scenes, score_scenes
 from scenelabel.learn.model import SceneModel
 from scenelabel.types import PointCloud
 
@@ -145,15 +147,17 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--model", type=Path, default=Path("scenelabel-demo/model"))
     parser.add_argument("--seed", type=int, default=SEED)
-    parser.add_argument("--scenes", default="10,10", help="tabletop,furniture scenes")
+    parser.add_argument("--scenes", type=int_pair, default=(10, 10), help="tabletop,furniture scenes")
     parser.add_argument("--mosd", type=Path, default=Path("../shared/data/pcl-mosd"))
     parser.add_argument("--choices", default="/".join(CHOICES), help="attribute choices, '/'-separated")
     parser.add_argument("-j", "--jobs", type=int, default=1)
     parser.add_argument("--out", type=Path, default=Path("benchmarks/results/attributes.json"))
     args = parser.parse_args()
-    counts = tuple(int(n) for n in args.scenes.split(","))
-    if len(counts) != 2 or min(counts) < 0 or sum(counts) == 0:
-        parser.error(f"--scenes must be two counts, tabletop,furniture, with some scenes; got {args.scenes!r}")
+    counts = args.scenes
+    try:
+        check_scene_counts(counts)
+    except InvalidInputError as exc:
+        parser.error(f"--scenes: {exc}")
     choices = args.choices.split("/")
 
     demo = SceneModel.load(args.model)

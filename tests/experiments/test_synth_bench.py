@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
+from scenelabel.errors import InvalidInputError
 from scenelabel.experiments.synth_bench import (
     BENCH_SEED,
     BenchScene,
@@ -13,6 +15,7 @@ from scenelabel.experiments.synth_bench import (
     iter_bench_scenes,
     make_bench_scenes,
     object_recall,
+    run_synth_benchmark,
     score_scenes,
 )
 from scenelabel.types import PointCloud
@@ -96,3 +99,12 @@ def test_scores_report_the_worst_scene_beside_the_pooled_figures():
     text = format_results(result, NAMES, ("bowl", "table", "background"))
     assert "worst scene bad (bowl 0.0 % recall); 1 of 2 scenes" in text
     assert "3 / 4 ( 75.0 %)" in text
+
+
+@pytest.mark.parametrize("counts", [(0, 0), (-1, 2)])
+def test_scene_counts_without_a_scene_are_refused_before_any_work(counts, tmp_path):
+    with pytest.raises(InvalidInputError, match="at least one scene"):
+        run_synth_benchmark(model=tmp_path / "no-model", counts=counts, out=tmp_path / "out.json")
+    with pytest.raises(InvalidInputError, match="at least one scene"):
+        next(iter_bench_scenes(counts))
+    assert not (tmp_path / "out.json").exists()

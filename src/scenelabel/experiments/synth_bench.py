@@ -91,6 +91,13 @@ class BenchScene:
     frames: list = field(default_factory=list)
 
 
+def check_scene_counts(counts: tuple[int, int]) -> None:
+    """Refuse tabletop and furniture scene counts that are negative or make no scene at all
+    (nothing to score)."""
+    if min(counts) < 0 or sum(counts) == 0:
+        raise InvalidInputError(f"scene counts must be >= 0 with at least one scene, got {tuple(counts)}")
+
+
 def make_bench_scenes(counts: tuple[int, int], **options) -> list[BenchScene]:
     """All the scenes of :func:`iter_bench_scenes` at once (same arguments)."""
     return list(iter_bench_scenes(counts, **options))
@@ -136,8 +143,7 @@ def iter_bench_scenes(
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.scenes import make_scene
 
-    if min(counts) < 0:
-        raise InvalidInputError(f"scene counts must be >= 0, got {counts}")
+    check_scene_counts(counts)
     library = ModelLibrary.builtin(seed=seed if library_seed is None else library_seed)
     for k, (kind, count) in enumerate(zip(KINDS, counts)):
         for i in range(count):
@@ -429,6 +435,7 @@ def run_synth_benchmark(
     from scenelabel.experiments.demo import TABLE_ORDER, paper_table_one
     from scenelabel.synth.scenes import LABELS
 
+    check_scene_counts(counts)  # before the model is loaded or built
     say = log or (lambda message: None)
     scene_model, model_path = load_model(model, log=say)
     if tuple(scene_model.label_set.names) != tuple(LABELS.names):
