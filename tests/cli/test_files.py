@@ -29,6 +29,12 @@ def run_cli(*args: str) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "scenelabel.cli", *args], capture_output=True, text=True, timeout=60)
 
 
+def test_info_says_a_frame_of_a_room_floor_is_labelled_in_floor_mode(capsys):
+    path = data_path("pcl-data-tutorials", "region_growing_rgb_tutorial.pcd")
+    assert main(["info", str(path)]) == 0
+    assert "auto mode   floor (one frame, its largest plane 2.95 m across)" in capsys.readouterr().out
+
+
 def test_info_on_mosd_scene(capsys):
     path = data_path("pcl-mosd", "test", "test0.pcd")
     assert main(["info", str(path)]) == 0
@@ -37,10 +43,12 @@ def test_info_on_mosd_scene(capsys):
     assert "organised   640 x 480" in out
     assert "fields      label x y z rgba" in out
     assert "types       U4 F4 F4 F4 U4" in out
+    assert "auto mode   tabletop (one frame, its largest plane 1.04 m across)" in out
     assert main(["info", "--json", str(path)]) == 0
     info = json.loads(capsys.readouterr().out)
     assert info["points"] == 307200 and info["organized"] == [640, 480]
     assert [f["name"] for f in info["fields"]] == ["label", "x", "y", "z", "rgba"]
+    assert info["auto_mode"] == "tabletop" and 0.9 < info["largest_plane_span"] < 1.2
     assert 0 < info["nan_points"] < 307200
     hist = info["histograms"]["label"]
     assert sum(c for _, c in hist["top"]) + 0 == 307200 and hist["more"] == 0

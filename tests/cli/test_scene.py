@@ -437,3 +437,10 @@ def test_bench_scenes_synth_passes_its_options_on(tmp_path, monkeypatch, capsys)
     assert seen["counts"] == (2, 1) and seen["seed"] == 5 and seen["sensor_artifacts"] is True
     assert seen["out"] == out and "the table" in capsys.readouterr().out
     assert main(args) == 0 and seen["sensor_artifacts"] is False
+
+
+def test_a_pair_option_names_what_it_wanted(capsys):
+    with pytest.raises(SystemExit):
+        main(["-q", "bench", "scenes", "--dataset", "synth", "--scenes", "20"])
+    err = capsys.readouterr().err
+    assert "--scenes" in err and "two integers joined by a comma" in err and "layer" not in err

@@ -255,16 +255,31 @@ def test_combination_is_a_distribution_favouring_confident_classes():
     assert np.argmax(combine_probabilities({"can": 0.1, "box": 0.2}, LABELS)) == 0
 
 
-def test_auto_mode_is_tabletop_for_an_organised_frame_with_the_camera_up():
+def _frame_of_a_plane(width: float, depth: float, below: float) -> PointCloud:
+    """An organised 40 x 30 camera frame (y down, z forward) of a level plane ``below`` the
+    camera, ``width`` across and ``depth`` deep from 0.6 m ahead, with a box standing on it."""
+    x, z = np.meshgrid(np.linspace(-width / 2, width / 2, 40), np.linspace(0.6, 0.6 + depth, 30))
+    xyz = np.column_stack([x.ravel(), np.full(x.size, below), z.ravel()])
+    box = (np.abs(xyz[:, 0]) < 0.1) & (np.abs(xyz[:, 2] - 0.9) < 0.1)
+    xyz[box, 1] -= 0.2
+    return PointCloud(xyz, width=40, height=30)
+
+
+def test_auto_mode_tells_a_table_frame_from_a_floor_frame_and_takes_the_camera_up():
     from scenelabel.scene.pipeline import resolve_mode
 
-    frame = PointCloud(np.zeros((6, 3)), width=3, height=2)
-    scan = PointCloud(np.zeros((6, 3)))
-    assert resolve_mode(frame) == ("tabletop", (0.0, -1.0, 0.0))
+    table = _frame_of_a_plane(1.0, 0.8, 0.6)
+    floor = _frame_of_a_plane(3.0, 3.0, 0.8)
+    scan = PointCloud(table.xyz)
+    assert resolve_mode(table) == ("tabletop", (0.0, -1.0, 0.0))
+    # A frame whose support runs on past any table's top is a room's floor.
+    assert resolve_mode(floor) == ("floor", (0.0, -1.0, 0.0))
     assert resolve_mode(scan) == ("floor", (0.0, 0.0, 1.0))
-    assert resolve_mode(frame, "floor") == ("floor", (0.0, 0.0, 1.0))
+    assert resolve_mode(table, "floor") == ("floor", (0.0, -1.0, 0.0))
     assert resolve_mode(scan, "tabletop") == ("tabletop", (0.0, 0.0, 1.0))
-    assert resolve_mode(frame, "auto", (1, 0, 0)) == ("tabletop", (1, 0, 0))
+    assert resolve_mode(table, "auto", (1, 0, 0)) == ("tabletop", (1, 0, 0))
+    # A frame with no plane in it (all points at the camera) is taken as a table view.
+    assert resolve_mode(PointCloud(np.zeros((6, 3)), width=3, height=2))[0] == "tabletop"
     with pytest.raises(InvalidInputError, match="modes are auto, floor, tabletop"):
         resolve_mode(scan, "outdoor")
 

@@ -9,11 +9,13 @@ from typing import Any, Callable
 
 
 def int_pair(text: str) -> tuple[int, int]:
-    """``"3,4"`` -> ``(3, 4)``: a per-layer setting of HMP3D's two layers."""
+    """``"3,4"`` -> ``(3, 4)``: a setting with two parts (HMP3D's two layers, the table-top and
+    furniture scene counts); the option's help says which part is which."""
     try:
         a, b = (int(v) for v in text.split(","))
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected two integers 'layer1,layer2' like 150,1000, got {text!r}") from None
+        message = f"expected two integers joined by a comma (like 20,20), got {text!r}"
+        raise argparse.ArgumentTypeError(message) from None
     return a, b
 
 

@@ -15,6 +15,7 @@ from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
 from scenelabel.io.info import file_info
 from scenelabel.io.mesh import MESH_SUFFIXES
 from scenelabel.io.pcd import DATA_KINDS
+from scenelabel.scene.pipeline import resolve_mode, support_span
 from scenelabel.types import PointCloud
 
 
@@ -97,7 +98,20 @@ def _format_info(info: dict) -> str:
         top = ", ".join(f"{value}: {count}" for value, count in hist["top"])
         more = f", and {hist['more']} more" if hist["more"] else ""
         lines.append(f"  {name:<11} {hist['distinct']} distinct: {top}{more}")
+    if "auto_mode" in info:
+        span = info.get("largest_plane_span")
+        why = "not one frame" if span is None else f"one frame, its largest plane {span:.2f} m across"
+        lines.append(f"  auto mode   {info['auto_mode']} ({why})")
     return "\n".join(lines)
+
+
+def _auto_mode(path: Path, info: dict) -> dict:
+    """The labelling mode ``scenelabel label --mode auto`` takes for the cloud, and for one frame
+    the span of its largest plane that decides it (:func:`~scenelabel.scene.pipeline.resolve_mode`)."""
+    if not info["organized"]:
+        return {"auto_mode": "floor"}
+    cloud = read_cloud(path)
+    return {"auto_mode": resolve_mode(cloud)[0], "largest_plane_span": round(support_span(cloud.xyz), 3)}
 
 
 def _info(args: argparse.Namespace) -> int:
@@ -107,6 +121,8 @@ def _info(args: argparse.Namespace) -> int:
     if not path.exists():
         raise FormatError(path, "no such file")
     info = file_info(path)
+    if info["kind"] == "point cloud":
+        info.update(_auto_mode(path, info))
     print(json.dumps(info) if args.json else _format_info(info))
     return 0
 

@@ -80,8 +80,8 @@ def register(commands, group) -> None:
         "--mode",
         choices=("auto", "floor", "tabletop"),
         default="auto",
-        help="floor: a room; tabletop: a table-top view without floor; auto: tabletop for organised "
-        "(single-frame) clouds, floor otherwise",
+        help="floor: a room; tabletop: a table-top view without floor; auto: tabletop for an organised "
+        "(single-frame) cloud whose largest plane is no larger than a table's top (2 m), floor otherwise",
     )
     p.add_argument(
         "--ground",
@@ -93,7 +93,7 @@ def register(commands, group) -> None:
         "--up",
         type=_vector,
         default=None,
-        help="rough up direction x,y,z of the input (default 0,0,1; for a Kinect camera frame 0,-1,0)",
+        help="rough up direction x,y,z of the input (default 0,0,1; 0,-1,0, a Kinect camera's, for an organised cloud)",
     )
     p.add_argument(
         "--voxel-size", type=float, default=None, help="scene grid in metres (default 0.02 floor, 0.01 tabletop)"

@@ -73,10 +73,16 @@ from scenelabel.scene.tables import (
 from scenelabel.types import LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
 
 MODES = ("floor", "tabletop")
-# Up in the input when no hint is given: +z, or the camera's -y for a single organised frame in
-# tabletop mode (a Kinect camera frame: x right, y down, z forward).
+# Up in the input when no hint is given: +z, or the camera's -y for a single organised frame
+# (a Kinect camera frame: x right, y down, z forward).
 _UP = (0.0, 0.0, 1.0)
 _CAMERA_UP = (0.0, -1.0, 0.0)
+# A table's top seen in one frame spans at most this (metres, its longer side; mOSD's frames see
+# 0.8-1.35 m of theirs), where a floor seen from a robot's or a person's height runs on for
+# metres (PCL's organised floor frame sees 2.75 m of it).
+_TABLE_SPAN = 2.0
+# The support of an organised frame is told apart on this many of its points at most.
+_SPAN_SAMPLE = 50_000
 
 # Lambda for models that do not carry one: chosen on validation scenes (see label_scene's Notes).
 DEFAULT_LAMBDA = 3.0
@@ -434,9 +440,11 @@ def resolve_mode(
     ----------
     cloud : PointCloud
     mode : {"auto", "floor", "tabletop"}
-        ``"auto"`` is tabletop for an organised (single-frame) cloud, floor otherwise.
+        ``"auto"`` is floor for a cloud fused from many views; for an organised (single-frame)
+        cloud it is tabletop, unless the frame's largest plane spans more than a table's top
+        (:data:`_TABLE_SPAN`): a frame of a room's floor.
     up_hint : (3,) float, optional
-        Kept when given; else +z, or the camera's -y for an organised cloud in tabletop mode.
+        Kept when given; else the camera's -y for an organised cloud, +z for any other.
 
     Returns
     -------
@@ -445,12 +453,30 @@ def resolve_mode(
     up_hint : tuple of float
     """
     if mode == "auto":
-        mode = "tabletop" if cloud.is_organized else "floor"
+        mode = "tabletop" if cloud.is_organized and support_span(cloud.xyz) <= _TABLE_SPAN else "floor"
     if mode not in MODES:
         raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are auto, {', '.join(MODES)}")
     if up_hint is None:
-        up_hint = _CAMERA_UP if mode == "tabletop" and cloud.is_organized else _UP
+        up_hint = _CAMERA_UP if cloud.is_organized else _UP
     return mode, tuple(up_hint)
+
+
+def support_span(xyz: np.ndarray, tolerance: float = 0.01) -> float:
+    """The longer side (metres) of the largest plane among the points, as tabletop mode finds its
+    support (RANSAC within ``tolerance``), measured between its 1st and 99th percentiles.
+
+    Returns 0 when the points hold no plane.
+    """
+    finite = xyz[np.isfinite(xyz).all(axis=1)]
+    sample = finite[:: max(1, len(finite) // _SPAN_SAMPLE)]
+    try:
+        plane, inliers = fit_plane_ransac(sample, distance_threshold=tolerance, random_state=0)
+    except NoPlaneFoundError:
+        return 0.0
+    # Two directions in the plane.
+    axes = np.linalg.svd(plane.normal[None, :])[2][1:]
+    flat = sample[inliers] @ axes.T
+    return float((np.percentile(flat, 99, axis=0) - np.percentile(flat, 1, axis=0)).max())
 
 
 def label_scene(
@@ -489,8 +515,9 @@ def label_scene(
     mode : {"floor", "tabletop", "auto"}
         ``"floor"``: a room; furniture stands on the ground, tabletop objects on tables.
         ``"tabletop"``: a view of a table top; the dominant plane is the support (``table``).
-        ``"auto"``: tabletop for an organised (single-frame) cloud, floor otherwise, as
-        ``scenelabel label`` does (:func:`resolve_mode`).
+        ``"auto"``: tabletop for an organised (single-frame) cloud whose largest plane is no
+        larger than a table's top, floor otherwise, as ``scenelabel label`` does
+        (:func:`resolve_mode`).
     ground : None, "auto", "min-z" or Plane
         The plane things stand on (the floor, or the support in tabletop mode). None and
         ``"auto"`` find it by RANSAC (the lowest large plane facing ``up_hint`` with little
@@ -500,7 +527,7 @@ def label_scene(
         a :class:`Plane` is used as given.
     up_hint : (3,) float, optional
         Roughly which way is up in the input (for a Kinect camera frame, ``(0, -1, 0)``).
-        Default +z, or the camera's -y for an organised cloud in tabletop mode.
+        Default +z, or the camera's -y for an organised cloud.
     voxel_size : float, optional
         Edge of the scene grid (segmentation and MRF), metres; default 0.02 in floor mode and
         0.01 in tabletop mode (close-range views of small objects).
