@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -49,7 +51,7 @@ def test_a_noisy_tops_specks_joined_to_an_object_do_not_widen_it():
     assert not fits(np.arange(len(skin)), 0.35, skin, cluster, reach)
 
 
-def test_what_holds_a_top_up_and_no_class_claims_is_the_table():
+def test_what_holds_a_top_up_is_the_table_whatever_it_was_called():
     # A coffee table's top at 0.45 m over 1.0 x 0.6 m; under it, parted from it, four legs
     # joined by a shelf at 0.12 m, seen up to 0.3 m (the top hides the rest).
     g = np.arange(-0.4, 0.41, 0.02)
@@ -58,17 +60,25 @@ def test_what_holds_a_top_up_and_no_class_claims_is_the_table():
     centres = np.array(shelf + legs)
     table = np.array([0.1, 0.9, 0.0])
     tops = [(0.45, np.array([-0.5, -0.3]), np.array([0.5, 0.3]), table, "coffee_table")]
-    under = BlobResult(np.arange(len(centres)), "furniture", {"chair": 0.06}, "object", 0.0)
-    probs = np.zeros((len(centres), 3))
-    assert leg_of_table(under, probs, centres, tops, 0.02, "object").label == "coffee_table"
-    np.testing.assert_allclose(probs, np.tile(table, (len(centres), 1)))
-    # Claimed by a class, standing beyond the top, or rising above it: not the table's.
-    claimed = BlobResult(under.voxels, "furniture", {"chair": 0.9}, "chair", 0.0)
-    assert leg_of_table(claimed, probs, centres, tops, 0.02, "object").label == "chair"
-    beyond = centres + [0.3, 0.0, 0.0]
-    assert leg_of_table(under, probs, beyond, tops, 0.02, "object").label == "object"
-    above = centres * [1.0, 1.0, 2.0]
-    assert leg_of_table(under, probs, above, tops, 0.02, "object").label == "object"
+    for label in ("object", "chair"):
+        # Unclaimed, or read as a chair (legs and a crossbar look like one): the table's.
+        under = BlobResult(np.arange(len(centres)), "furniture", {"chair": 0.9}, label, 0.0)
+        probs = np.zeros((len(centres), 3))
+        assert leg_of_table(under, probs, centres, tops, 0.02, "object").label == "coffee_table"
+        np.testing.assert_allclose(probs, np.tile(table, (len(centres), 1)))
+        # Standing out from under the top, or rising above it (a chair pushed under a table):
+        # not the table's.
+        beyond = centres + [0.3, 0.0, 0.0]
+        assert leg_of_table(under, probs, beyond, tops, 0.02, "object").label == label
+        above = centres * [1.0, 1.0, 2.0]
+        assert leg_of_table(under, probs, above, tops, 0.02, "object").label == label
+    # The shelf alone, parted from the legs, low on the floor: the table's when a furniture class
+    # claims it (no furniture fits under the top), apart when none does (a bag under a table).
+    low = np.array(shelf)
+    base = BlobResult(np.arange(len(low)), "furniture", {"chair": 0.9}, "chair", 0.0)
+    assert leg_of_table(base, np.zeros((len(low), 3)), low, tops, 0.02, "object").label == "coffee_table"
+    bag = replace(base, label="object")
+    assert leg_of_table(bag, np.zeros((len(low), 3)), low, tops, 0.02, "object").label == "object"
 
 
 def testtable_top_is_the_highest_large_surface():

@@ -3,8 +3,9 @@
 A blob read as a table or a coffee table is looked at again by the scene pipeline: its top is
 found (:func:`table_top`), what stands above it is cut into objects (:func:`piece_radius` sets
 how far apart their points part), an object the size of its class (:func:`is_object`) with the
-top all around it (:func:`surrounded`) makes the blob a table (:func:`held_up`), and slender
-blobs under a top, and those no class claims, are what holds it up (:func:`leg_of_table`).
+top all around it (:func:`surrounded`) makes the blob a table (:func:`held_up`), and blobs
+under a top that a furniture class claims, or that reach up to it, are what holds it up
+(:func:`leg_of_table`).
 """
 
 from __future__ import annotations
@@ -20,10 +21,9 @@ if TYPE_CHECKING:
 
 # A horizontal surface: normal within this angle of +z.
 _HORIZONTAL_DEG = 20.0
-# A table's leg that came apart from it: at most this wide (footprint diagonal, metres), reaching
-# to within this of the top's height (the top and its shadow hide the rest: a pedestal's column
-# was seen to end 15 cm under its top).
-_LEG_WIDTH = 0.2
+# A table's leg that came apart from it, and that no class claims, reaches to within this of the
+# top's height (metres; the top and its shadow hide the rest: a pedestal's column was seen to end
+# 15 cm under its top).
 _LEG_GAP = 0.2
 # Objects on a table top are cut apart where their points part by more than this many times
 # their spacing (within these metres): a few millimetres between them merge their voxels.
@@ -113,24 +113,26 @@ def leg_of_table(
     voxel_size: float,
     unclaimed: str,
 ) -> BlobResult:
-    """A blob standing under a table's top, up to just below it, that is slender or that no
-    class claims (labelled ``unclaimed``), is the table's own: one of its legs, or its legs and
-    a shelf between them.
+    """A blob under a table's top, within its footprint and no higher than it, is the table's
+    own when a furniture class claims it, or when no class does (labelled ``unclaimed``) and it
+    reaches up to just below the top: one of its legs, its base, or a shelf between its legs.
 
     The top hides its own underside from sensors above it, so what holds it up can come apart
-    from its table on the voxel grid and be classified alone, where no furniture window fits it.
-    Such a blob takes the table's distribution (written into ``probs``) and label. A chair
-    pushed under a table is claimed and its back rises above the top.
+    from its table on the voxel grid and be classified alone, where no furniture window fits it
+    and legs, a base or a shelf read as a chair's. Such a blob takes the table's distribution
+    (written into ``probs``) and label. No furniture fits under a table's top: a chair pushed
+    under it rises above the top, or sticks out from under it. Unclaimed things on the floor
+    under a table (a bin, a bag) stay apart from it.
     """
     if result.label in {label for *_, label in tops}:
         return result
     xyz = centres[result.voxels]
     lo, hi = xyz[:, :2].min(axis=0), xyz[:, :2].max(axis=0)
-    if np.linalg.norm(hi - lo) > _LEG_WIDTH and result.label != unclaimed:
-        return result
+    highest = float(xyz[:, 2].max())
     for height, top_lo, top_hi, distribution, label in tops:
         inside = (lo >= top_lo - voxel_size).all() and (hi <= top_hi + voxel_size).all()
-        if inside and height - _LEG_GAP <= xyz[:, 2].max() <= height:
+        holds_up = result.label != unclaimed or highest >= height - _LEG_GAP
+        if inside and highest <= height and holds_up:
             probs[result.voxels] = distribution
             return replace(result, label=label)
     return result
