@@ -361,6 +361,7 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
     folder = tmp_path / "more"
     folder.mkdir()
     shutil.copy(scene_ply, folder / "second.ply")
+    (folder / "README.txt").write_text("Scans of the lab, May.\n")  # notes beside the scans: no scene
     loads = []
     real_load = SceneModel.load
     monkeypatch.setattr(SceneModel, "load", classmethod(lambda cls, path: loads.append(path) or real_load(path)))
@@ -379,7 +380,7 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert len(loads) == 1 and out.count("points per class") == 1  # one model load, one table
-    assert "room" in out and "second" in out and out.count("labelled") >= 2
+    assert "room" in out and "second" in out and out.count("labelled") >= 2 and "README" not in out
     assert main(argv) == 0  # a rerun finds every output there: nothing to load or label
     out = capsys.readouterr().out
     assert len(loads) == 1 and out.count("skipped") == 2

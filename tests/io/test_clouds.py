@@ -86,3 +86,27 @@ def test_directory_and_bad_write_targets(tmp_path):
     with pytest.raises(InvalidInputError, match="empty"):
         write_cloud(tmp_path / "out.xyz", PointCloud(np.zeros((0, 3))))
     assert sorted(p.name for p in tmp_path.iterdir()) == ["d.pcd"]
+
+
+def test_a_folder_s_text_files_with_words_are_no_clouds(tmp_path):
+    from scenelabel.io.clouds import holds_points
+
+    files = {
+        "README.txt": "Kinect scans of the lab\n1 2 3\n",
+        "scan.txt": "# x y z\n0.1 0.2 0.3\n",
+        "scan.pts": "2\n0 0 0 1\n1 1 1 1\n",
+        "empty.xyz": "",
+        "mesh.off": "OFF\n",
+    }
+    for name, text in files.items():
+        (tmp_path / name).write_text(text)
+    write_cloud(tmp_path / "scan.ply", PointCloud(np.zeros((3, 3))))
+    held = {name: holds_points(tmp_path / name) for name in [*files, "scan.ply"]}
+    assert held == {
+        "README.txt": False,
+        "scan.txt": True,
+        "scan.pts": True,
+        "empty.xyz": True,
+        "mesh.off": False,
+        "scan.ply": True,
+    }

@@ -77,6 +77,28 @@ for _suffix in _TEXT_SUFFIXES:
     _WRITERS[_suffix] = _write_text
 
 SUFFIXES = tuple(_READERS)
+# A text file is sniffed for points on this many of its first bytes.
+_SNIFF_BYTES = 4096
+
+
+def holds_points(path: str | os.PathLike) -> bool:
+    """Whether a file of a cloud suffix, met in a folder, is meant as a cloud: every PCD and PLY
+    is; a text file is unless its first data line holds words (a folder's ``README.txt`` or notes
+    beside the scans). An empty one counts, for its reader to say what is wrong with it.
+    """
+    path = Path(path)
+    if path.suffix.lower() not in _TEXT_SUFFIXES:
+        return path.suffix.lower() in SUFFIXES
+    with open(path, "rb") as handle:
+        head = handle.read(_SNIFF_BYTES).decode("ascii", errors="replace")
+    lines = [line for line in head.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    if not lines:
+        return True
+    try:
+        np.array(lines[0].split(), dtype=np.float64)
+    except ValueError:
+        return False
+    return True
 
 
 def _suffix(path: Path) -> str:

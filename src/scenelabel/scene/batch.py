@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 from scenelabel.errors import InvalidInputError, ScenelabelError
 from scenelabel.io.atomic import check_outputs
-from scenelabel.io.clouds import SUFFIXES, read_cloud
+from scenelabel.io.clouds import SUFFIXES, holds_points, read_cloud
 from scenelabel.learn.model import SceneModel
 from scenelabel.parallel import parallel_map
 from scenelabel.scene.pipeline import SceneLabeling, label_scene, resolve_mode
@@ -29,7 +29,8 @@ def scene_name(path: str | os.PathLike) -> str:
 
 
 def find_scenes(inputs: Sequence[str | os.PathLike]) -> list[Path]:
-    """The scene files named by ``inputs``: files, folders (their cloud files, sorted) and glob patterns.
+    """The scene files named by ``inputs``: files, folders (their cloud files, sorted, without the
+    text files that hold words: :func:`~scenelabel.io.clouds.holds_points`) and glob patterns.
 
     Raises
     ------
@@ -40,7 +41,7 @@ def find_scenes(inputs: Sequence[str | os.PathLike]) -> list[Path]:
     for item in map(str, inputs):
         path = Path(item)
         if path.is_dir():
-            matches = sorted(p for p in path.iterdir() if p.is_file() and p.suffix.lower() in SUFFIXES)
+            matches = sorted(p for p in path.iterdir() if p.is_file() and holds_points(p))
             if not matches:
                 raise InvalidInputError(f"{path}: no scene files ({', '.join(SUFFIXES)}) in this folder")
         elif glob.has_magic(item):
