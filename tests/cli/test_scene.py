@@ -362,6 +362,9 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
     folder.mkdir()
     shutil.copy(scene_ply, folder / "second.ply")
     (folder / "README.txt").write_text("Scans of the lab, May.\n")  # notes beside the scans: no scene
+    # Time-stamped frames a fraction of a second apart keep apart.
+    for stamp in ("142256.068683", "142256.332395"):
+        shutil.copy(scene_ply, folder / f"frame_{stamp}.ply")
     loads = []
     real_load = SceneModel.load
     monkeypatch.setattr(SceneModel, "load", classmethod(lambda cls, path: loads.append(path) or real_load(path)))
@@ -380,10 +383,11 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
     assert main(argv) == 0
     out = capsys.readouterr().out
     assert len(loads) == 1 and out.count("points per class") == 1  # one model load, one table
-    assert "room" in out and "second" in out and out.count("labelled") >= 2 and "README" not in out
+    assert "room" in out and "second" in out and out.count("labelled") >= 4 and "README" not in out
+    assert (tmp_path / "out" / "frame_142256.332395.labelled.ply").is_file()
     assert main(argv) == 0  # a rerun finds every output there: nothing to load or label
     out = capsys.readouterr().out
-    assert len(loads) == 1 and out.count("skipped") == 2
+    assert len(loads) == 1 and out.count("skipped") == 4
 
 
 def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply, tmp_path, monkeypatch, capsys):

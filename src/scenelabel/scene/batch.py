@@ -24,8 +24,10 @@ from scenelabel.scene.pipeline import SceneLabeling, label_scene, resolve_mode
 
 
 def scene_name(path: str | os.PathLike) -> str:
-    """The name a scene's outputs take: the file name up to its first dot (``test0.pcd`` -> ``test0``)."""
-    return Path(path).name.split(".")[0]
+    """The name a scene's outputs take: the file name without its suffix (``test0.pcd`` ->
+    ``test0``; a recorder's time-stamped ``frame_20121214T142255.814212.pcd`` keeps its
+    fraction of a second, which tells it from the next frame)."""
+    return Path(path).stem
 
 
 def find_scenes(inputs: Sequence[str | os.PathLike]) -> list[Path]:
