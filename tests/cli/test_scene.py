@@ -252,6 +252,8 @@ def test_label_refuses_degenerate_clouds_quietly_naming_the_file(model_dir, tmp_
     assert captured.err.startswith(f"scenelabel: error: {scene}: ")
     assert "degenerate  failed" in captured.out  # the summary table's row
     assert not (tmp_path / "out").exists()
+    if case == "all NaN":
+        assert "none of its 300 points has finite x y z" in captured.err
 
 
 @pytest.mark.parametrize("case", ["output is a file", "png is a folder", "parent is a file"])

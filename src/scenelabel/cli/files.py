@@ -108,6 +108,8 @@ def _format_info(info: dict) -> str:
 def _auto_mode(path: Path, info: dict) -> dict:
     """The labelling mode ``scenelabel label --mode auto`` takes for the cloud, and for one frame
     the span of its largest plane that decides it (:func:`~scenelabel.scene.pipeline.resolve_mode`)."""
+    if not info["bounds"]:
+        return {}  # no finite point: nothing to label
     if not info["organized"]:
         return {"auto_mode": "floor"}
     cloud = read_cloud(path)

@@ -720,6 +720,11 @@ def _checked_voxel_size(cloud: PointCloud, mode: str, voxel_size: float | None) 
         raise InvalidInputError("cannot label an empty cloud")
     valid = cloud.finite_mask()
     n_valid = int(valid.sum())
+    if n_valid == 0:
+        raise InvalidInputError(
+            f"none of its {len(cloud)} points has finite x y z (a file without x y z fields, "
+            "such as a PCD of an image's colours alone, reads as all NaN)"
+        )
     if n_valid < 3:
         raise InvalidInputError(f"the cloud has {n_valid} finite points; at least 3 are needed")
     if voxel_size is None:
