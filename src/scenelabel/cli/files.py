@@ -15,7 +15,7 @@ from scenelabel.io.clouds import SUFFIXES, read_cloud, write_cloud
 from scenelabel.io.info import file_info
 from scenelabel.io.mesh import MESH_SUFFIXES
 from scenelabel.io.pcd import DATA_KINDS
-from scenelabel.scene.pipeline import resolve_mode, support_span
+from scenelabel.scene.pipeline import auto_mode
 from scenelabel.types import PointCloud
 
 
@@ -107,13 +107,13 @@ def _format_info(info: dict) -> str:
 
 def _auto_mode(path: Path, info: dict) -> dict:
     """The labelling mode ``scenelabel label --mode auto`` takes for the cloud, and for one frame
-    the span of its largest plane that decides it (:func:`~scenelabel.scene.pipeline.resolve_mode`)."""
+    the span of its largest plane that decides it (:func:`~scenelabel.scene.pipeline.auto_mode`)."""
     if not info["bounds"]:
         return {}  # no finite point: nothing to label
     if not info["organized"]:
-        return {"auto_mode": "floor"}
-    cloud = read_cloud(path)
-    return {"auto_mode": resolve_mode(cloud)[0], "largest_plane_span": round(support_span(cloud.xyz), 3)}
+        return {"auto_mode": "floor"}  # as auto_mode says of a cloud of many views, without reading it
+    mode, span = auto_mode(read_cloud(path))
+    return {"auto_mode": mode, "largest_plane_span": round(span, 3)}
 
 
 def _info(args: argparse.Namespace) -> int:

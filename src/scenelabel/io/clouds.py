@@ -24,12 +24,17 @@ from scenelabel.types import PointCloud, as_point_cloud
 _TEXT_SUFFIXES = (".xyz", ".txt", ".pts")
 
 
+def _data_lines(text: str) -> list[str]:
+    """The lines of a text point file that may hold values: not blank, not a ``#`` comment."""
+    return [line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+
+
 def _read_text(path: Path) -> PointCloud:
     try:
         text = path.read_text(encoding="ascii")
     except UnicodeDecodeError:
         raise FormatError(path, "not a text point file: it holds non-text bytes") from None
-    lines = [line for line in text.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    lines = _data_lines(text)
     if lines and len(lines[0].split()) == 1 and lines[0].strip().isdigit():
         lines = lines[1:]  # Leica .pts: the first line is the point count
     if not lines:
@@ -91,7 +96,7 @@ def holds_points(path: str | os.PathLike) -> bool:
         return path.suffix.lower() in SUFFIXES
     with open(path, "rb") as handle:
         head = handle.read(_SNIFF_BYTES).decode("ascii", errors="replace")
-    lines = [line for line in head.splitlines() if line.strip() and not line.lstrip().startswith("#")]
+    lines = _data_lines(head)
     if not lines:
         return True
     try:

@@ -453,12 +453,21 @@ def resolve_mode(
     up_hint : tuple of float
     """
     if mode == "auto":
-        mode = "tabletop" if cloud.is_organized and support_span(cloud.xyz) <= _TABLE_SPAN else "floor"
+        mode = auto_mode(cloud)[0]
     if mode not in MODES:
         raise InvalidInputError(f"unknown labelling mode {mode!r}; modes are auto, {', '.join(MODES)}")
     if up_hint is None:
         up_hint = _CAMERA_UP if cloud.is_organized else _UP
     return mode, tuple(up_hint)
+
+
+def auto_mode(cloud: PointCloud) -> tuple[str, float | None]:
+    """The mode ``"auto"`` takes for ``cloud`` (see :func:`resolve_mode`), and for an organised
+    cloud the span of its largest plane (:func:`support_span`) that decides it (else None)."""
+    if not cloud.is_organized:
+        return "floor", None
+    span = support_span(cloud.xyz)
+    return ("tabletop" if span <= _TABLE_SPAN else "floor"), span
 
 
 def support_span(xyz: np.ndarray, tolerance: float = 0.01) -> float:
