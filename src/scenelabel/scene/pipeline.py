@@ -77,9 +77,9 @@ MODES = ("floor", "tabletop")
 # (a Kinect camera frame: x right, y down, z forward).
 _UP = (0.0, 0.0, 1.0)
 _CAMERA_UP = (0.0, -1.0, 0.0)
-# A table's top seen in one frame spans at most this (metres, its longer side; mOSD's frames see
-# 0.8-1.35 m of theirs), where a floor seen from a robot's or a person's height runs on for
-# metres (PCL's organised floor frame sees 2.75 m of it).
+# A table's top seen in one frame spans at most this (metres, its longer side as support_span
+# measures it; `scenelabel info` prints 1.04-1.30 m for mOSD's frames), where a floor seen from a
+# robot's or a person's height runs on for metres (2.95 m in PCL's organised floor frame).
 _TABLE_SPAN = 2.0
 # The support of an organised frame is told apart on this many of its points at most.
 _SPAN_SAMPLE = 50_000
