@@ -8,12 +8,12 @@ import numpy as np
 import pytest
 
 from scenelabel.scene.pipeline import BlobResult, combine_probabilities
-from scenelabel.scene.tables import fits, held_up, leg_of_table, surrounded, table_top
+from scenelabel.scene.tables import favour, fits, has_back, leg_of_table, surrounded, table_top
 from scenelabel.types import LabelSet
 
 
 def test_a_table_holding_recognised_objects_is_read_as_a_table():
-    p, slid = held_up({"chair": 0.96, "coffee_table": 0.92}, {"chair": np.array([0.9, 0.97])}, ["coffee_table"])
+    p, slid = favour({"chair": 0.96, "coffee_table": 0.92}, {"chair": np.array([0.9, 0.97])}, ["coffee_table"])
     assert p == {"chair": 0.46, "coffee_table": 0.92}
     np.testing.assert_allclose(slid["chair"], [0.46, 0.46])
     labels = LabelSet.from_names(["chair", "coffee_table"])
@@ -30,6 +30,45 @@ def test_an_object_has_the_top_all_around_it_and_a_seat_back_does_not():
     blob = lambda rows: BlobResult(rows, "tabletop", {}, "coffee_mug", 0.45)  # noqa: E731
     assert surrounded(blob(len(top) + np.arange(len(mug))), centres, surface)
     assert not surrounded(blob(len(top) + len(mug) + np.arange(len(back))), centres, surface)
+
+
+def _seat(length: float, depth: float, height: float) -> tuple[np.ndarray, np.ndarray]:
+    """Voxel centres (2 cm grid) of a flat top at ``height`` and the rows of its surface."""
+    x, y = np.meshgrid(np.arange(0.0, length, 0.02), np.arange(0.0, depth, 0.02))
+    top = np.c_[x.ravel(), y.ravel(), np.full(x.size, height)]
+    return top, np.arange(len(top))
+
+
+def _turned(xyz: np.ndarray, degrees: float = 30.0) -> np.ndarray:
+    c, s = np.cos(np.radians(degrees)), np.sin(np.radians(degrees))
+    return xyz @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+
+
+def test_a_back_along_a_sofas_seat_is_told_from_objects_at_a_tables_edge():
+    top, surface = _seat(1.6, 0.6, 0.45)
+    # A sofa's back in three cushions with gaps between them, rising 30 cm from the seat's far edge.
+    back = np.array([(x, 0.58, z) for x in np.arange(0.0, 1.6, 0.02) if x % 0.55 < 0.5 for z in (0.5, 0.6, 0.7)])
+    # Two boxes at the edge of a table as long: each 20 cm along it.
+    boxes = np.array(
+        [(x, 0.58, z) for x in np.r_[np.arange(0.1, 0.3, 0.02), np.arange(1.2, 1.4, 0.02)] for z in (0.5, 0.6)]
+    )
+    centres = _turned(np.concatenate([top, back, boxes]))
+    cushions = np.array_split(np.arange(len(back)), 3)
+    rising_back = [BlobResult(len(top) + rows, "tabletop", {}, "cereal_box", 0.45) for rows in cushions]
+    rows = len(top) + len(back) + np.arange(len(boxes))
+    rising_boxes = [
+        BlobResult(rows[: len(rows) // 2], "tabletop", {}, "cereal_box", 0.45),
+        BlobResult(rows[len(rows) // 2 :], "tabletop", {}, "cereal_box", 0.45),
+    ]
+    assert has_back(rising_back, centres, surface)
+    assert not has_back(rising_boxes, centres, surface)
+    assert not has_back([], centres, surface)
+
+
+def test_a_seat_with_a_back_is_read_as_a_seat():
+    p, slid = favour({"sofa": 0.96, "coffee_table": 0.999}, {"coffee_table": np.array([0.9, 0.99])}, ["sofa"])
+    assert p == {"sofa": 0.96, "coffee_table": 0.48}
+    np.testing.assert_allclose(slid["coffee_table"], [0.48, 0.48])
 
 
 def test_a_noisy_tops_specks_joined_to_an_object_do_not_widen_it():

@@ -15,9 +15,9 @@ HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.
    surface), cut the voxels above the top into blobs the same way, and those further where
    their points part (objects a few millimetres apart share voxels), and evaluate the tabletop
    classifiers on them, their windows standing on the top; a blob whose top holds objects so
-   recognised, each the size of its class, is read as the table; slender blobs under a table's
-   top (its legs, parted from it where the top hid its own underside) are the table
-   (:mod:`scenelabel.scene.tables`);
+   recognised, each the size of its class, is read as the table, and one with a back rising
+   along its top's edge as a seat; blobs under a table's top (its legs or base, parted from it
+   where the top hid its own underside) are the table (:mod:`scenelabel.scene.tables`);
 6. turn the responses into a distribution over background + classes per voxel and minimise the
    MRF of equations 1-3 over the occupied voxels; every point takes its voxel's label, except
    the points of a support's voxels that lie above its surface's noise (the lowest centimetres
@@ -62,8 +62,9 @@ from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_vo
 from scenelabel.scene.tables import (
     CLUSTER_SIZE,
     above_top,
+    favour,
     fits,
-    held_up,
+    has_back,
     is_object,
     leg_of_table,
     piece_radius,
@@ -962,14 +963,20 @@ def classify_blobs(
                     objects, grid, index, centres, voxels[on_top], height, labels, rest, min_blob_voxels, turn_normals
                 )
                 surface = voxels[~on_top][np.abs(centres[voxels[~on_top], 2] - height) <= tolerance]
-                standing = [part for part, _ in parts if surrounded(part, centres, surface)]
+                around = [surrounded(part, centres, surface) for part, _ in parts]
+                standing = [part for (part, _), inside in zip(parts, around) if inside]
+                rising = [part for (part, _), inside in zip(parts, around) if not inside]
                 # Only what has the top all around it stands on it: a chair's back rises from the
                 # edge of its seat, and the seat and legs alone would read as a coffee table.
                 if standing:
                     p = seen_bare
+                seats = [c for c in p if c not in tables]
                 sizes = model.window_sizes
-                if any(is_object(part, centres, sizes, reach) for part in standing if part.label in tabletop):
-                    p, slid = held_up(p, slid, tables)
+                if has_back(rising, centres, surface) and max((p[c] for c in seats), default=0.0) >= 0.5:
+                    # Whatever lies on it, a top with a back along its edge is a seat.
+                    p, slid = favour(p, slid, seats)
+                elif any(is_object(part, centres, sizes, reach) for part in standing if part.label in tabletop):
+                    p, slid = favour(p, slid, tables)
         result, probs[voxels] = _assign(voxels, p, group, 0.0, labels, slid, rest)
         furniture.append(len(results))
         results.append(result)

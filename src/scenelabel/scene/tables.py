@@ -3,9 +3,9 @@
 A blob read as a table or a coffee table is looked at again by the scene pipeline: its top is
 found (:func:`table_top`), what stands above it is cut into objects (:func:`piece_radius` sets
 how far apart their points part), an object the size of its class (:func:`is_object`) with the
-top all around it (:func:`surrounded`) makes the blob a table (:func:`held_up`), and blobs
-under a top that a furniture class claims, or that reach up to it, are what holds it up
-(:func:`leg_of_table`).
+top all around it (:func:`surrounded`) makes the blob a table, a back rising along the top's
+edge (:func:`has_back`) makes it a seat (both :func:`favour`), and blobs under a top that a
+furniture class claims, or that reach up to it, are what holds it up (:func:`leg_of_table`).
 """
 
 from __future__ import annotations
@@ -38,6 +38,11 @@ CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
 _SURROUND = 0.1
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
+# A seat's back (and arms) rise from the edge of its top along most of its length: at least this
+# share of it, in bins of this many metres along the top's long axis. Objects at the edge of a
+# table take a short stretch of it.
+_BACK_SHARE = 0.6
+_BACK_BIN = 0.05
 
 
 def above_top(xyz: np.ndarray, height: float, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
@@ -88,20 +93,42 @@ def surrounded(part: BlobResult, centres: np.ndarray, surface: np.ndarray) -> bo
     return len(np.unique(sectors)) == 8
 
 
-def held_up(
-    p: dict[str, float], slid: dict[str, np.ndarray], tables: Sequence[str]
-) -> tuple[dict[str, float], dict[str, np.ndarray]]:
-    """The responses of a blob whose top holds objects the tabletop classifiers recognise, the
-    size of their class (:func:`is_object`) and with the top all around them (:func:`surrounded`).
+def has_back(rising: Sequence[BlobResult], centres: np.ndarray, surface: np.ndarray) -> bool:
+    """Whether the parts rising from a top's edge (``rising``: those it does not surround, see
+    :func:`surrounded`) run along at least :data:`_BACK_SHARE` of the top's length, as a sofa's
+    or a chair's back does along its seat.
 
-    Something that holds objects up and that a table classifier accepts is that table: the
-    other furniture classes' responses are capped below half the best table response (a coffee
-    table laden with a box, a bowl and a can otherwise reads as a chair seat).
+    The top's length is measured along the principal axis of its surface voxels ``surface``, in
+    bins of :data:`_BACK_BIN`; a bin counts when a rising voxel lies in it.
     """
-    cap = max(p[c] for c in tables) / 2
+    if not rising or len(surface) < 2:
+        return False
+    top = centres[surface, :2]
+    middle = top.mean(axis=0)
+    axis = np.linalg.svd(top - middle, full_matrices=False)[2][0]
+    along = (top - middle) @ axis
+    start, n_bins = along.min(), max(1, int(np.ceil((along.max() - along.min()) / _BACK_BIN)))
+    edge = (centres[np.concatenate([part.voxels for part in rising]), :2] - middle) @ axis
+    bins = np.floor((edge - start) / _BACK_BIN).astype(np.int64)
+    covered = np.unique(bins[(bins >= 0) & (bins < n_bins)])
+    return len(covered) >= _BACK_SHARE * n_bins
+
+
+def favour(
+    p: dict[str, float], slid: dict[str, np.ndarray], kept: Sequence[str]
+) -> tuple[dict[str, float], dict[str, np.ndarray]]:
+    """A blob's responses with every class but ``kept`` capped below half the best kept response.
+
+    Used when the blob's top tells what it is: objects the tabletop classifiers recognise, the
+    size of their class (:func:`is_object`) and with the top all around them (:func:`surrounded`),
+    make it a table (a coffee table laden with a box, a bowl and a can otherwise reads as a chair
+    seat); a back rising along the top's edge (:func:`has_back`) makes it a seat (a sofa's seat
+    otherwise reads as a coffee table).
+    """
+    cap = max(p[c] for c in kept) / 2
     return (
-        {c: v if c in tables else min(v, cap) for c, v in p.items()},
-        {c: v if c in tables else np.minimum(v, cap) for c, v in slid.items()},
+        {c: v if c in kept else min(v, cap) for c, v in p.items()},
+        {c: v if c in kept else np.minimum(v, cap) for c, v in slid.items()},
     )
 
 
