@@ -413,6 +413,22 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
     assert main(["model", "--where"]) == 0 and capsys.readouterr().out.strip() == str(where)
 
 
+def test_label_of_files_it_cannot_read_fails_before_building_a_model(scene_ply, tmp_path, monkeypatch, capsys):
+    from scenelabel.experiments import demo
+
+    monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
+    builds = []  # a fresh machine would train the default model here, minutes for nothing
+    monkeypatch.setattr(demo, "build_demo_model", lambda *a, **k: builds.append(a))
+    (tmp_path / "scan.obj").write_text("v 0 0 0\n")
+    argv = ["-q", "label", str(tmp_path / "scna.ply"), str(tmp_path / "scan.obj"), "-o", str(tmp_path / "out")]
+    assert main(argv) == 2
+    captured = capsys.readouterr()
+    errors = captured.err.strip().splitlines()
+    assert builds == [] and not (tmp_path / "out").exists()
+    assert "scna.ply: no such file" in errors[0] and "scan.obj: unknown point-cloud suffix" in errors[1]
+    assert captured.out.strip().splitlines()[-1] == "0 of 2 scenes labelled or already done"
+
+
 def test_evaluate_maps_segment_ids_and_refuses_another_scheme_without_a_map(tmp_path, capsys):
     xyz = np.random.default_rng(0).normal(size=(6, 3))
     write_cloud(tmp_path / "gt.ply", PointCloud(xyz, fields={"label": np.array([1, 1, 20, 30, 0, 2], np.int32)}))

@@ -349,7 +349,8 @@ def _label(args) -> int:
     failed = [r for r in rows if r["status"] == "failed"]
     for r in failed:
         print(f"scenelabel: error: {r['error']}", file=sys.stderr)
-    print(f"{len(rows) - len(failed)} of {len(rows)} scenes labelled or already done; outputs in {args.output}")
+    done = len(rows) - len(failed)
+    print(f"{done} of {len(rows)} scenes labelled or already done" + (f"; outputs in {args.output}" if done else ""))
     return 2 if failed else 0
 
 

@@ -115,6 +115,23 @@ def _suffix(path: Path) -> str:
     return suffix
 
 
+def check_cloud_path(path: str | os.PathLike) -> Path:
+    """``path`` as a Path when it names a file of a point-cloud suffix :func:`read_cloud` reads.
+
+    Raises
+    ------
+    FormatError
+        For a directory, an unknown suffix or a missing file: what can be told without reading.
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise FormatError(path, "is a directory, expected a point-cloud file")
+    _suffix(path)
+    if not path.is_file():
+        raise FormatError(path, "no such file")
+    return path
+
+
 def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> PointCloud:
     """Read a point cloud, choosing the reader by suffix (.pcd, .ply, .xyz, .txt, .pts).
 
@@ -136,12 +153,8 @@ def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> Point
     FormatError
         Unknown suffix, missing file, a directory, an empty cloud, or a malformed file.
     """
-    path = Path(path)
-    if path.is_dir():
-        raise FormatError(path, "is a directory, expected a point-cloud file")
+    path = check_cloud_path(path)
     suffix = _suffix(path)
-    if not path.is_file():
-        raise FormatError(path, "no such file")
     if suffix == ".pcd":
         return read_pcd(path, keep_nan=keep_nan, **kw)
     return _READERS[suffix](path, **kw)

@@ -17,7 +17,7 @@ from typing import Callable, Sequence
 
 from scenelabel.errors import InvalidInputError, ScenelabelError
 from scenelabel.io.atomic import check_outputs
-from scenelabel.io.clouds import SUFFIXES, holds_points, read_cloud
+from scenelabel.io.clouds import SUFFIXES, check_cloud_path, holds_points, read_cloud
 from scenelabel.learn.model import SceneModel
 from scenelabel.parallel import parallel_map
 from scenelabel.scene.pipeline import SceneLabeling, label_scene, resolve_mode
@@ -86,7 +86,8 @@ def label_files(
         Scene files (see :func:`find_scenes` for folders and patterns).
     model : SceneModel or callable
         Shared by every scene; a function returning it is called once, and only when some scene
-        is left to label (a rerun over finished outputs loads nothing).
+        is left to label: a rerun over finished outputs loads nothing, and neither does a call
+        whose files are all missing or of an unknown suffix (their rows fail first).
     out_dir : path-like
         Receives each scene's ``<name>.labelled.ply``, ``.summary.json``, ``.png`` and ``.html``.
     mode, up
@@ -116,6 +117,8 @@ def label_files(
     """
     out_dir = Path(out_dir)
     rows = [_finished_row(Path(p), out_dir) if skip_done else None for p in paths]
+    # A missing file or an unknown suffix fails before the model is loaded (or first built).
+    rows = [_unreadable_row(Path(p)) if row is None else row for p, row in zip(paths, rows)]
     todo = [Path(p) for p, row in zip(paths, rows) if row is None]
     # Every output path is checked before any work, so a bad one costs no labelling time.
     check_outputs([p for path in todo for p in SceneLabeling.output_paths(out_dir, scene_name(path)).values()])
@@ -136,6 +139,20 @@ def label_files(
     return [row if row is not None else next(done) for row in rows]
 
 
+def _unreadable_row(path: Path) -> dict | None:
+    """The failed row of a scene file that cannot be read whatever it holds; else None."""
+    try:
+        check_cloud_path(path)
+    except ScenelabelError as exc:
+        return {"scene": scene_name(path), "path": os.fspath(path), "status": "failed", "error": _one_line(exc, path)}
+    return None
+
+
+def _one_line(exc: ScenelabelError, path: Path) -> str:
+    error = str(exc).splitlines()[0]
+    return error if error.startswith(os.fspath(path)) else f"{path}: {error}"
+
+
 def _label_one(
     path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, probabilities: bool, options
 ) -> dict:
@@ -150,8 +167,7 @@ def _label_one(
         labeling = label_scene(cloud, model, mode=scene_mode, up_hint=scene_up, log=log, **options)
         labeling.write(out_dir, name, cloud, probabilities=probabilities)
     except ScenelabelError as exc:
-        error = str(exc).splitlines()[0]
-        return {**row, "status": "failed", "error": error if error.startswith(os.fspath(path)) else f"{path}: {error}"}
+        return {**row, "status": "failed", "error": _one_line(exc, path)}
     summary = labeling.summary()
     return {
         **row,
