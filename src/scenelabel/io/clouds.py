@@ -16,6 +16,7 @@ from typing import Callable
 import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
+from scenelabel.io._limits import existing_file
 from scenelabel.io.atomic import write_text_atomic
 from scenelabel.io.pcd import read_pcd, write_pcd
 from scenelabel.io.ply import read_ply, require_finite, write_ply
@@ -124,12 +125,9 @@ def check_cloud_path(path: str | os.PathLike) -> Path:
         For a directory, an unknown suffix or a missing file: what can be told without reading.
     """
     path = Path(path)
-    if path.is_dir():
-        raise FormatError(path, "is a directory, expected a point-cloud file")
-    _suffix(path)
-    if not path.is_file():
-        raise FormatError(path, "no such file")
-    return path
+    if not path.is_dir():  # a folder is told as one, whatever its name
+        _suffix(path)
+    return existing_file(path, "a point-cloud file")
 
 
 def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> PointCloud:
@@ -154,7 +152,7 @@ def read_cloud(path: str | os.PathLike, *, keep_nan: bool = True, **kw) -> Point
         Unknown suffix, missing file, a directory, an empty cloud, or a malformed file.
     """
     path = check_cloud_path(path)
-    suffix = _suffix(path)
+    suffix = path.suffix.lower()
     if suffix == ".pcd":
         return read_pcd(path, keep_nan=keep_nan, **kw)
     return _READERS[suffix](path, **kw)

@@ -144,8 +144,13 @@ def _unreadable_row(path: Path) -> dict | None:
     try:
         check_cloud_path(path)
     except ScenelabelError as exc:
-        return {"scene": scene_name(path), "path": os.fspath(path), "status": "failed", "error": _one_line(exc, path)}
+        return {**_row(path), "status": "failed", "error": _one_line(exc, path)}
     return None
+
+
+def _row(path: Path) -> dict:
+    """The head of a scene's table row: its output name and its file."""
+    return {"scene": scene_name(path), "path": os.fspath(path)}
 
 
 def _one_line(exc: ScenelabelError, path: Path) -> str:
@@ -157,7 +162,7 @@ def _label_one(
     path: Path, *, model: SceneModel, out_dir: Path, mode: str, up, log, probabilities: bool, options
 ) -> dict:
     name = scene_name(path)
-    row = {"scene": name, "path": os.fspath(path)}
+    row = _row(path)
     say = log or (lambda message: None)
     try:
         cloud = read_cloud(path)
@@ -182,15 +187,13 @@ def _label_one(
 
 def _finished_row(path: Path, out_dir: Path) -> dict | None:
     """The table row of a scene whose outputs are all in ``out_dir``, from its summary; else None."""
-    name = scene_name(path)
-    outputs = SceneLabeling.output_paths(out_dir, name)
+    outputs = SceneLabeling.output_paths(out_dir, scene_name(path))
     if not all(p.is_file() for p in outputs.values()):
         return None
     try:
         summary = json.loads(outputs["summary"].read_text(encoding="utf-8"))
         return {
-            "scene": name,
-            "path": os.fspath(path),
+            **_row(path),
             "status": "skipped",
             "mode": summary["mode"],
             "points": summary["n_points"],
