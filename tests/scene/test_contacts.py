@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from scenelabel.scene.contacts import MIN_MARGIN, Contacts, find_contacts, surface_margin
+from scenelabel.scene.contacts import MIN_LIFT, MIN_MARGIN, Contacts, find_contacts, surface_margin
 
 SUPPORT, CAN, BACKGROUND = 9, 5, 0
 
@@ -40,6 +40,38 @@ def test_the_foot_of_a_can_goes_with_the_can_and_the_top_stays_the_table():
     assert (out[~is_can] == CAN).mean() < 0.005
     # Above the support nothing changes.
     np.testing.assert_array_equal(out[~low], labels[~low])
+
+
+def _plane_and_bowl(rng, sigma=0.002, height=0.7):
+    """A table top with a bowl on it (radius 4 cm at its foot widening to 7 cm at its 6 cm rim),
+    the top seen from 7.5 cm of the bowl's axis outwards."""
+    g = np.arange(-0.3, 0.3, 0.005)
+    gx, gy = np.meshgrid(g, g, indexing="ij")
+    plane = np.c_[gx.ravel(), gy.ravel(), np.full(gx.size, height)]
+    plane = plane[np.hypot(plane[:, 0], plane[:, 1]) > 0.075]
+    a, h = np.meshgrid(np.linspace(0, 2 * np.pi, 90, endpoint=False), np.arange(0, 0.06, 0.002), indexing="ij")
+    r = 0.04 + 0.5 * h.ravel()
+    bowl = np.c_[r * np.cos(a.ravel()), r * np.sin(a.ravel()), height + h.ravel()]
+    xyz = np.concatenate([plane, bowl])
+    xyz[:, 2] += rng.normal(0, sigma, len(xyz))
+    return xyz, np.r_[np.zeros(len(plane), bool), np.ones(len(bowl), bool)]
+
+
+def test_a_foot_inside_the_noise_goes_with_what_stands_there_and_the_top_around_it_stays():
+    xyz, is_bowl = _plane_and_bowl(np.random.default_rng(4))
+    low = xyz[:, 2] < 0.72
+    labels = np.where(low, SUPPORT, CAN)
+    contacts = find_contacts(xyz, np.flatnonzero(low), np.flatnonzero(~low), 0.7, tolerance=0.02, reach=0.04)
+    out = contacts.apply(labels, BACKGROUND)
+    margin = surface_margin(xyz[low & ~is_bowl, 2] - 0.7, 0.02)
+    dz = xyz[:, 2] - 0.7
+    in_noise = is_bowl & (dz > MIN_LIFT) & (dz <= margin)
+    assert in_noise.sum() > 100
+    # Within the top's noise, the bowl's foot is told from the top by its outline alone.
+    assert (out[in_noise] == CAN).mean() > 0.9
+    assert (out[~is_bowl] == SUPPORT).all()
+    # The lowest millimetres stay the support's, whatever stands there.
+    assert (out[is_bowl & (dz <= MIN_LIFT)] == SUPPORT).all()
 
 
 def test_a_foot_whose_object_was_taken_away_stays_on_the_support():

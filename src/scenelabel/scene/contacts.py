@@ -5,7 +5,9 @@ everything within the ground tolerance (2 cm) of its surface: the lowest centime
 object standing there, which so take the support's label. That is a third of a bowl's or a
 cap's points and a tenth of a cereal box's. The support is a plane, so a point of its voxels
 that lies higher above it than the plane's own noise is not the support: it goes with the
-nearest point of the thing standing above it. Labels move only from the support to what stands
+nearest point of the thing standing above it. Lower than that, within the noise, a point still
+goes with what stands there when it lies inside the outline of its foot: a bowl, the lowest
+class, has most of its foot in the noise band. Labels move only from the support to what stands
 on it, never to background (an object the MRF took away keeps its foot on the support).
 """
 
@@ -14,13 +16,24 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.spatial import cKDTree
+from scipy.spatial import Delaunay, QhullError, cKDTree
+
+from scenelabel.geometry.segment import point_clusters
 
 # The surface's noise is this many robust standard deviations of its points' heights.
 NOISE_SIGMAS = 3.0
 # Below this height (metres) a point is never taken off the support: without it a noise-free
 # surface (a mesh, a smoothed scan) would give away every point a hair above it.
 MIN_MARGIN = 0.004
+# Below this height (metres) a point is the support's even under a foot: most of the surface's
+# noise lies lower, and a foot's outline holds the support seen around and under what stands.
+MIN_LIFT = 0.002
+# A foot's outline is the convex hull in x/y of its lowest points, thinned to this pitch (metres)
+# so that dense and sparse views weigh the same ...
+FOOT_PITCH = 0.005
+# ... and cut into feet where they part by more than this (metres): two objects a hand apart, or
+# a chair's legs, are outlined one by one.
+FOOT_GAP = 0.012
 
 
 @dataclass(frozen=True)
@@ -118,12 +131,49 @@ def find_contacts(
     dz = xyz[surface, 2] - height
     margin = surface_margin(dz, tolerance)
     raised = surface[(dz > margin) & (dz <= reach)]
-    if len(raised) == 0:
-        return Contacts.empty()
     # Only the standing points within reach of the surface's top layer can be a contact's nearest.
     standing = standing[xyz[standing, 2] - height <= 2 * reach]
     if len(standing) == 0:
         return Contacts.empty()
     distance, nearest = cKDTree(xyz[standing]).query(xyz[raised], distance_upper_bound=reach)
     found = np.isfinite(distance)
-    return Contacts(raised[found], standing[nearest[found]])
+    raised, above = raised[found], standing[nearest[found]]
+    # The feet: the raised points and the standing layer just over them.
+    lowest = standing[xyz[standing, 2] - height <= reach]
+    under, over = _under_feet(
+        xyz, surface[(dz > MIN_LIFT) & (dz <= margin)], np.r_[raised, lowest], np.r_[above, lowest]
+    )
+    return Contacts(np.r_[raised, under], np.r_[above, over])
+
+
+def _under_feet(xyz: np.ndarray, low: np.ndarray, feet: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The points of ``low`` inside the x/y outline of a foot, and the standing point each goes with.
+
+    ``feet`` are the lowest points of what stands; ``owner[i]`` is the standing point ``feet[i]``
+    goes with (itself, or a raised contact's nearest). A foot is a cluster of the feet thinned to
+    :data:`FOOT_PITCH`, joined within :data:`FOOT_GAP`; a point inside its convex hull goes with
+    the owner of its nearest thinned point of that foot.
+    """
+    none = np.zeros(0, dtype=np.int64)
+    if len(low) == 0 or len(feet) < 3:
+        return none, none
+    _, first = np.unique(np.floor(xyz[feet] / FOOT_PITCH).astype(np.int64), axis=0, return_index=True)
+    feet, owner = feet[first], owner[first]
+    outline = xyz[feet, :2]
+    cluster = point_clusters(xyz[feet], FOOT_GAP)
+    low_xy = xyz[low, :2]
+    taken = np.full(len(low), -1, dtype=np.int64)
+    for members in np.split(np.argsort(cluster, kind="stable"), np.flatnonzero(np.diff(np.sort(cluster))) + 1):
+        foot = outline[members]
+        inside = np.flatnonzero(
+            (taken < 0) & (low_xy >= foot.min(axis=0)).all(axis=1) & (low_xy <= foot.max(axis=0)).all(axis=1)
+        )
+        if len(members) < 4 or len(inside) == 0:  # fewer points outline no area to speak of
+            continue
+        try:
+            hull = Delaunay(foot)
+        except QhullError:  # a foot seen as a line has no inside
+            continue
+        inside = inside[hull.find_simplex(low_xy[inside]) >= 0]
+        taken[inside] = owner[members[cKDTree(xyz[feet[members]]).query(xyz[low[inside]])[1]]]
+    return low[taken >= 0], taken[taken >= 0]
