@@ -141,39 +141,47 @@ def find_contacts(
     # The feet: the raised points and the standing layer just over them.
     lowest = standing[xyz[standing, 2] - height <= reach]
     under, over = _under_feet(
-        xyz, surface[(dz > MIN_LIFT) & (dz <= margin)], np.r_[raised, lowest], np.r_[above, lowest]
+        xyz, surface[(dz > MIN_LIFT) & (dz <= margin)], np.r_[raised, lowest], np.r_[above, lowest], reach
     )
     return Contacts(np.r_[raised, under], np.r_[above, over])
 
 
-def _under_feet(xyz: np.ndarray, low: np.ndarray, feet: np.ndarray, owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _under_feet(
+    xyz: np.ndarray, low: np.ndarray, feet: np.ndarray, owner: np.ndarray, reach: float
+) -> tuple[np.ndarray, np.ndarray]:
     """The points of ``low`` inside the x/y outline of a foot, and the standing point each goes with.
 
     ``feet`` are the lowest points of what stands; ``owner[i]`` is the standing point ``feet[i]``
     goes with (itself, or a raised contact's nearest). A foot is a cluster of the feet thinned to
     :data:`FOOT_PITCH`, joined within :data:`FOOT_GAP`; a point inside its convex hull goes with
-    the owner of its nearest thinned point of that foot.
+    the owner of its nearest thinned point of that foot, when that is within ``reach`` (a hull
+    as large as a room holds the floor between things, not under them).
     """
     none = np.zeros(0, dtype=np.int64)
-    if len(low) == 0 or len(feet) < 3:
+    if len(low) == 0 or len(feet) < 4:
         return none, none
     _, first = np.unique(np.floor(xyz[feet] / FOOT_PITCH).astype(np.int64), axis=0, return_index=True)
     feet, owner = feet[first], owner[first]
-    outline = xyz[feet, :2]
     cluster = point_clusters(xyz[feet], FOOT_GAP)
-    low_xy = xyz[low, :2]
+    low_tree = cKDTree(xyz[low, :2])
     taken = np.full(len(low), -1, dtype=np.int64)
     for members in np.split(np.argsort(cluster, kind="stable"), np.flatnonzero(np.diff(np.sort(cluster))) + 1):
-        foot = outline[members]
-        inside = np.flatnonzero(
-            (taken < 0) & (low_xy >= foot.min(axis=0)).all(axis=1) & (low_xy <= foot.max(axis=0)).all(axis=1)
+        if len(members) < 4:  # fewer points outline no area to speak of
+            continue
+        foot = xyz[feet[members], :2]
+        lo, hi = foot.min(axis=0), foot.max(axis=0)
+        inside = np.asarray(
+            low_tree.query_ball_point((lo + hi) / 2, float((hi - lo).max()) / 2, p=np.inf), dtype=np.int64
         )
-        if len(members) < 4 or len(inside) == 0:  # fewer points outline no area to speak of
+        inside = inside[taken[inside] < 0]
+        if len(inside) == 0:
             continue
         try:
             hull = Delaunay(foot)
         except QhullError:  # a foot seen as a line has no inside
             continue
-        inside = inside[hull.find_simplex(low_xy[inside]) >= 0]
-        taken[inside] = owner[members[cKDTree(xyz[feet[members]]).query(xyz[low[inside]])[1]]]
+        inside = inside[hull.find_simplex(xyz[low[inside], :2]) >= 0]
+        distance, nearest = cKDTree(xyz[feet[members]]).query(xyz[low[inside]], distance_upper_bound=reach)
+        near = np.isfinite(distance)
+        taken[inside[near]] = owner[members[nearest[near]]]
     return low[taken >= 0], taken[taken >= 0]
