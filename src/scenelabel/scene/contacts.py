@@ -165,7 +165,8 @@ def _under_feet(
     cluster = point_clusters(xyz[feet], FOOT_GAP)
     low_tree = cKDTree(xyz[low, :2])
     taken = np.full(len(low), -1, dtype=np.int64)
-    for members in np.split(np.argsort(cluster, kind="stable"), np.flatnonzero(np.diff(np.sort(cluster))) + 1):
+    order = np.argsort(cluster, kind="stable")
+    for members in np.split(order, np.flatnonzero(np.diff(cluster[order])) + 1):
         if len(members) < 4:  # fewer points outline no area to speak of
             continue
         foot = xyz[feet[members], :2]
