@@ -26,3 +26,27 @@ def test_a_scheduler_without_dask_distributed_is_one_clear_error(monkeypatch):
     monkeypatch.setitem(__import__("sys").modules, "dask.distributed", None)  # makes the import fail
     with pytest.raises(InvalidInputError, match=r"scenelabel\[distributed\]"):
         parallel_map(_square, range(3), scheduler="tcp://127.0.0.1:1")
+
+
+def _slow_square(x):
+    import time
+
+    time.sleep(0.3)
+    return x * x
+
+
+def test_parallel_imap_draws_a_stream_lazily_and_keeps_order():
+    from scenelabel.parallel import parallel_imap
+
+    drawn = []
+
+    def stream():
+        for i in range(20):
+            drawn.append(i)
+            yield i
+
+    results = parallel_imap(_slow_square, stream(), n_jobs=2)
+    assert next(results) == 0
+    assert len(drawn) < 20  # two workers cannot have finished 16 items of 0.3 s while the first ran
+    assert list(results) == [x * x for x in range(1, 20)]
+    assert len(drawn) == 20

@@ -6,7 +6,7 @@ from the two cores of a laptop to a cluster by giving a scheduler address and no
 
 from __future__ import annotations
 
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence, Sized
 
 from scenelabel.errors import InvalidInputError
 from scenelabel.progress import progress
@@ -48,15 +48,38 @@ def parallel_map(
         If ``scheduler`` is given but dask.distributed is not installed.
     """
     items = list(items)
+    return list(parallel_imap(func, items, n_jobs=n_jobs, scheduler=scheduler, desc=desc, total=len(items)))
+
+
+def parallel_imap(
+    func: Callable[..., Any],
+    items: Iterable[Any],
+    *,
+    n_jobs: int | None = 1,
+    scheduler: str | None = None,
+    desc: str | None = None,
+    total: int | None = None,
+) -> Iterator[Any]:
+    """:func:`parallel_map` as an iterator: each result in input order as soon as it and those
+    before it are done.
+
+    Local workers draw ``items`` lazily, at most two per worker ahead of the results (joblib's
+    ``pre_dispatch``), so a stream of large items (scenes with their frames) is never all held
+    at once; a Dask scheduler is handed them all. ``total`` sizes the progress bar of an
+    iterable without a length.
+    """
+    if total is None and isinstance(items, Sized):
+        total = len(items)
     if scheduler is not None:
-        return _dask_map(func, items, scheduler, desc)
-    if n_jobs in (None, 1) or len(items) <= 1:
-        return [func(item) for item in progress(items, total=len(items), desc=desc)]
+        yield from _dask_map(func, list(items), scheduler, desc)
+        return
+    if n_jobs in (None, 1) or (total is not None and total <= 1):
+        yield from (func(item) for item in progress(items, total=total, desc=desc))
+        return
     from joblib import Parallel, delayed
 
-    runner = Parallel(n_jobs=n_jobs, return_as="generator")
-    results = runner(delayed(func)(item) for item in items)
-    return list(progress(results, total=len(items), desc=desc))
+    runner = Parallel(n_jobs=n_jobs, return_as="generator", pre_dispatch="2*n_jobs")
+    yield from progress(runner(delayed(func)(item) for item in items), total=total, desc=desc)
 
 
 def _dask_map(func: Callable[..., Any], items: Sequence[Any], scheduler: str, desc: str | None) -> list[Any]:

@@ -117,3 +117,24 @@ def test_interrupted_demo_resumes_from_its_checkpoints_to_the_same_model(tiny_ru
         run_demo(out, config="tiny", seed=4, log=None)
     with pytest.raises(InvalidInputError, match="config.per_class: 4 there, 5 here"):
         run_demo(out, config=replace(CONFIGS["tiny"], per_class=5), seed=3, log=None)
+
+
+def test_scenes_label_the_same_in_worker_processes_as_inline(tiny_run):
+    from scenelabel.experiments.synth_bench import label_bench_scenes
+    from scenelabel.learn.model import SceneModel
+
+    out, _ = tiny_run
+    model = SceneModel.load(out / "model")
+    scenes = demo.make_test_scenes(CONFIGS["tiny"], seed=3)
+    voxel_size = CONFIGS["tiny"].voxel_size
+    inline, kept = label_bench_scenes(model, scenes, voxel_size=voxel_size, n_jobs=1)
+    workers, dropped = label_bench_scenes(model, scenes, voxel_size=voxel_size, n_jobs=2, keep_labelings=False)
+    assert len(kept) == len(scenes) and dropped == []
+    assert inline.keys() == workers.keys() and len(inline["hmp3d_mrf"]) == len(scenes)
+    for method, labels in inline.items():
+        for a, b in zip(labels, workers[method]):
+            np.testing.assert_array_equal(a, b, err_msg=method)
+    alone, parallel = (demo.label_validation_scenes(model, scenes, voxel_size, n_jobs=n) for n in (1, 2))
+    for a, b in zip(alone, parallel):
+        np.testing.assert_array_equal(a.voxel_probabilities, b.voxel_probabilities)
+        np.testing.assert_array_equal(a.voxel_unary, b.voxel_unary)

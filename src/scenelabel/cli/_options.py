@@ -28,9 +28,17 @@ def attribute_sets(text: str) -> tuple[tuple[str, ...], ...]:
     return sets
 
 
-def add_jobs(parser: argparse.ArgumentParser, what: str = "worker processes") -> None:
+def add_jobs(
+    parser: argparse.ArgumentParser,
+    what: str = "worker processes",
+    *,
+    default: int | None = 1,
+    default_help: str = "default 1",
+) -> None:
     """``-j/--jobs``, spelled the same on every command that has workers."""
-    parser.add_argument("-j", "--jobs", type=int, default=1, metavar="N", help=f"{what} (default 1; -1 all cores)")
+    parser.add_argument(
+        "-j", "--jobs", type=int, default=default, metavar="N", help=f"{what} ({default_help}; -1 all cores)"
+    )
 
 
 def add_scheduler(parser: argparse.ArgumentParser) -> None:

@@ -198,7 +198,13 @@ def register(commands, group) -> None:
     size.add_argument("--full", action="store_true", help="the paper's settings (80 voxels, HMP3D's defaults; hours)")
     size.add_argument("--tiny", action="store_true", help=argparse.SUPPRESS)
     p.add_argument("--seed", type=int, default=0)
-    add_jobs(p)
+    add_jobs(
+        p,
+        "worker processes of every stage",
+        default=None,
+        default_help="default: 1 for HMP3D's training, whose last bits depend on the count, and every core for "
+        "the training windows and the labelling, whose results do not",
+    )
     p.set_defaults(handler=_demo)
 
     bench = group("bench")
@@ -255,6 +261,7 @@ def register(commands, group) -> None:
         help="call things on a support that fit no class background, not 'object' (which mosd counts "
         "as object and synth as background, the truth of distractors)",
     )
+    add_jobs(p, "synth only: scenes labelled at once, in worker processes (the figures do not depend on it)")
     p.set_defaults(handler=_bench_scenes)
 
 
@@ -470,6 +477,7 @@ def _bench_scenes(args) -> int:
             seed=BENCH_SEED if args.seed is None else args.seed,
             other_objects=args.other_objects,
             sensor_artifacts=args.sensor_artifacts,
+            n_jobs=args.jobs,
         )
     elif args.dataset == "office":
         from scenelabel.experiments.office import run_office_benchmark

@@ -19,6 +19,7 @@ import hashlib
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
+from functools import partial
 from pathlib import Path
 from typing import Any, Callable
 
@@ -40,6 +41,7 @@ from scenelabel.features.hmp import HMP3D
 from scenelabel.io.checkpoints import CheckpointStore
 from scenelabel.learn.image_detectors import ImageDetectors
 from scenelabel.learn.model import SceneModel
+from scenelabel.parallel import parallel_map
 from scenelabel.scene.mrf import PAPER_EPSILON, PAPER_LAMBDA
 from scenelabel.scene.pipeline import SceneLabeling, label_scene
 from scenelabel.scene.training import train_image_detectors, train_scene_model
@@ -238,7 +240,7 @@ def run_demo(
     *,
     config: str | DemoConfig = "default",
     seed: int = 0,
-    n_jobs: int = 1,
+    n_jobs: int | None = None,
     log: Callable[[str], None] | None = print,
 ) -> DemoResult:
     """Train on procedural data, label held-out procedural scenes, evaluate, write a report.
@@ -256,8 +258,8 @@ def run_demo(
     config : {"default", "full", "tiny"} or DemoConfig
     seed : int
         Seeds training data; the test data uses other seeds derived from it.
-    n_jobs : int
-        Worker processes for sample generation and HMP3D.
+    n_jobs : int or None
+        Worker processes of every stage; None: see :func:`demo_workers`.
     log : callable or None
         Receives progress lines (default ``print``).
 
@@ -298,7 +300,7 @@ def run_demo(
     say(f"[6/7] labelling the test scenes (MRF lambda {lam:g}, image weight alpha {alpha:.3g})")
     t = time.perf_counter()
     predictions, labelings = label_bench_scenes(
-        model, scenes, voxel_size=cfg.voxel_size, baseline_detectors=hog, log=say
+        model, scenes, voxel_size=cfg.voxel_size, baseline_detectors=hog, n_jobs=demo_workers(n_jobs)[1], log=say
     )
     predictions["hmp3d_mrf_paper_lambda"] = [
         known_classes(labeling.with_image_weight(1.0).with_mrf(lam=PAPER_LAMBDA).labels, labeling.label_set)
@@ -373,7 +375,7 @@ def build_demo_model(
     config: str | DemoConfig = "default",
     *,
     seed: int = 0,
-    n_jobs: int = 1,
+    n_jobs: int | None = None,
     log: Callable[[str], None] | None = None,
     steps: int = 4,
     seconds: dict[str, float] | None = None,
@@ -420,7 +422,8 @@ def build_demo_model(
         "validation scenes of the training library",
     )
     t = time.perf_counter()
-    model = _kept_model(checkpoints, "model", n_jobs)
+    train_jobs, jobs = demo_workers(n_jobs)
+    model = _kept_model(checkpoints, "model", train_jobs)
     if model is not None:
         for line in lines:
             say(_done_before(line))
@@ -452,7 +455,7 @@ def build_demo_model(
         stride_factor=cfg.stride_factor,
         with_frames=True,
     )
-    labelings = label_validation_scenes(model, validation, cfg.voxel_size)
+    labelings = label_validation_scenes(model, validation, cfg.voxel_size, n_jobs=jobs)
     lam, sweep = choose_lambda(model, validation, labelings)
     _say_sweep(say, "lambda", sweep, lam)
     model.mrf_lambda = lam
@@ -477,14 +480,15 @@ def _voxel_model(
     lines: tuple[str, str],
     *,
     seed: int,
-    n_jobs: int,
+    n_jobs: int | None,
     say: Callable[[str], None],
     seconds: dict[str, float],
     checkpoints: CheckpointStore | None,
 ) -> SceneModel:
     """Steps 1 and 2: the training windows, then HMP3D and the voxel classifiers (see build_demo_model)."""
     t = time.perf_counter()
-    model = _kept_model(checkpoints, "voxel-model", n_jobs)
+    train_jobs, jobs = demo_workers(n_jobs)
+    model = _kept_model(checkpoints, "voxel-model", train_jobs)
     if model is not None:
         say(_done_before(lines[0]))
         say(_done_before(lines[1]))
@@ -495,7 +499,7 @@ def _voxel_model(
             say(_done_before(lines[0]))
         else:
             say(lines[0])
-            generate_training_windows(samples_dir, cfg, seed=seed, n_jobs=n_jobs)
+            generate_training_windows(samples_dir, cfg, seed=seed, n_jobs=jobs)
             if checkpoints is not None:
                 checkpoints.save("windows", samples=_samples_digest(samples_dir))
         seconds["samples"] = time.perf_counter() - t
@@ -503,12 +507,23 @@ def _voxel_model(
         say(lines[1])
         t = time.perf_counter()
         steps = checkpoints.sub("training") if checkpoints is not None else None
-        model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=n_jobs, log=say, checkpoints=steps)
+        model = train_demo_model(samples_dir, cfg, seed=seed, n_jobs=train_jobs, log=say, checkpoints=steps)
         if checkpoints is not None:
             checkpoints.save("voxel-model", part=model)
             checkpoints.discard("training")  # the dictionaries and features the model now holds
         seconds["training"] = time.perf_counter() - t
     return model
+
+
+def demo_workers(n_jobs: int | None) -> tuple[int, int]:
+    """The worker processes of the demo's HMP3D training and of its other stages.
+
+    ``n_jobs`` for both; None: 1 for HMP3D's training, whose dictionaries move in their last
+    bits with the count (which the linear SVMs then amplify, see ``docs/scene.md``), so that the
+    default model is one whatever the machine, and every core (-1) for the training windows and
+    the labelling of the validation and test scenes, whose results do not depend on it.
+    """
+    return (1, -1) if n_jobs is None else (n_jobs, n_jobs)
 
 
 def _kept_model(checkpoints: CheckpointStore | None, name: str, n_jobs: int) -> SceneModel | None:
@@ -660,12 +675,21 @@ ALPHA_GRID = (1 / 6, 1 / 3, 1 / 2, 2 / 3, 5 / 6, 1.0)
 VALIDATION_MARGIN = 0.01  # one percentage point of summed precision, recall and worst recall
 
 
-def label_validation_scenes(model: SceneModel, scenes: list[BenchScene], voxel_size: float) -> list[SceneLabeling]:
-    """Each validation scene labelled once, without the MRF, with its frames' image evidence when it has any."""
-    return [
-        label_scene(scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False, frames=scene.frames or None)
-        for scene in scenes
-    ]
+def label_validation_scenes(
+    model: SceneModel, scenes: list[BenchScene], voxel_size: float, *, n_jobs: int | None = 1
+) -> list[SceneLabeling]:
+    """Each validation scene labelled once, without the MRF, with its frames' image evidence when it
+    has any; ``n_jobs`` scenes at once in worker processes (the labellings do not depend on it)."""
+    work = partial(
+        _validation_labeling, model=model if n_jobs in (None, 1) else model.with_workers(1), voxel_size=voxel_size
+    )
+    return parallel_map(work, scenes, n_jobs=n_jobs)
+
+
+def _validation_labeling(scene: BenchScene, *, model: SceneModel, voxel_size: float) -> SceneLabeling:
+    return label_scene(
+        scene.cloud, model, mode="floor", voxel_size=voxel_size, use_mrf=False, frames=scene.frames or None
+    )
 
 
 def choose_lambda(

@@ -19,7 +19,8 @@ from __future__ import annotations
 import os
 import time
 from dataclasses import asdict, dataclass, field, replace
-from typing import Callable, Iterator, Sequence
+from functools import partial
+from typing import Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -264,11 +265,13 @@ def known_classes(labels: np.ndarray, label_set) -> np.ndarray:
 
 def label_bench_scenes(
     model,
-    scenes: Sequence[BenchScene],
+    scenes: Iterable[BenchScene],
     *,
     voxel_size: float | None = None,
     other_objects: bool = True,
     baseline_detectors=None,
+    keep_labelings: bool = True,
+    n_jobs: int | None = 1,
     log: Callable[[str], None] | None = None,
 ) -> tuple[dict[str, list[np.ndarray]], list]:
     """Label each scene (floor mode) with and without the MRF; the labellings are returned too.
@@ -282,39 +285,79 @@ def label_bench_scenes(
     (alpha = 1), ``hmp2d_mrf`` the voxel term by zero (alpha = 0), ``hmp2d3d`` / ``hmp2d3d_mrf``
     use the model's alpha, and ``det3dmrf`` replaces the image evidence by that of
     ``baseline_detectors`` (the HOG detectors of the Det3DMRF row) with alpha = 0. The
-    labellings returned are the model's own (fused where it can).
+    labellings returned are the model's own (fused where it can); without ``keep_labelings``
+    the list is empty (a benchmark that scores the rows only keeps no scene's voxels).
+
+    ``n_jobs`` scenes are labelled at once in worker processes (:func:`~scenelabel.parallel.parallel_imap`,
+    which draws ``scenes`` lazily); a scene's labels do not depend on it.
     """
-    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.parallel import parallel_imap
 
     say = log or (lambda message: None)
     predictions: dict[str, list[np.ndarray]] = {}
     labelings = []
     background = model.label_set.background
-    for scene in scenes:
-        started = time.perf_counter()
-        labeling = label_scene(
-            scene.cloud,
-            model,
-            mode="floor",
-            voxel_size=voxel_size,
-            other_objects=other_objects,
-            frames=scene.frames or None,
-        )
-        rows = _table_rows(labeling, scene, baseline_detectors)
+    work = partial(
+        _label_bench_scene,
+        model=model if n_jobs in (None, 1) else model.with_workers(1),
+        voxel_size=voxel_size,
+        other_objects=other_objects,
+        baseline_detectors=baseline_detectors,
+        keep_labeling=keep_labelings,
+    )
+    for scene, rows, labeling, seconds in parallel_imap(work, scenes, n_jobs=n_jobs):
         for method, labels in rows.items():
-            predictions.setdefault(method, []).append(known_classes(labels, labeling.label_set))
-        labelings.append(labeling)
+            predictions.setdefault(method, []).append(labels)
+        if keep_labelings:
+            labelings.append(labeling)
         best = "hmp2d3d_mrf" if "hmp2d3d_mrf" in rows else "hmp3d_mrf"
         recall = scene_class_recall(scene.labels, predictions[best][-1], model.label_set.names, background)
         say(
             f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, "
             f"stride {scene.settings.stride}, "
             f"{scene.settings.noise} noise{' and artifacts' if scene.settings.sensor_artifacts else ''}): "
-            f"{len(scene.cloud)} points, "
+            f"{len(scene.labels)} points, "
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
-            + f" recall ({time.perf_counter() - started:.1f} s)"
+            + f" recall ({seconds:.1f} s)"
         )
     return predictions, labelings
+
+
+def _label_bench_scene(
+    scene: BenchScene, *, model, voxel_size, other_objects: bool, baseline_detectors, keep_labeling: bool
+) -> tuple[BenchScene, dict[str, np.ndarray], object, float]:
+    """One scene of :func:`label_bench_scenes`: the scene (its points and frames left behind unless
+    the labelling is kept), its Table I rows as known-class ids, its labelling, and the seconds taken."""
+    from scenelabel.scene.pipeline import label_scene
+
+    started = time.perf_counter()
+    labeling = label_scene(
+        scene.cloud,
+        model,
+        mode="floor",
+        voxel_size=voxel_size,
+        other_objects=other_objects,
+        frames=scene.frames or None,
+    )
+    rows = {
+        method: known_classes(labels, labeling.label_set)
+        for method, labels in _table_rows(labeling, scene, baseline_detectors).items()
+    }
+    if not keep_labeling:
+        scene, labeling = _truth_of(scene), None
+    return scene, rows, labeling, time.perf_counter() - started
+
+
+def _truth_of(scene: BenchScene) -> BenchScene:
+    """The scene without its points and frames: what scoring needs."""
+    return replace(scene, cloud=PointCloud(np.zeros((0, 3), np.float32)), frames=[])
+
+
+def _truths_kept(scenes: Iterable[BenchScene], truths: list[BenchScene]) -> Iterator[BenchScene]:
+    """Pass ``scenes`` on, appending each one's truth to ``truths``."""
+    for scene in scenes:
+        truths.append(_truth_of(scene))
+        yield scene
 
 
 def _table_rows(labeling, scene: BenchScene, baseline_detectors) -> dict[str, np.ndarray]:
@@ -423,12 +466,14 @@ def run_synth_benchmark(
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
     sensor_artifacts: bool = False,
+    n_jobs: int | None = 1,
 ) -> dict:
     """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 
     Without ``model`` the default model is used (:mod:`scenelabel.experiments.default_model`,
     built on first use). The returned dict's ``table`` is the summary to print.
-    ``sensor_artifacts`` goes to :func:`iter_bench_scenes`.
+    ``sensor_artifacts`` goes to :func:`iter_bench_scenes`; ``n_jobs`` scenes are labelled at
+    once (the figures do not depend on it).
     """
     from scenelabel.eval.report import write_json
     from scenelabel.experiments.default_model import load_model
@@ -452,18 +497,20 @@ def run_synth_benchmark(
         say("training the Det3DMRF row's HOG detectors on synthetic frames")
         baseline = train_image_detectors(scene_model, kind="hog")
     say(f"labelling them with {model_path} (positions and colours, and the frames for the image detectors)")
-    # One scene at a time: a scene's points and frames go once it is labelled; its truth stays.
-    scenes: list[BenchScene] = []
-    predictions: dict[str, list[np.ndarray]] = {}
-    for scene in iter_bench_scenes(
+    # Scenes are made as the workers take them; a scene's points and frames go once it is labelled.
+    stream = iter_bench_scenes(
         counts, seed=seed, with_frames=scene_model.detectors is not None, sensor_artifacts=sensor_artifacts
-    ):
-        labels, _ = label_bench_scenes(
-            scene_model, [scene], other_objects=other_objects, baseline_detectors=baseline, log=say
-        )
-        for method, predicted in labels.items():
-            predictions.setdefault(method, []).extend(predicted)
-        scenes.append(replace(scene, cloud=PointCloud(np.zeros((0, 3), np.float32)), frames=[]))
+    )
+    scenes: list[BenchScene] = []
+    predictions, _ = label_bench_scenes(
+        scene_model,
+        _truths_kept(stream, scenes),
+        other_objects=other_objects,
+        baseline_detectors=baseline,
+        keep_labelings=False,
+        n_jobs=n_jobs,
+        log=say,
+    )
     result = score_scenes(scenes, predictions, scene_model.label_set.names, scene_model.label_set.background)
     result.update(
         model=os.fspath(model_path),

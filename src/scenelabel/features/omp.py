@@ -43,6 +43,10 @@ _EPS = float(np.finfo(np.float32).eps)
 # Fewest signals per block when blocks are spread over threads: each block runs one GEMM
 # and allocates its work buffers once, so blocks should not be tiny.
 _MIN_BLOCK = 64
+# Blocks a threaded backend splits a call into (eight per thread on two cores, for balance).
+# A fixed number, not one per thread: a block's GEMM rounds its rows by the block's shape, so
+# the codes are then the same bits whatever the threads (a worker process has one).
+_BLOCKS = 16
 
 # Correlation rows are padded with zero columns to a multiple of this many atoms: the
 # kernel's loops over atoms (argmax, residual-correlation update) run 32 floats per
@@ -642,8 +646,8 @@ def _blocks(X, D32, G64, G32, max_atoms, tol, use_tol, backend, chunk_size, dens
     G32 = np.pad(G32, ((0, 0), (0, padded - n_atoms)))
     threads = numba.get_num_threads() if backend.threaded else 1
     block = int(chunk_size)
-    if threads > 1:  # about eight blocks per thread, for balance
-        block = min(block, max(_MIN_BLOCK, -(-n // (8 * threads))))
+    if backend.threaded:
+        block = min(block, max(_MIN_BLOCK, -(-n // _BLOCKS)))
     starts = range(0, n, block)
     no_dense = np.zeros((0, n_atoms), dtype=np.float32)
     local = threading.local()

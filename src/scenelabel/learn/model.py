@@ -12,6 +12,7 @@ Version 3 adds the shape classifiers of a model that codes colour (:attr:`SceneM
 
 from __future__ import annotations
 
+import copy
 import os
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -207,6 +208,13 @@ class SceneModel:
             shape_classifiers={},
             voxel_attributes=tuple(dict.fromkeys(name for names in hmp.attributes for name in names)),
         )
+
+    def with_workers(self, n_jobs: int | None) -> "SceneModel":
+        """The model with its HMP3D coding in ``n_jobs`` processes (the arrays shared, not copied):
+        1 for a model sent to worker processes that each label a scene of their own."""
+        hmp = copy.copy(self.hmp)
+        hmp.set_params(n_jobs=n_jobs)
+        return replace(self, hmp=hmp)
 
     def classes_of(self, group: str) -> tuple[str, ...]:
         """The classes of one group (``"furniture"`` or ``"tabletop"``), in label-id order."""
