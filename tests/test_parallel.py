@@ -50,3 +50,22 @@ def test_parallel_imap_draws_a_stream_lazily_and_keeps_order():
     assert len(drawn) < 20  # two workers cannot have finished 16 items of 0.3 s while the first ran
     assert list(results) == [x * x for x in range(1, 20)]
     assert len(drawn) == 20
+
+
+def test_costliest_items_go_first_and_results_keep_input_order():
+    from scenelabel.parallel import parallel_imap
+
+    items = [1, 5, 2, 9, 3]
+    results = list(parallel_imap(_started_and_square, items, n_jobs=2, cost=lambda x: x))
+    assert [square for square, _ in results] == [x * x for x in items]
+    started = dict(zip(items, (when for _, when in results)))
+    # The workers draw from one queue in the order of cost: 9 and 5 first, whatever the workers' start-up.
+    assert max(started[9], started[5]) <= min(started[3], started[2], started[1])
+
+
+def _started_and_square(x):
+    import time
+
+    when = time.time()
+    time.sleep(0.05 * x)
+    return x * x, when

@@ -19,6 +19,7 @@ def parallel_map(
     n_jobs: int | None = 1,
     scheduler: str | None = None,
     desc: str | None = None,
+    cost: Callable[[Any], float] | None = None,
 ) -> list[Any]:
     """Apply ``func`` to every item and return the results in input order.
 
@@ -36,6 +37,8 @@ def parallel_map(
         is submitted there. Needs the ``distributed`` extra (``pip install 'scenelabel[distributed]'``).
     desc : str or None
         Label of the progress bar.
+    cost : callable, optional
+        A function of an item: local workers take the costliest first (see :func:`parallel_imap`).
 
     Returns
     -------
@@ -48,7 +51,7 @@ def parallel_map(
         If ``scheduler`` is given but dask.distributed is not installed.
     """
     items = list(items)
-    return list(parallel_imap(func, items, n_jobs=n_jobs, scheduler=scheduler, desc=desc, total=len(items)))
+    return list(parallel_imap(func, items, n_jobs=n_jobs, scheduler=scheduler, desc=desc, total=len(items), cost=cost))
 
 
 def parallel_imap(
@@ -59,6 +62,7 @@ def parallel_imap(
     scheduler: str | None = None,
     desc: str | None = None,
     total: int | None = None,
+    cost: Callable[[Any], float] | None = None,
 ) -> Iterator[Any]:
     """:func:`parallel_map` as an iterator: each result in input order as soon as it and those
     before it are done.
@@ -66,7 +70,9 @@ def parallel_imap(
     Local workers draw ``items`` lazily, at most two per worker ahead of the results (joblib's
     ``pre_dispatch``), so a stream of large items (scenes with their frames) is never all held
     at once; a Dask scheduler is handed them all. ``total`` sizes the progress bar of an
-    iterable without a length.
+    iterable without a length. Given ``cost`` (a function of an item), local workers take the
+    costliest items first, so that no long one is left to run alone at the end (the items are
+    then all drawn at once); the results still come in input order.
     """
     if total is None and isinstance(items, Sized):
         total = len(items)
@@ -75,6 +81,17 @@ def parallel_imap(
         return
     if n_jobs in (None, 1) or (total is not None and total <= 1):
         yield from (func(item) for item in progress(items, total=total, desc=desc))
+        return
+    if cost is not None:
+        items = list(items)
+        order = sorted(range(len(items)), key=lambda i: -cost(items[i]))
+        done: dict[int, Any] = {}
+        results = zip(order, parallel_imap(func, [items[i] for i in order], n_jobs=n_jobs, desc=desc))
+        for wanted in range(len(items)):
+            while wanted not in done:
+                position, result = next(results)
+                done[position] = result
+            yield done.pop(wanted)
         return
     from joblib import Parallel, delayed
 

@@ -35,6 +35,7 @@ from scenelabel.experiments.synth_bench import (
     label_bench_scenes,
     make_bench_scenes,
     scene_class_recall,
+    scene_points,
     score_scenes,
 )
 from scenelabel.features.hmp import HMP3D
@@ -683,7 +684,7 @@ def label_validation_scenes(
     work = partial(
         _validation_labeling, model=model if n_jobs in (None, 1) else model.with_workers(1), voxel_size=voxel_size
     )
-    return parallel_map(work, scenes, n_jobs=n_jobs)
+    return parallel_map(work, scenes, n_jobs=n_jobs, cost=scene_points)
 
 
 def _validation_labeling(scene: BenchScene, *, model: SceneModel, voxel_size: float) -> SceneLabeling:

@@ -305,7 +305,9 @@ def label_bench_scenes(
         baseline_detectors=baseline_detectors,
         keep_labeling=keep_labelings,
     )
-    for scene, rows, labeling, seconds in parallel_imap(work, scenes, n_jobs=n_jobs):
+    # A list of scenes goes largest first to the workers; a stream as it comes.
+    cost = scene_points if isinstance(scenes, Sequence) else None
+    for scene, rows, labeling, seconds in parallel_imap(work, scenes, n_jobs=n_jobs, cost=cost):
         for method, labels in rows.items():
             predictions.setdefault(method, []).append(labels)
         if keep_labelings:
@@ -346,6 +348,11 @@ def _label_bench_scene(
     if not keep_labeling:
         scene, labeling = _truth_of(scene), None
     return scene, rows, labeling, time.perf_counter() - started
+
+
+def scene_points(scene: BenchScene) -> int:
+    """The points of a scene: what its labelling's time grows with."""
+    return len(scene.labels)
 
 
 def _truth_of(scene: BenchScene) -> BenchScene:
