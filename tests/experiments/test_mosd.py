@@ -92,6 +92,14 @@ def test_one_real_scene_is_labelled_in_tabletop_mode(root, model, tmp_path):
             assert (np.isnan(expected) and np.isnan(got)) or got == pytest.approx(expected)
 
 
+def test_scenes_score_the_same_in_worker_processes(root, model):
+    one, two = (evaluate_mosd(model, root, splits=("test",), max_scenes=3, use_mrf=False, n_jobs=n) for n in (1, 2))
+    assert [s["scene"] for s in two["scenes"]] == [s["scene"] for s in one["scenes"]] and len(one["scenes"]) == 3
+    strip = [{k: v for k, v in s.items() if k != "seconds"} for s in one["scenes"]]
+    assert strip == [{k: v for k, v in s.items() if k != "seconds"} for s in two["scenes"]]
+    assert one["overall"] == two["overall"]
+
+
 def test_image_rows_cover_the_organised_frames_only(root, model, tmp_path):
     """A model with image detectors scores Table I's rows; an unorganised cloud has no image rows."""
     from dataclasses import replace

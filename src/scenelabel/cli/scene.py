@@ -261,7 +261,7 @@ def register(commands, group) -> None:
         help="call things on a support that fit no class background, not 'object' (which mosd counts "
         "as object and synth as background, the truth of distractors)",
     )
-    add_jobs(p, "synth only: scenes labelled at once, in worker processes (the figures do not depend on it)")
+    add_jobs(p, "mosd and synth: scenes labelled at once, in worker processes (the figures do not depend on it)")
     p.set_defaults(handler=_bench_scenes)
 
 
@@ -494,6 +494,7 @@ def _bench_scenes(args) -> int:
             out=out,
             use_mrf=not args.no_mrf,
             other_objects=args.other_objects,
+            n_jobs=args.jobs,
             log=stage,
         )
     print(result["table"])

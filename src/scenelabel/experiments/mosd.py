@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import time
+from functools import partial
 from pathlib import Path
 from typing import Callable, Sequence
 
@@ -104,6 +105,7 @@ def evaluate_mosd(
     max_scenes: int | None = None,
     out_dir: str | os.PathLike | None = None,
     baseline_detectors=None,
+    n_jobs: int | None = 1,
     log: Callable[[str], None] | None = None,
 ) -> dict:
     """Label every mOSD scene in tabletop mode and score table / object per point.
@@ -126,6 +128,9 @@ def evaluate_mosd(
         Also write each scene's labelling there (PLY, JSON, PNG, HTML).
     baseline_detectors : ImageDetectors, optional
         The HOG detectors of the Det3DMRF row.
+    n_jobs : int, default 1
+        Scenes labelled at once in worker processes, the largest files first (the scores do
+        not depend on it).
     log : callable, optional
 
     Returns
@@ -138,9 +143,7 @@ def evaluate_mosd(
         (image term weighed zero), ``hmp2d`` (voxel term weighed zero), ``hmp2d3d`` (the
         model's alpha) and, with ``baseline_detectors``, ``det3dmrf``.
     """
-    from scenelabel.io.pcd import read_pcd
-    from scenelabel.scene.fusion import image_evidence
-    from scenelabel.scene.pipeline import label_scene
+    from scenelabel.parallel import parallel_imap
 
     say = log or (lambda message: None)
     scenes: list[dict] = []
@@ -148,43 +151,24 @@ def evaluate_mosd(
     # (a cloud stored unorganised has no frame).
     truths: dict[str, list[np.ndarray]] = {}
     predictions: dict[str, list[np.ndarray]] = {}
-    for path in mosd_scenes(root, splits)[:max_scenes]:
-        cloud = read_pcd(path)
-        if "label" not in cloud.fields:
-            raise InvalidInputError(f"{path}: no 'label' field; not an mOSD scene")
-        truth = truth_sides(cloud.fields["label"])
-        started = time.perf_counter()
-        labeling = label_scene(
-            cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf, other_objects=other_objects
-        )
-        seconds = time.perf_counter() - started
-        labels = {"ours": labeling.labels}
-        if labeling.voxel_image_unary is not None:
-            for method, alpha in (("hmp3d", 1.0), ("hmp2d", 0.0), ("hmp2d3d", None)):
-                weighed = labeling if alpha is None else labeling.with_image_weight(alpha, use_mrf=use_mrf)
-                labels[method] = weighed.labels
-            if baseline_detectors is not None:
-                hog = image_evidence(cloud, baseline_detectors, labeling.label_set).log_probabilities
-                labels["det3dmrf"] = labeling.with_image(hog, alpha=0.0).labels
-        sides = {m: predicted_sides(v, labeling.label_set) for m, v in labels.items()}
-        sides["geometry_only"] = _above_support(cloud, labeling)
-        name = f"{path.parent.name}/{path.stem}"
-        result = {
-            "scene": name,
-            **{m: side_scores(truth, v) for m, v in sides.items()},
-            "seconds": round(seconds, 2),
-            "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v},
-            "image_evidence": labeling.image,
-        }
+    work = partial(
+        _scored_scene,
+        model=model if n_jobs in (None, 1) else model.with_workers(1),
+        use_mrf=use_mrf,
+        other_objects=other_objects,
+        out_dir=out_dir,
+        baseline_detectors=baseline_detectors,
+    )
+    paths = mosd_scenes(root, splits)[:max_scenes]
+    for result, truth, sides in parallel_imap(work, paths, n_jobs=n_jobs, cost=lambda path: path.stat().st_size):
         scenes.append(result)
-        if out_dir is not None:
-            labeling.write(out_dir, path.stem, cloud)
         for method, side in sides.items():
             predictions.setdefault(method, []).append(side)
             truths.setdefault(method, []).append(truth)
+        ours = result["ours"]
         say(
-            f"  {name}: object P/R {_pp(result['ours']['object'])}, table P/R {_pp(result['ours']['table'])} "
-            f"(geometry only: object {_pp(result['geometry_only']['object'])}) {seconds:.1f} s"
+            f"  {result['scene']}: object P/R {_pp(ours['object'])}, table P/R {_pp(ours['table'])} "
+            f"(geometry only: object {_pp(result['geometry_only']['object'])}) {result['seconds']:.1f} s"
         )
     return {
         "mapping": MOSD_MAPPING.to_pairs(),
@@ -196,6 +180,45 @@ def evaluate_mosd(
             for m, v in predictions.items()
         },
     }
+
+
+def _scored_scene(
+    path: Path, *, model: SceneModel, use_mrf: bool, other_objects: bool, out_dir, baseline_detectors
+) -> tuple[dict, np.ndarray, dict[str, np.ndarray]]:
+    """One scene of :func:`evaluate_mosd`: its result row, its true sides and each method's sides."""
+    from scenelabel.io.pcd import read_pcd
+    from scenelabel.scene.fusion import image_evidence
+    from scenelabel.scene.pipeline import label_scene
+
+    cloud = read_pcd(path)
+    if "label" not in cloud.fields:
+        raise InvalidInputError(f"{path}: no 'label' field; not an mOSD scene")
+    truth = truth_sides(cloud.fields["label"])
+    started = time.perf_counter()
+    labeling = label_scene(
+        cloud, model, mode="tabletop", up_hint=(0.0, -1.0, 0.0), use_mrf=use_mrf, other_objects=other_objects
+    )
+    seconds = time.perf_counter() - started
+    labels = {"ours": labeling.labels}
+    if labeling.voxel_image_unary is not None:
+        for method, alpha in (("hmp3d", 1.0), ("hmp2d", 0.0), ("hmp2d3d", None)):
+            weighed = labeling if alpha is None else labeling.with_image_weight(alpha, use_mrf=use_mrf)
+            labels[method] = weighed.labels
+        if baseline_detectors is not None:
+            hog = image_evidence(cloud, baseline_detectors, labeling.label_set).log_probabilities
+            labels["det3dmrf"] = labeling.with_image(hog, alpha=0.0).labels
+    sides = {m: predicted_sides(v, labeling.label_set) for m, v in labels.items()}
+    sides["geometry_only"] = _above_support(cloud, labeling)
+    result = {
+        "scene": f"{path.parent.name}/{path.stem}",
+        **{m: side_scores(truth, v) for m, v in sides.items()},
+        "seconds": round(seconds, 2),
+        "points_per_class": {k: v for k, v in labeling.points_per_class().items() if v},
+        "image_evidence": labeling.image,
+    }
+    if out_dir is not None:
+        labeling.write(out_dir, path.stem, cloud)
+    return result, truth, sides
 
 
 def _above_support(cloud, labeling) -> np.ndarray:
@@ -228,6 +251,7 @@ def run_mosd_benchmark(
     out: str | os.PathLike = "benchmarks/results/scenes_mosd.json",
     use_mrf: bool = True,
     other_objects: bool = True,
+    n_jobs: int | None = 1,
     log: Callable[[str], None] | None = print,
 ) -> dict:
     """``scenelabel bench scenes --dataset mosd``: label mOSD, score it, write JSON.
@@ -252,7 +276,13 @@ def run_mosd_benchmark(
         say("training the Det3DMRF row's HOG detectors on synthetic frames")
         baseline = train_image_detectors(scene_model, kind="hog")
     result = evaluate_mosd(
-        scene_model, root, use_mrf=use_mrf, other_objects=other_objects, baseline_detectors=baseline, log=say
+        scene_model,
+        root,
+        use_mrf=use_mrf,
+        other_objects=other_objects,
+        baseline_detectors=baseline,
+        n_jobs=n_jobs,
+        log=say,
     )
     result["model"] = os.fspath(model)
     rows = []
