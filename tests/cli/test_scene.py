@@ -390,6 +390,11 @@ def test_label_many_scenes_loads_the_model_once_and_skips_finished_ones(
     assert main(argv) == 0  # a rerun finds every output there: nothing to load or label
     out = capsys.readouterr().out
     assert len(loads) == 1 and out.count("skipped") == 4
+    # Two at a time in worker processes: the same labels.
+    assert main([str(tmp_path / "two") if a == str(tmp_path / "out") else a for a in argv] + ["-j", "2"]) == 0
+    for name in ("room", "second", "frame_142256.068683", "frame_142256.332395"):
+        one, two = (json.loads((tmp_path / d / f"{name}.summary.json").read_text()) for d in ("out", "two"))
+        assert one["points_per_class"] == two["points_per_class"], name
 
 
 def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply, tmp_path, monkeypatch, capsys):
@@ -456,10 +461,10 @@ def test_bench_scenes_synth_passes_its_options_on(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(synth_bench, "run_synth_benchmark", fake)
     out = tmp_path / "synth.json"
     args = ["-q", "bench", "scenes", "--dataset", "synth", "--scenes", "2,1", "--seed", "5", "-o", str(out)]
-    assert main(args + ["--sensor-artifacts"]) == 0
+    assert main(args + ["--sensor-artifacts", "-j", "2"]) == 0
     assert seen["counts"] == (2, 1) and seen["seed"] == 5 and seen["sensor_artifacts"] is True
-    assert seen["out"] == out and "the table" in capsys.readouterr().out
-    assert main(args) == 0 and seen["sensor_artifacts"] is False
+    assert seen["out"] == out and "the table" in capsys.readouterr().out and seen["n_jobs"] == 2
+    assert main(args) == 0 and seen["sensor_artifacts"] is False and seen["n_jobs"] == 1
 
 
 def test_a_pair_option_names_what_it_wanted(capsys):

@@ -94,7 +94,7 @@ def label_files(
         The labelling mode and up hint of every scene (see
         :func:`~scenelabel.scene.pipeline.resolve_mode`: ``"auto"`` chooses per scene).
     n_jobs : int, default 1
-        Scenes labelled at once (worker processes; ``-1`` all cores).
+        Scenes labelled at once (worker processes; ``-1`` all cores), the largest files first.
     scheduler : str, optional
         A dask.distributed scheduler to run the scenes on instead.
     skip_done : bool, default True
@@ -135,8 +135,13 @@ def label_files(
         probabilities=probabilities,
         options=options,
     )
-    done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes"))
+    # The largest files first, so that no long scene is left to run alone at the end.
+    done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes", cost=_file_size))
     return [row if row is not None else next(done) for row in rows]
+
+
+def _file_size(path: Path) -> int:
+    return path.stat().st_size
 
 
 def _unreadable_row(path: Path) -> dict | None:
