@@ -404,12 +404,12 @@ def test_label_without_a_model_builds_the_default_one_once(model_dir, scene_ply,
     monkeypatch.setenv("XDG_CACHE_HOME", str(tmp_path / "cache"))
     monkeypatch.setenv("SCENELABEL_DEFAULT_MODEL", "tiny")
     builds = []  # stands in for the demo's training, so the test trains nothing
-    monkeypatch.setattr(demo, "build_demo_model", lambda *a, **k: builds.append(a) or SceneModel.load(model_dir))
+    monkeypatch.setattr(demo, "build_demo_model", lambda *a, **k: builds.append(k) or SceneModel.load(model_dir))
     for _ in range(2):
-        assert (
-            main(["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]) == 0
-        )
-    assert len(builds) == 1
+        argv = ["-q", "label", str(scene_ply), "-o", str(tmp_path / "out"), "--voxel-size", "0.03", "--force"]
+        assert main([*argv, "-j", "2"]) == 0
+    # Built with the demo's workers, whatever -j (the scenes labelled at once) says.
+    assert len(builds) == 1 and builds[0]["n_jobs"] is None
     from scenelabel.experiments.default_model import MODEL_REVISION
 
     where = tmp_path / "cache" / "scenelabel" / "models" / f"tiny-r{MODEL_REVISION}"

@@ -180,8 +180,17 @@ def register(commands, group) -> None:
     what.add_argument(
         "--where", action="store_true", help="print its folder only (the default action also says whether it is built)"
     )
-    what.add_argument("--rebuild", action="store_true", help="train it again (about 2-4 minutes on 2 cores)")
-    add_jobs(p)
+    what.add_argument(
+        "--rebuild",
+        action="store_true",
+        help="train it again (about 6 minutes on 2 cores: the demo's first four stages)",
+    )
+    add_jobs(
+        p,
+        "worker processes of the build",
+        default=None,
+        default_help="default: as the demo, 1 for HMP3D's training and every core for the rest",
+    )
     p.set_defaults(handler=_model)
 
     p = commands.add_parser(
@@ -313,7 +322,7 @@ def _label(args) -> int:
         frames = read_sequence(args.frames)
 
     def load():
-        model, folder = _load_model(args.model, args.jobs)
+        model, folder = _load_model(args.model)
         stage(f"model: {folder} ({len(model.classes)} classes), loaded once for all scenes")
         return model
 
@@ -361,15 +370,16 @@ def _label(args) -> int:
     return 2 if failed else 0
 
 
-def _load_model(path: Path | None, n_jobs: int):
-    """The model at ``path``, or the default model (built first when needed), and its folder."""
+def _load_model(path: Path | None):
+    """The model at ``path``, or the default model (built first when needed, with the demo's workers
+    whatever ``label``'s ``-j``, which counts scenes), and its folder."""
     if path is not None:
         from scenelabel.learn.model import SceneModel
 
         return SceneModel.load(path), path
     from scenelabel.experiments.default_model import load_default_model
 
-    return load_default_model(n_jobs=n_jobs, log=stage)
+    return load_default_model(log=stage)
 
 
 def _top_classes(row: dict, shown: int = 4) -> str:

@@ -45,9 +45,12 @@ def is_built(folder: str | os.PathLike) -> bool:
 
 
 def build_default_model(
-    config: str | None = None, *, n_jobs: int = 1, log: Callable[[str], None] | None = None
+    config: str | None = None, *, n_jobs: int | None = None, log: Callable[[str], None] | None = None
 ) -> Path:
     """Build (or rebuild) the default model in its cache folder and return the folder.
+
+    ``n_jobs``: the workers of every stage; None, the demo's split
+    (:func:`~scenelabel.experiments.demo.demo_workers`), under which the model is the demo's.
 
     The training windows go to a temporary folder, deleted after; the model folder is written
     atomically, so an interrupted build leaves the previous model (or none).
@@ -67,7 +70,7 @@ def build_default_model(
 
 
 def load_default_model(
-    config: str | None = None, *, n_jobs: int = 1, log: Callable[[str], None] | None = None
+    config: str | None = None, *, n_jobs: int | None = None, log: Callable[[str], None] | None = None
 ) -> tuple[SceneModel, Path]:
     """The default model, built first when its cache folder holds none; and its folder."""
     folder = default_model_dir(config)
