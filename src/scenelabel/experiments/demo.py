@@ -681,9 +681,7 @@ def label_validation_scenes(
 ) -> list[SceneLabeling]:
     """Each validation scene labelled once, without the MRF, with its frames' image evidence when it
     has any; ``n_jobs`` scenes at once in worker processes (the labellings do not depend on it)."""
-    work = partial(
-        _validation_labeling, model=model if n_jobs in (None, 1) else model.with_workers(1), voxel_size=voxel_size
-    )
+    work = partial(_validation_labeling, model=model.for_scene_workers(n_jobs), voxel_size=voxel_size)
     return parallel_map(work, scenes, n_jobs=n_jobs, cost=scene_points)
 
 

@@ -153,7 +153,7 @@ def evaluate_mosd(
     predictions: dict[str, list[np.ndarray]] = {}
     work = partial(
         _scored_scene,
-        model=model if n_jobs in (None, 1) else model.with_workers(1),
+        model=model.for_scene_workers(n_jobs),
         use_mrf=use_mrf,
         other_objects=other_objects,
         out_dir=out_dir,

@@ -299,7 +299,7 @@ def label_bench_scenes(
     background = model.label_set.background
     work = partial(
         _label_bench_scene,
-        model=model if n_jobs in (None, 1) else model.with_workers(1),
+        model=model.for_scene_workers(n_jobs),
         voxel_size=voxel_size,
         other_objects=other_objects,
         baseline_detectors=baseline_detectors,

@@ -209,11 +209,14 @@ class SceneModel:
             voxel_attributes=tuple(dict.fromkeys(name for names in hmp.attributes for name in names)),
         )
 
-    def with_workers(self, n_jobs: int | None) -> "SceneModel":
-        """The model with its HMP3D coding in ``n_jobs`` processes (the arrays shared, not copied):
-        1 for a model sent to worker processes that each label a scene of their own."""
+    def for_scene_workers(self, n_jobs: int | None) -> "SceneModel":
+        """The model to hand to ``n_jobs`` worker processes that each label a scene of their own:
+        itself when the scenes are labelled inline (``n_jobs`` 1 or None), else a copy whose HMP3D
+        codes in the worker's own process (the arrays shared, not copied)."""
+        if n_jobs in (None, 1):
+            return self
         hmp = copy.copy(self.hmp)
-        hmp.set_params(n_jobs=n_jobs)
+        hmp.set_params(n_jobs=1)
         return replace(self, hmp=hmp)
 
     def classes_of(self, group: str) -> tuple[str, ...]:
