@@ -432,7 +432,14 @@ def build_demo_model(
         return model
 
     model = _voxel_model(
-        Path(samples_dir), cfg, lines[:2], seed=seed, n_jobs=n_jobs, say=say, seconds=seconds, checkpoints=checkpoints
+        Path(samples_dir),
+        cfg,
+        lines[:2],
+        seed=seed,
+        workers=(train_jobs, jobs),
+        say=say,
+        seconds=seconds,
+        checkpoints=checkpoints,
     )
 
     t = time.perf_counter()
@@ -481,14 +488,15 @@ def _voxel_model(
     lines: tuple[str, str],
     *,
     seed: int,
-    n_jobs: int | None,
+    workers: tuple[int, int],
     say: Callable[[str], None],
     seconds: dict[str, float],
     checkpoints: CheckpointStore | None,
 ) -> SceneModel:
-    """Steps 1 and 2: the training windows, then HMP3D and the voxel classifiers (see build_demo_model)."""
+    """Steps 1 and 2: the training windows, then HMP3D and the voxel classifiers (see build_demo_model);
+    ``workers`` are :func:`demo_workers`'s."""
     t = time.perf_counter()
-    train_jobs, jobs = demo_workers(n_jobs)
+    train_jobs, jobs = workers
     model = _kept_model(checkpoints, "voxel-model", train_jobs)
     if model is not None:
         say(_done_before(lines[0]))

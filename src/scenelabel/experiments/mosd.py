@@ -144,6 +144,7 @@ def evaluate_mosd(
         model's alpha) and, with ``baseline_detectors``, ``det3dmrf``.
     """
     from scenelabel.parallel import parallel_imap
+    from scenelabel.scene.batch import file_size
 
     say = log or (lambda message: None)
     scenes: list[dict] = []
@@ -160,7 +161,7 @@ def evaluate_mosd(
         baseline_detectors=baseline_detectors,
     )
     paths = mosd_scenes(root, splits)[:max_scenes]
-    for result, truth, sides in parallel_imap(work, paths, n_jobs=n_jobs, cost=lambda path: path.stat().st_size):
+    for result, truth, sides in parallel_imap(work, paths, n_jobs=n_jobs, cost=file_size):
         scenes.append(result)
         for method, side in sides.items():
             predictions.setdefault(method, []).append(side)

@@ -328,8 +328,9 @@ def label_bench_scenes(
 def _label_bench_scene(
     scene: BenchScene, *, model, voxel_size, other_objects: bool, baseline_detectors, keep_labeling: bool
 ) -> tuple[BenchScene, dict[str, np.ndarray], object, float]:
-    """One scene of :func:`label_bench_scenes`: the scene (its points and frames left behind unless
-    the labelling is kept), its Table I rows as known-class ids, its labelling, and the seconds taken."""
+    """One scene of :func:`label_bench_scenes`: the scene's truth (its points and frames left behind,
+    which the caller has), its Table I rows as known-class ids, its labelling unless not kept, and the
+    seconds taken."""
     from scenelabel.scene.pipeline import label_scene
 
     started = time.perf_counter()
@@ -345,9 +346,7 @@ def _label_bench_scene(
         method: known_classes(labels, labeling.label_set)
         for method, labels in _table_rows(labeling, scene, baseline_detectors).items()
     }
-    if not keep_labeling:
-        scene, labeling = _truth_of(scene), None
-    return scene, rows, labeling, time.perf_counter() - started
+    return _truth_of(scene), rows, labeling if keep_labeling else None, time.perf_counter() - started
 
 
 def scene_points(scene: BenchScene) -> int:

@@ -136,11 +136,13 @@ def label_files(
         options=options,
     )
     # The largest files first, so that no long scene is left to run alone at the end.
-    done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes", cost=_file_size))
+    done = iter(parallel_map(work, todo, n_jobs=n_jobs, scheduler=scheduler, desc="scenes", cost=file_size))
     return [row if row is not None else next(done) for row in rows]
 
 
-def _file_size(path: Path) -> int:
+def file_size(path: Path) -> int:
+    """The bytes of a scene file: what its labelling's time is taken to grow with when scenes are
+    handed to workers largest first."""
     return path.stat().st_size
 
 
