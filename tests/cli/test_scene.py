@@ -461,10 +461,11 @@ def test_bench_scenes_synth_passes_its_options_on(tmp_path, monkeypatch, capsys)
     monkeypatch.setattr(synth_bench, "run_synth_benchmark", fake)
     out = tmp_path / "synth.json"
     args = ["-q", "bench", "scenes", "--dataset", "synth", "--scenes", "2,1", "--seed", "5", "-o", str(out)]
-    assert main(args + ["--sensor-artifacts", "-j", "2"]) == 0
+    assert main(args + ["--sensor-artifacts", "--without-floor", "-j", "2"]) == 0
     assert seen["counts"] == (2, 1) and seen["seed"] == 5 and seen["sensor_artifacts"] is True
     assert seen["out"] == out and "the table" in capsys.readouterr().out and seen["n_jobs"] == 2
-    assert main(args) == 0 and seen["sensor_artifacts"] is False and seen["n_jobs"] == 1
+    assert seen["floor"] is False
+    assert main(args) == 0 and seen["sensor_artifacts"] is False and seen["n_jobs"] == 1 and seen["floor"] is True
 
 
 def test_a_pair_option_names_what_it_wanted(capsys):

@@ -71,6 +71,21 @@ def test_sensor_artifacts_only_when_asked_and_only_with_kinect_noise():
     assert np.abs(levels - np.round(levels)).max() < 1e-3
 
 
+def test_scenes_without_their_floor_are_the_same_scenes_less_the_floor():
+    from dataclasses import replace
+
+    plain = make_bench_scenes((1, 1), stride_factor=8)
+    bare = make_bench_scenes((1, 1), stride_factor=8, floor=False)
+    for a, b in zip(plain, bare, strict=True):
+        assert b.settings == replace(a.settings, floor=False) and a.settings.floor
+        kept = a.instances > 0
+        assert 0.05 < 1 - kept.mean() < 0.95  # the floor was a real share of the scene
+        np.testing.assert_array_equal(b.cloud.xyz, a.cloud.xyz[kept])
+        np.testing.assert_array_equal(b.cloud.rgb, a.cloud.rgb[kept])
+        np.testing.assert_array_equal(b.labels, a.labels[kept])
+        assert (b.instances > 0).all()
+
+
 def _scene(name, labels, instances):
     labels, instances = np.asarray(labels), np.asarray(instances)
     return BenchScene(name, "tabletop", PointCloud(np.zeros((len(labels), 3))), labels, instances, SETTINGS)

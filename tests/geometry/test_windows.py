@@ -2,7 +2,7 @@ import numpy as np
 import pytest
 
 from scenelabel import InvalidInputError, PointCloud
-from scenelabel.geometry.windows import Box, crop, voxelize_window, window_shape
+from scenelabel.geometry.windows import ONE_OBJECT, Box, crop, under_something_taller, voxelize_window, window_shape
 
 
 def _rotz(yaw):
@@ -108,3 +108,16 @@ def test_bad_boxes_are_refused():
         Box([0, 0], [1, 1, 1])
     with pytest.raises(InvalidInputError):
         window_shape(Box([0, 0, 0], [1, 1, 1]), 0)
+
+
+def test_a_window_under_something_taller_sees_only_its_bottom():
+    window_height = 0.5
+    low = np.linspace(0.0, window_height, 100)  # a coffee table's height: its own class
+    assert not under_something_taller(low, window_height)
+    table = np.r_[np.linspace(0.0, 0.7, 40), np.full(60, 0.75)]  # legs, and a top above the window
+    assert under_something_taller(table, window_height)
+    # More than a quarter of the points above one object's height, not merely some of them.
+    edge = window_height * ONE_OBJECT + 0.01
+    assert not under_something_taller(np.r_[np.zeros(75), np.full(25, edge)], window_height)
+    assert under_something_taller(np.r_[np.zeros(74), np.full(26, edge)], window_height)
+    assert not under_something_taller(np.zeros(0), window_height)

@@ -28,7 +28,7 @@ SIZE_RANGES = {
     "cereal_box": [(2, 0.20, 0.33)],
     "coffee_table": [(2, 0.35, 0.50)],
     "table": [(2, 0.70, 0.78)],
-    "chair": [(2, 0.80, 1.00)],
+    "chair": [(2, 0.79, 1.05)],  # a tilted back tops out a little under its height
     "sofa": [(2, 0.80, 0.90), (0, 1.50, 2.20)],
 }
 

@@ -20,6 +20,7 @@ from scenelabel.synth.samples import (
     window_size,
 )
 from scenelabel.synth.scenes import make_tabletop_scene
+from scenelabel.types import PointCloud
 
 LIB = ModelLibrary.builtin()
 
@@ -163,3 +164,56 @@ def test_bad_inputs_and_damaged_files(tmp_path):
     shard.write_bytes(shard.read_bytes()[:100])
     with pytest.raises(FormatError, match=shard.name):
         load_samples(tmp_path)
+
+
+def _floor_voxels(samples) -> np.ndarray:
+    """Occupied voxels within a voxel of z = 0 (a furniture scene's floor) in each positive window."""
+    counts = []
+    for grid, target, center in zip(samples.grids, samples.targets, samples.meta["center"]):
+        if target:
+            z = center[2] + grid.origin[2] + (grid.coords[:, 2] + 0.5) * grid.voxel_size
+            counts.append(int((np.abs(z) <= grid.voxel_size).sum()))
+    return np.array(counts)
+
+
+def test_furniture_windows_without_the_floor_see_the_feet_and_not_the_floor(tmp_path, monkeypatch):
+    from scenelabel.synth import samples as module
+
+    floor = {}
+    for share in (0.0, 1.0):
+        monkeypatch.setattr(module, "FLOORLESS_SHARE", share)
+        out = tmp_path / f"share{share}"
+        generate_samples(["chair"], 3, out, library=LIB, resolution=12, seed=2, negatives_per_positive=0.0)
+        floor[share] = _floor_voxels(load_samples(out, "chair"))
+    assert len(floor[0.0]) == len(floor[1.0]) == 3
+    # With a floor the window's bottom is the floor around the chair; without it, the feet alone.
+    assert floor[1.0].max() * 3 < floor[0.0].min()
+    assert floor[1.0].min() > 0
+
+
+def test_tabletop_windows_are_the_same_whatever_the_floorless_share(tmp_path, monkeypatch):
+    from scenelabel.synth import samples as module
+
+    made = []
+    for share in (0.0, 1.0):
+        monkeypatch.setattr(module, "FLOORLESS_SHARE", share)
+        generate_samples(["soda_can"], 2, tmp_path / f"{share}", library=LIB, resolution=10, seed=2)
+        made.append(_arrays(load_samples(tmp_path / f"{share}", "soda_can")))
+    for (ca, ra), (cb, rb) in zip(*made, strict=True):
+        np.testing.assert_array_equal(ca, cb)
+        np.testing.assert_array_equal(ra, rb)
+
+
+def test_other_object_negatives_leave_out_the_bottom_of_something_taller():
+    from scenelabel.synth.models import make_model
+    from scenelabel.synth.samples import _sees_only_bottom
+    from scenelabel.synth.scenes import PlacedObject
+
+    table = PlacedObject(make_model("table", np.random.default_rng(0)), "table", 3, np.eye(4))
+    points = table.world_mesh().sample(4000)
+    cloud = PointCloud(points, fields={"instance": np.full(len(points), 3, np.int32)})
+    centre = np.r_[table.center[:2], 0.25]
+    # A coffee table's window on a table sees its legs: never asked by the labeller, no negative.
+    assert _sees_only_bottom(cloud, centre, window_size("coffee_table", LIB), table)
+    # A chair's window is as high as the table: the table is a negative for it.
+    assert not _sees_only_bottom(cloud, centre, window_size("chair", LIB), table)

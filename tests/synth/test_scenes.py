@@ -10,7 +10,9 @@ import pytest
 from scenelabel.errors import InvalidInputError
 from scenelabel.synth.models import DISTRACTOR_CLASSES, FURNITURE_CLASSES, TABLETOP_CLASSES, ModelLibrary
 from scenelabel.synth.scenes import (
+    CHAIRS_AT_TABLE,
     LABELS,
+    PUSHED_UNDER,
     _inside_triangles,
     _top_triangles,
     make_furniture_scene,
@@ -68,7 +70,7 @@ def test_tabletop_objects_rest_on_the_table_without_interpenetrating():
 
 def test_furniture_stands_on_the_floor_apart():
     for seed in range(6):
-        scene = make_furniture_scene(LIB, np.random.default_rng(seed))
+        scene = make_furniture_scene(LIB, np.random.default_rng(seed), set_table=False)
         furniture = [o for o in scene.objects if o.class_name in FURNITURE_CLASSES]
         assert 1 <= len(furniture) <= 4
         for obj in scene.objects:
@@ -77,6 +79,34 @@ def test_furniture_stands_on_the_floor_apart():
             assert obj.class_name in FURNITURE_CLASSES or obj.class_name in DISTRACTOR_CLASSES
         for a, b in itertools.combinations(scene.objects, 2):
             assert not rectangles_overlap(a.footprint(), b.footprint())
+
+
+def test_chairs_drawn_up_to_a_set_table_face_it_from_its_edge():
+    drawn = 0
+    for seed in range(5):
+        scene = make_furniture_scene(LIB, np.random.default_rng(seed), set_table=True)
+        table = scene.objects[0]
+        assert table.class_name == "table"
+        half = table.size[:2] / 2
+        yaw = np.arctan2(table.pose[1, 0], table.pose[0, 0])
+        to_table = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> table frame
+        at_table = []
+        for obj in scene.objects[1:]:
+            local = to_table @ (obj.center[:2] - table.center[:2])
+            front = to_table @ (obj.pose[:2, :2] @ np.array([0.0, 1.0]) / obj.scale)  # the chair's +y
+            if obj.class_name != "chair" or np.abs(local).max() > half.max() + 0.5:
+                continue
+            across = int(np.argmax(np.abs(local) - half))  # the side it stands at
+            out = np.sign(local[across])
+            assert front[across] == pytest.approx(-out, abs=1e-9)  # facing the table
+            edge = out * local[across] - half[across] - obj.size[1] / 2  # its front from the top's edge
+            assert PUSHED_UNDER[0] - 1e-9 <= edge <= PUSHED_UNDER[1] + 1e-9
+            at_table.append(obj)
+        assert CHAIRS_AT_TABLE[0] <= len(at_table) <= CHAIRS_AT_TABLE[1]
+        for a, b in itertools.combinations(at_table, 2):
+            assert not rectangles_overlap(a.footprint(), b.footprint())
+        drawn += len(at_table)
+    assert drawn > 10
 
 
 def test_footprint_is_the_yawed_scaled_rectangle_and_overlap_test_works():

@@ -264,6 +264,13 @@ def register(commands, group) -> None:
         "flying pixels too, as one raw frame has them (a fused scan averages them away)",
     )
     p.add_argument(
+        "--without-floor",
+        dest="floor",
+        action="store_false",
+        help="synth only: leave the floor's points out of every scene, as segmentation datasets' scans "
+        "and rooms cropped above the floor come",
+    )
+    p.add_argument(
         "--no-other-objects",
         dest="other_objects",
         action="store_false",
@@ -487,6 +494,7 @@ def _bench_scenes(args) -> int:
             seed=BENCH_SEED if args.seed is None else args.seed,
             other_objects=args.other_objects,
             sensor_artifacts=args.sensor_artifacts,
+            floor=args.floor,
             n_jobs=args.jobs,
         )
     elif args.dataset == "office":

@@ -24,8 +24,9 @@ from scenelabel.learn.model import SceneModel
 CONFIG_VARIABLE = "SCENELABEL_DEFAULT_MODEL"
 # Bumped when the default model's training changes (2: image detectors and alpha; 3: drawn
 # sensor noise in the training captures, detectors trained a frame at a time; 4: the gray level
-# coded beside the normal, with shape classifiers for clouds without colour).
-MODEL_REVISION = 4
+# coded beside the normal, with shape classifiers for clouds without colour; 5: swivel office
+# chairs among the training library's chairs).
+MODEL_REVISION = 5
 
 
 def default_config() -> str:

@@ -48,6 +48,7 @@ class CaptureSettings:
     noise: str  # "gaussian" (isotropic, ``noise_sigma``) or "kinect" (depth-dependent, along the ray)
     noise_sigma: float
     sensor_artifacts: bool = False  # with "kinect" noise: disparity levels, missing and flying pixels too
+    floor: bool = True  # False: the floor's points left out, as a scan cropped above its floor
 
 
 def draw_capture_settings(rng: np.random.Generator) -> CaptureSettings:
@@ -113,6 +114,7 @@ def iter_bench_scenes(
     stride_factor: int = 1,
     with_frames: bool = False,
     sensor_artifacts: bool = False,
+    floor: bool = True,
 ) -> Iterator[BenchScene]:
     """``counts`` tabletop and furniture scenes, each with its own random capture settings, made one
     at a time (only the current one is held).
@@ -139,6 +141,10 @@ def iter_bench_scenes(
         has them. Off by default: a fused reconstruction averages them away, while a union of
         raw frames keeps, at 3-5 m, floors terraced in 2.5-7 cm steps (each scene has its own
         stream, so the Gaussian-noise scenes are the same either way).
+    floor : bool, default True
+        False leaves the floor's points out of every scene (the clouds, their truth and the
+        frames' truth alike), as segmentation datasets' scans and rooms cropped above the floor
+        come; the scenes are otherwise the same.
     """
     from scenelabel.synth.capture import capture
     from scenelabel.synth.models import ModelLibrary
@@ -155,6 +161,7 @@ def iter_bench_scenes(
                 settings,
                 stride=settings.stride * stride_factor,
                 sensor_artifacts=sensor_artifacts and settings.noise == "kinect",
+                floor=floor,
             )
             shot = capture(
                 scene,
@@ -169,6 +176,8 @@ def iter_bench_scenes(
             )
             frames = [replace(f, fields={}) for f in shot.frames]
             shot = shot.cloud
+            if not floor:
+                shot = shot.select(shot.fields["instance"] > 0)  # the floor is the one background surface
             yield BenchScene(
                 f"{prefix}{kind}{i}",
                 kind,
@@ -317,7 +326,8 @@ def label_bench_scenes(
         say(
             f"  {scene.name} ({scene.settings.n_views} views, {scene.settings.trajectory}, "
             f"stride {scene.settings.stride}, "
-            f"{scene.settings.noise} noise{' and artifacts' if scene.settings.sensor_artifacts else ''}): "
+            f"{scene.settings.noise} noise{' and artifacts' if scene.settings.sensor_artifacts else ''}"
+            f"{'' if scene.settings.floor else ', no floor'}): "
             f"{len(scene.labels)} points, "
             + ", ".join(f"{k} {100 * v:.0f} %" for k, v in recall.items())
             + f" recall ({seconds:.1f} s)"
@@ -472,13 +482,14 @@ def run_synth_benchmark(
     out: str | os.PathLike = "benchmarks/results/scenes_synth.json",
     log: Callable[[str], None] | None = print,
     sensor_artifacts: bool = False,
+    floor: bool = True,
     n_jobs: int | None = 1,
 ) -> dict:
     """``scenelabel bench scenes --dataset synth``: make fresh scenes, label and score them, write JSON.
 
     Without ``model`` the default model is used (:mod:`scenelabel.experiments.default_model`,
     built on first use). The returned dict's ``table`` is the summary to print.
-    ``sensor_artifacts`` goes to :func:`iter_bench_scenes`; ``n_jobs`` scenes are labelled at
+    ``sensor_artifacts`` and ``floor`` go to :func:`iter_bench_scenes`; ``n_jobs`` scenes are labelled at
     once (the figures do not depend on it).
     """
     from scenelabel.eval.report import write_json
@@ -505,7 +516,11 @@ def run_synth_benchmark(
     say(f"labelling them with {model_path} (positions and colours, and the frames for the image detectors)")
     # Scenes are made as the workers take them; a scene's points and frames go once it is labelled.
     stream = iter_bench_scenes(
-        counts, seed=seed, with_frames=scene_model.detectors is not None, sensor_artifacts=sensor_artifacts
+        counts,
+        seed=seed,
+        with_frames=scene_model.detectors is not None,
+        sensor_artifacts=sensor_artifacts,
+        floor=floor,
     )
     scenes: list[BenchScene] = []
     predictions, _ = label_bench_scenes(

@@ -21,6 +21,29 @@ from scenelabel.types import PointCloud, VoxelGrid
 # with its rounding error) still counts as inside.
 _FACE_TOLERANCE = 1e-9
 
+ONE_OBJECT = 1.15
+"""A thing at most this many window sides wide and window heights high may still be one object
+of the window's class: its noise and flying points reach a little past the window (a soda can's
+blob 10 % wider than its window was lost whole to off-centre windows); two touching objects
+reach 1.2 sides and more, and a bookshelf a little wider than a chair's window is much higher."""
+
+TALLER_SHARE = 0.25
+"""A window under which more than this share of the points rise above one object of its class
+(:data:`ONE_OBJECT` window heights) sees only the bottom of something taller
+(:func:`under_something_taller`)."""
+
+
+def under_something_taller(heights: np.ndarray, window_height: float) -> bool:
+    """Whether a window ``window_height`` high sees only the bottom of what stands under it.
+
+    ``heights`` are the heights above the support of that thing's points under the window. A
+    coffee table's window on a sofa sees a seat with the back and arms cut off above it, on a
+    bookshelf its lowest shelves, and on a table with chairs pushed under it the legs and seats:
+    what a laden coffee table looks like. The labeller does not count such a window's response,
+    and the training windows leave such negatives out.
+    """
+    return len(heights) > 0 and float((heights > window_height * ONE_OBJECT).mean()) > TALLER_SHARE
+
 
 @dataclass
 class Box:

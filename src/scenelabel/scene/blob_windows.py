@@ -17,24 +17,13 @@ from typing import Sequence
 import numpy as np
 
 from scenelabel.geometry.voxelize import voxelize
-from scenelabel.geometry.windows import Box, voxelize_window
+from scenelabel.geometry.windows import ONE_OBJECT, Box, under_something_taller, voxelize_window
 from scenelabel.learn.model import SUPPORT_CLASSES, SceneModel
 from scenelabel.types import PointCloud
 
 # A sliding window claims the voxels within its side over this: the half-diagonal of the
 # class's footprint, which the window side exceeds by 15 % (synth.samples.WINDOW_MARGIN).
 _CLAIM_DIVISOR = 2.3
-# A blob at most this many window sides wide and window heights high may still be one object
-# of the class: its noise and flying points reach a little past the window (a soda can's blob
-# 10 % wider than its window was lost whole to off-centre windows). The window centred on it
-# then counts among the sliding ones; two touching objects reach 1.2 sides and more, and a
-# bookshelf a little wider than a chair's window is much higher.
-_ONE_OBJECT = 1.15
-# A window under which more than this share of the blob's points rise above one object of the
-# class (_ONE_OBJECT window heights) sees only the bottom of something taller: a coffee table's
-# window on a sofa sees a seat, its back and arms cut off above the window, and on a bookshelf
-# its lowest shelves. Its response does not count (see _under_taller).
-_TALLER = 0.25
 # Sliding windows step by this share of their side: every voxel of a blob then lies within a
 # claimed half-footprint of some window centre.
 _SLIDE_STEP = 0.4
@@ -62,13 +51,6 @@ def blob_placement(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
     mid = (local.min(axis=0) + local.max(axis=0)) / 2
     centre = mean + mid @ np.array([[axis[0], axis[1]], [-axis[1], axis[0]]])
     return centre, [yaw, yaw + np.pi / 2]
-
-
-def _under_taller(heights: np.ndarray, window_height: float) -> bool:
-    """Whether a window ``window_height`` high sees only the bottom of what stands under it:
-    more than :data:`_TALLER` of the points' ``heights`` above the support rise above one object
-    of its class (:data:`_ONE_OBJECT` window heights)."""
-    return len(heights) > 0 and float((heights > window_height * _ONE_OBJECT).mean()) > _TALLER
 
 
 def _yaw_frame(yaw: float) -> np.ndarray:
@@ -136,7 +118,8 @@ class BlobWindows:
         The windows stand on ``support_height``; ``drop`` masks thinned points to leave out;
         ``placement`` is the blob's :func:`blob_placement` where the caller has it. A class gets 0
         without a window where the blob is far smaller than its objects, or much taller
-        (:func:`_under_taller`, as a sliding window under something taller).
+        (:func:`~scenelabel.geometry.windows.under_something_taller`, as a sliding window under
+        something taller).
         """
         classes = self.classes if classes is None else tuple(classes)
         if not classes:
@@ -157,7 +140,7 @@ class BlobWindows:
             if length < self.shortest[name] or (height < _SPECK * size[2] and diagonal < _SPECK * size[0]):
                 out[name] = 0.0  # far smaller than the objects of the class: no window needed
                 continue
-            if _under_taller(heights, float(size[2])):
+            if under_something_taller(heights, float(size[2])):
                 out[name] = 0.0  # the bottom of something much taller than the class
                 continue
             nearby = self.cloud.select(np.flatnonzero(keep & (dist2 <= self.reach[name] ** 2 * (1 + 1e-9))))
@@ -191,9 +174,10 @@ class BlobWindows:
         standing on the support, as the paper's detectors slide over images. Each voxel of the
         blob takes the best response of the windows centred within an object's half-footprint
         of it (the window side over :data:`_CLAIM_DIVISOR`), or of the nearest window. A blob
-        that may still be one object of the class (:data:`_ONE_OBJECT`) counts the window
-        centred on it among them (:meth:`probabilities`, its responses ``centred``). A window
-        standing under something much taller than the class (:data:`_TALLER`) counts as 0.
+        that may still be one object of the class (:data:`~scenelabel.geometry.windows.ONE_OBJECT`)
+        counts the window centred on it among them (:meth:`probabilities`, its responses
+        ``centred``). A window standing under something much taller than the class
+        (:func:`~scenelabel.geometry.windows.under_something_taller`) counts as 0.
         ``placement`` is as in :meth:`probabilities`.
 
         Returns
@@ -221,7 +205,7 @@ class BlobWindows:
             grid_uv = grid_uv[near <= step**2]
             world = centre + grid_uv @ frame.T
             # One object of the class, noise and all, is at most a little wider and higher.
-            if ((hi - lo) <= side * _ONE_OBJECT).all() and blob_height <= size[2] * _ONE_OBJECT:
+            if ((hi - lo) <= side * ONE_OBJECT).all() and blob_height <= size[2] * ONE_OBJECT:
                 headed.add(name)
             positions[name] = world
             reach = self.reach[name]
@@ -236,7 +220,7 @@ class BlobWindows:
             for xy in world:
                 under = np.einsum("ij,ij->i", points[:, :2] - xy, points[:, :2] - xy) <= (side / 2) ** 2
                 z = points[under, 2] - support_height
-                covered.append(_under_taller(z, float(size[2])))
+                covered.append(under_something_taller(z, float(size[2])))
                 if covered[-1]:
                     continue  # its response would not count: no window needed
                 offsets = region_xy - xy

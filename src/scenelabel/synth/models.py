@@ -479,6 +479,8 @@ def _coffee_table(p: _Params) -> trimesh.Trimesh:
 
 
 def _chair(p: _Params) -> trimesh.Trimesh:
+    if p.flag("swivel", 0.5):
+        return _office_chair(p)
     seat_h = p.uniform("seat_height", 0.42, 0.48)
     width = p.uniform("seat_width", 0.40, 0.50)
     depth = p.uniform("seat_depth", 0.40, 0.50)
@@ -523,6 +525,56 @@ def _chair(p: _Params) -> trimesh.Trimesh:
             x = s * (width / 2 - 0.02)
             parts.append(_box((0.04, depth * 0.9, 0.03), (x, 0.0, arm_h), color))
             parts.append(_box((0.03, 0.03, arm_h - seat_h), (x, depth * 0.4, (arm_h + seat_h) / 2), color))
+    return _join(parts)
+
+
+def _office_chair(p: _Params) -> trimesh.Trimesh:
+    """A swivel chair: a padded seat and back on a column over a five-spoked base on casters.
+
+    Offices are full of them, and they share nothing under the seat with a four-legged chair:
+    a chair classifier that had seen only legs recognised none of a real meeting room's
+    (docs/scene.md, the office benchmark). Sizes are those of real office chairs.
+    """
+    seat_h = p.uniform("seat_height", 0.44, 0.52)
+    width = p.uniform("seat_width", 0.48, 0.55)
+    depth = p.uniform("seat_depth", 0.45, 0.52)
+    thick = p.uniform("seat_thickness", 0.06, 0.10)
+    top = p.uniform("back_height", 0.90, 1.05)
+    upholstery = p.color("color", np.vstack([_FABRIC, _DARK]))
+    frame = p.color("frame_color", np.vstack([_DARK, _METAL]))
+    reach = p.uniform("base_radius", 0.32, 0.36)
+    caster = p.uniform("caster_height", 0.05, 0.07)
+    hub = caster + 0.03
+    turn = p.uniform("base_turn", 0.0, 2 * math.pi / 5)
+    parts = [_cylinder(0.045, caster, hub + 0.02, frame, sections=16)]
+    for k in range(5):
+        angle = turn + 2 * math.pi * k / 5
+        tip = reach * np.array([math.cos(angle), math.sin(angle)])
+        spoke = _box((reach, 0.045, 0.03), (reach / 2, 0.0, caster + 0.015), frame)
+        spoke.apply_transform(trimesh.transformations.rotation_matrix(angle, [0, 0, 1]))
+        parts += [spoke, _cylinder(0.025, 0.0, caster, _DARK[0], xy=tip, sections=10)]
+    parts.append(_cylinder(p.uniform("column_radius", 0.022, 0.032), hub, seat_h - thick, frame, sections=14))
+    parts.append(_box((width, depth, thick), (0, 0.02, seat_h - thick / 2), upholstery))
+    back_t = p.uniform("back_thickness", 0.04, 0.08)
+    back_y = -depth / 2 + 0.02 - back_t / 2
+    back_z0 = seat_h + p.uniform("back_gap", 0.04, 0.14)
+    back_w = min(width, p.uniform("back_width", 0.45, 0.54))
+    back = _join(
+        [
+            _box((back_w, back_t, top - back_z0), (0, back_y, (back_z0 + top) / 2), upholstery),
+            # The spine that holds the back up from under the seat.
+            _box((0.06, 0.02, back_z0 - seat_h + thick), (0, back_y, (seat_h - thick + back_z0) / 2), frame),
+        ]
+    )
+    tilt = math.radians(p.uniform("back_tilt", 3.0, 15.0))
+    back.apply_transform(trimesh.transformations.rotation_matrix(-tilt, [1, 0, 0], [0, back_y, seat_h]))
+    parts.append(back)
+    if p.flag("arms", 0.6):
+        arm_h = seat_h + p.uniform("arm_height", 0.18, 0.25)
+        for s in (-1, 1):
+            x = s * (width / 2 + 0.03)
+            parts.append(_box((0.05, depth * 0.55, 0.03), (x, 0.0, arm_h), _DARK[0]))
+            parts.append(_box((0.03, 0.04, arm_h - seat_h + thick), (x, -0.02, (arm_h + seat_h - thick) / 2), frame))
     return _join(parts)
 
 

@@ -29,7 +29,7 @@ import numpy as np
 
 from scenelabel.errors import FormatError, InvalidInputError
 from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, estimate_normals
-from scenelabel.geometry.windows import Box, voxelize_window, window_shape
+from scenelabel.geometry.windows import Box, under_something_taller, voxelize_window, window_shape
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 from scenelabel.parallel import parallel_map
 from scenelabel.synth.capture import DISTANCES, capture, draw_noise
@@ -41,7 +41,9 @@ FORMAT = "scenelabel.samples"
 # 2: estimated normals, as the labeller's; other-object negatives placed as its windows.
 # 3: each capture's sensor noise drawn (Gaussian or Kinect with its artifacts), as the benchmark's.
 # 4: the size of the object each window is centred on (the classes' smallest objects, for the labeller).
-FORMAT_VERSION = 4
+# 5: a share of the furniture scenes captured without their floor; no other-object negatives the
+#    labeller would not count (the bottom of something taller).
+FORMAT_VERSION = 5
 ATTRIBUTES = ("gray", "rgb", "occupancy", "normal")  # section IV's voxel attributes
 
 WINDOW_META = ("center", "yaw", "offset", "coverage", "instance", "object_size", "scene", "n_points")
@@ -63,6 +65,12 @@ OTHER_SHIFTED = 0.5
 
 NEGATIVE_MIX = {"other": 0.6, "off_center": 0.3, "background": 0.1}
 """Share of each kind of negative: other objects (classes and distractors), off-centre, empty support."""
+
+FLOORLESS_SHARE = 0.3
+"""Share of the furniture scenes whose floor is left out of the capture, as in the scans of
+segmentation datasets and rooms cropped above the floor: with a floor under every training
+window, the floor became part of what furniture looks like, and chairs scanned without one were
+not recognised (docs/scene.md, the office benchmark)."""
 
 MIN_VOXELS = 8  # a window with fewer occupied voxels (an object hidden from every view) is dropped
 _MAX_SCENES_PER_WINDOW = 4  # give up a shard that needs more scenes than this per window asked
@@ -200,30 +208,36 @@ def _crop(cloud: PointCloud, region: np.ndarray) -> PointCloud:
     return cloud.select(((cloud.xyz >= region[0]) & (cloud.xyz <= region[1])).all(axis=1))
 
 
-def _as_scanned(cloud: PointCloud) -> PointCloud:
+def _as_scanned(cloud: PointCloud, floor: bool = True) -> PointCloud:
     """The capture's exact face normals replaced by the labeller's estimate from the noisy points.
+
+    ``floor=False`` leaves out the background's points first (a furniture scene's floor), so that
+    the normals are estimated without it, as in a scan that has none.
 
     A real scan has no exact normals: the classifiers must learn the normals the labeller will
     compute (same estimator, neighbours and grid: :data:`~scenelabel.geometry.normals.SCENE_NORMALS_K`,
     :data:`~scenelabel.geometry.normals.SCENE_NORMALS_SPACING`).
     Their signs are set per window by :func:`~scenelabel.geometry.windows.voxelize_window`.
     """
+    if not floor:
+        cloud = cloud.select(cloud.fields["instance"] > 0)
     return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K, spacing=SCENE_NORMALS_SPACING))
 
 
 def _scene_clouds(
-    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator
+    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator, floor: bool = True
 ) -> list[PointCloud]:
-    """The cloud each planned window is cut from: one capture per scene."""
+    """The cloud each planned window is cut from: one capture per scene (``floor``: as :func:`_as_scanned`)."""
     region = _reach(np.array([p[1] for p in plan]), np.asarray(task.size))
     fused = capture(scene, stride=task.stride, random_state=rng, region=region, **draw_noise(rng)).cloud
-    return [_as_scanned(_crop(fused, region))] * len(plan)
+    return [_as_scanned(_crop(fused, region), floor)] * len(plan)
 
 
 def _window_clouds(
-    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator
+    scene: VirtualScene, plan: list[tuple], task: _ShardTask, rng: np.random.Generator, floor: bool = True
 ) -> list[PointCloud]:
-    """The cloud each planned window is cut from: its own 3-8 views aimed at its centre."""
+    """The cloud each planned window is cut from: its own 3-8 views aimed at its centre (``floor``: as
+    :func:`_as_scanned`)."""
     clouds = []
     for _, center, _, _ in plan:
         region = _reach(center[None], np.asarray(task.size))
@@ -234,7 +248,8 @@ def _window_clouds(
                         scene, stride=task.stride, random_state=rng, target=center, region=region, **draw_noise(rng)
                     ).cloud,
                     region,
-                )
+                ),
+                floor,
             )
         )
     return clouds
@@ -272,9 +287,13 @@ def _make_shard(task: _ShardTask) -> dict:
         plan = _plan_windows(scene, task, need, rng)
         if not plan:
             continue
-        for (what, center, obj, offset), cloud in zip(plan, CAPTURE_MODES[task.capture_mode](scene, plan, task, rng)):
+        floor = kind != "furniture" or rng.random() >= FLOORLESS_SHARE
+        clouds = CAPTURE_MODES[task.capture_mode](scene, plan, task, rng, floor)
+        for (what, center, obj, offset), cloud in zip(plan, clouds):
             box = Box(center, size, rng.uniform(0, 2 * np.pi))
             cloud = _crop(cloud, _reach(center[None], size))  # the exact box test then runs on few points
+            if what == "other" and _sees_only_bottom(cloud, center, size, obj):
+                continue  # the labeller never counts such a window: no lesson in it
             grid = voxelize_window(cloud, box, resolution=task.resolution, attributes=ATTRIBUTES)
             if len(grid) < MIN_VOXELS or need[what] == 0:
                 continue
@@ -298,6 +317,16 @@ def _make_shard(task: _ShardTask) -> dict:
             rows["n_points"].append(int(inside.sum()))
     summary = _write_shard(path, task, grids, rows, scenes, time.perf_counter() - start)
     return summary
+
+
+def _sees_only_bottom(cloud: PointCloud, center: np.ndarray, size: np.ndarray, obj: PlacedObject) -> bool:
+    """Whether a window at ``center`` sees only the bottom of ``obj``, by the labeller's rule
+    (:func:`~scenelabel.geometry.windows.under_something_taller` on the object's points within
+    half a window side of the centre, heights above its support)."""
+    mine = cloud.xyz[cloud.fields["instance"] == obj.instance_id]
+    offsets = mine[:, :2] - center[:2]
+    under = np.einsum("ij,ij->i", offsets, offsets) <= (float(size[0]) / 2) ** 2
+    return under_something_taller(mine[under, 2] - obj.pose[2, 3], float(size[2]))
 
 
 def _coverage(cloud: PointCloud, inside: np.ndarray, obj: PlacedObject | None) -> float:

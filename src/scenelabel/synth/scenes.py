@@ -5,7 +5,8 @@ lie on the same plane and may be very close to and/or occlude each other." A sce
 either tabletop objects on a table (or coffee table), or furniture and distractors on the
 floor (section V.A.1: "each virtual scene contains only either tabletop objects or furniture").
 Every object gets a random yaw and a uniform scale in [0.85, 1] and is placed so that its
-footprint (the rotated rectangle of its bounding box) overlaps no other.
+footprint (the rotated rectangle of its bounding box) overlaps no other, except the chairs
+drawn up to a set table (:data:`SET_TABLE_SHARE`), which face it and may stand under its top.
 """
 
 from __future__ import annotations
@@ -32,6 +33,11 @@ LABELS = LabelSet.from_names(CLASSES)
 SCALE_RANGE = (0.85, 1.0)  # HMP3D section IV: "scaled uniformly at random to be between 0.85 to 1"
 _PLACEMENT_TRIES = 60
 _TABLE_EDGE_MARGIN = 0.01  # tabletop objects keep 1 cm from the edge of the table top
+SET_TABLE_SHARE = 0.3
+"""Share of the furniture scenes with chairs drawn up to a table, as dining and meeting rooms
+have them: each chair faces the table, its front at the top's edge or pushed under it."""
+CHAIRS_AT_TABLE = (2, 4)  # range (inclusive) of the chairs drawn up to a set table
+PUSHED_UNDER = (-0.25, 0.05)  # where a chair's front lies from the top's edge (negative: under the top)
 
 
 @dataclass
@@ -426,6 +432,7 @@ def make_furniture_scene(
     n_objects: tuple[int, int] = (2, 4),
     n_distractors: tuple[int, int] = (1, 3),
     include: Sequence[str] = (),
+    set_table: bool | None = None,
 ) -> VirtualScene:
     """Furniture and floor distractors (cabinets, bins, lamps, plants, shelves) on the floor.
 
@@ -439,21 +446,29 @@ def make_furniture_scene(
         Range of floor distractors.
     include : sequence of str
         Furniture classes that must appear (placed first).
+    set_table : bool, optional
+        Whether a table comes first with 2-4 chairs drawn up to it (:func:`_draw_up_chairs`);
+        drawn with chance :data:`SET_TABLE_SHARE` when not given. Needs tables and chairs in
+        the library.
 
     Returns
     -------
     VirtualScene
         Everything stands on the floor (``support == 0``) within about 2 m of the origin,
-        with 10-40 cm between footprints.
+        with 10-40 cm between footprints, except the chairs at a set table.
     """
     _check_include(include, FURNITURE_CLASSES, "furniture")
     pool = [c for c in FURNITURE_CLASSES if c in library.classes]
-    wanted = _classes_to_place(include, pool, _count(rng, n_objects), rng)
+    if set_table is None:
+        set_table = bool(rng.random() < SET_TABLE_SHARE)
+    set_table = set_table and {"table", "chair"} <= set(pool)
+    wanted = ["table"] if set_table else []
+    wanted += _classes_to_place(include, pool, _count(rng, n_objects) - len(wanted), rng)
     distractors = [c for c in library.distractors if library.placement(c) == "floor"]
     wanted += _classes_to_place((), distractors, _count(rng, n_distractors), rng)
     objects: list[PlacedObject] = []
     spread = rng.uniform(0.7, 1.1)
-    for name in wanted:
+    for k, name in enumerate(wanted):
         _place(
             objects,
             library.sample(name, rng),
@@ -466,9 +481,47 @@ def make_furniture_scene(
             support=0,
             fits=lambda corners: True,
         )
+        if set_table and k == 0 and objects:
+            _draw_up_chairs(objects, objects[0], library, rng)
     if not objects:
         raise InvalidInputError("a furniture scene needs at least one object: raise n_objects or n_distractors")
     return VirtualScene("furniture", objects, LABELS, [_floor(rng, 6.0)])
+
+
+def _draw_up_chairs(
+    objects: list[PlacedObject], table: PlacedObject, library: ModelLibrary, rng: np.random.Generator
+) -> None:
+    """Put 2-4 chairs at ``table``'s sides, facing it, their fronts :data:`PUSHED_UNDER` from its edge.
+
+    A chair's footprint may lie under the top but not over another chair's. Chairs that find no
+    room are left out.
+    """
+    yaw = float(np.arctan2(table.pose[1, 0], table.pose[0, 0]))
+    half = table.size[:2] / 2
+    axes = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])  # table frame -> world
+    chairs: list[PlacedObject] = []
+    for _ in range(_count(rng, CHAIRS_AT_TABLE)):
+        model = library.sample("chair", rng)
+        for _ in range(_PLACEMENT_TRIES):
+            scale = rng.uniform(*SCALE_RANGE)
+            width, depth = model.size[0] * scale, model.size[1] * scale
+            side = int(rng.integers(4))
+            along, across = (0, 1) if side < 2 else (1, 0)
+            outward = np.zeros(2)
+            outward[across] = 1.0 if side % 2 == 0 else -1.0
+            room = half[along] - width / 2
+            if room < 0:
+                continue
+            local = np.zeros(2)
+            local[along] = rng.uniform(-room, room)
+            local[across] = outward[across] * (half[across] + rng.uniform(*PUSHED_UNDER) + depth / 2)
+            facing = -(axes @ outward)  # the chair's front (+y of its model) toward the table
+            pose = _pose(table.pose[:2, 3] + axes @ local, 0.0, float(np.arctan2(-facing[0], facing[1])), scale)
+            if any(rectangles_overlap(_footprint(pose, model.size), c.footprint()) for c in chairs):
+                continue
+            chairs.append(PlacedObject(model, "chair", len(objects) + 1, pose, 0))
+            objects.append(chairs[-1])
+            break
 
 
 SCENE_MAKERS: dict[str, Callable[..., VirtualScene]] = {
