@@ -88,7 +88,7 @@ def test_chairs_drawn_up_to_a_set_table_face_it_from_its_edge():
         table = scene.objects[0]
         assert table.class_name == "table"
         half = table.size[:2] / 2
-        yaw = np.arctan2(table.pose[1, 0], table.pose[0, 0])
+        yaw = table.yaw
         to_table = np.array([[np.cos(yaw), np.sin(yaw)], [-np.sin(yaw), np.cos(yaw)]])  # world -> table frame
         at_table = []
         for obj in scene.objects[1:]:

@@ -142,11 +142,11 @@ def iter_bench_scenes(
         raw frames keeps, at 3-5 m, floors terraced in 2.5-7 cm steps (each scene has its own
         stream, so the Gaussian-noise scenes are the same either way).
     floor : bool, default True
-        False leaves the floor's points out of every scene (the clouds, their truth and the
-        frames' truth alike), as segmentation datasets' scans and rooms cropped above the floor
-        come; the scenes are otherwise the same.
+        False leaves the floor's points out of every scene's cloud and its truth, as
+        segmentation datasets' scans and rooms cropped above the floor come; the scenes are
+        otherwise the same, and their frames still show the floor.
     """
-    from scenelabel.synth.capture import capture
+    from scenelabel.synth.capture import capture, without_floor
     from scenelabel.synth.models import ModelLibrary
     from scenelabel.synth.scenes import make_scene
 
@@ -177,7 +177,7 @@ def iter_bench_scenes(
             frames = [replace(f, fields={}) for f in shot.frames]
             shot = shot.cloud
             if not floor:
-                shot = shot.select(shot.fields["instance"] > 0)  # the floor is the one background surface
+                shot = without_floor(shot)
             yield BenchScene(
                 f"{prefix}{kind}{i}",
                 kind,

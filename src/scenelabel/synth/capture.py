@@ -484,6 +484,12 @@ def capture(
     return Capture(PointCloud.concatenate(parts), frames, poses[:, :3, 3].copy(), poses)
 
 
+def without_floor(cloud: PointCloud) -> PointCloud:
+    """The points of a captured cloud that hit placed objects (``instance`` > 0): the scene's floor,
+    its one background surface, left out, as in a scan cropped above its floor."""
+    return cloud.select(cloud.fields["instance"] > 0)
+
+
 def _rays_in_region(region: np.ndarray | None, pose: np.ndarray, intrinsics: CameraIntrinsics) -> np.ndarray:
     """Indices of the (row-major) pixels inside the projected bounding rectangle of ``region``."""
     w, h = intrinsics.width, intrinsics.height

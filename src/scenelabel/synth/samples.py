@@ -32,7 +32,7 @@ from scenelabel.geometry.normals import SCENE_NORMALS_K, SCENE_NORMALS_SPACING, 
 from scenelabel.geometry.windows import Box, under_something_taller, voxelize_window, window_shape
 from scenelabel.io.atomic import atomic_path, write_text_atomic
 from scenelabel.parallel import parallel_map
-from scenelabel.synth.capture import DISTANCES, capture, draw_noise
+from scenelabel.synth.capture import DISTANCES, capture, draw_noise, without_floor
 from scenelabel.synth.models import CLASSES, ModelLibrary
 from scenelabel.synth.scenes import PlacedObject, VirtualScene, make_scene, scene_kind
 from scenelabel.types import CameraIntrinsics, PointCloud, VoxelGrid
@@ -220,7 +220,7 @@ def _as_scanned(cloud: PointCloud, floor: bool = True) -> PointCloud:
     Their signs are set per window by :func:`~scenelabel.geometry.windows.voxelize_window`.
     """
     if not floor:
-        cloud = cloud.select(cloud.fields["instance"] > 0)
+        cloud = without_floor(cloud)
     return replace(cloud, normals=estimate_normals(cloud.xyz, k=SCENE_NORMALS_K, spacing=SCENE_NORMALS_SPACING))
 
 

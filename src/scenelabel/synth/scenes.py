@@ -496,8 +496,7 @@ def _draw_up_chairs(
     A chair's footprint may lie under the top but not over another chair's. Chairs that find no
     room are left out.
     """
-    yaw = float(np.arctan2(table.pose[1, 0], table.pose[0, 0]))
-    half = table.size[:2] / 2
+    yaw, half = table.yaw, table.size[:2] / 2
     axes = np.array([[np.cos(yaw), -np.sin(yaw)], [np.sin(yaw), np.cos(yaw)]])  # table frame -> world
     chairs: list[PlacedObject] = []
     for _ in range(_count(rng, CHAIRS_AT_TABLE)):
