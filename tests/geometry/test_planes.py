@@ -100,6 +100,22 @@ def test_a_plane_with_much_under_it_is_not_the_ground():
     assert abs(ground.offset) < 0.01
 
 
+def test_a_table_top_on_its_legs_is_not_the_ground():
+    """A table seen from above without the floor: its legs are too few points for max_below."""
+    rng = np.random.default_rng(4)
+    top = _plane_points(rng, [0, 0, 1], -0.72, 6000, half=0.6)
+    legs = np.concatenate([np.c_[rng.normal(x, 0.01, (50, 2)), rng.uniform(0.0, 0.7, 50)] for x in (-0.55, 0.55)])
+    xyz = np.concatenate([top, legs, legs * [-1, 1, 1]])
+    assert len(legs) * 2 < 0.05 * len(xyz)
+    with pytest.raises(NoPlaneFoundError, match="footprint"):
+        find_ground_plane(xyz, random_state=0)
+    # A floor with a few stray points under it (a reflection) is still the ground.
+    floor = _plane_points(rng, [0, 0, 1], 0.0, 8000, half=1.5)
+    stray = np.c_[rng.uniform(-1.5, 1.5, (40, 2)), rng.uniform(-0.5, -0.1, 40)]
+    ground, _ = find_ground_plane(np.concatenate([xyz, floor, stray]), random_state=0)
+    assert abs(ground.offset) < 0.01
+
+
 def test_level_transform_flips_to_up_hint_and_handles_upside_down():
     transform = level_transform(Plane([0, 0, -1], 0.5))  # the plane z = 0.5, normal down
     np.testing.assert_allclose(transform[:3, :3], np.eye(3))

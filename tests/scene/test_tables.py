@@ -7,9 +7,20 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from scenelabel.scene.pipeline import BlobResult, combine_probabilities
-from scenelabel.scene.tables import favour, fits, has_back, leg_of_table, surrounded, table_top
-from scenelabel.types import LabelSet
+from scenelabel.geometry.segment import blobs
+from scenelabel.geometry.voxelize import voxelize
+from scenelabel.scene.pipeline import BlobResult, LevelledScene, combine_probabilities, cut_drawn_up, voxelize_scene
+from scenelabel.scene.tables import (
+    cut_at_top,
+    favour,
+    fits,
+    has_back,
+    leg_of_table,
+    surrounded,
+    table_top,
+    tops_at_level,
+)
+from scenelabel.types import LabelSet, PointCloud
 
 
 def test_a_table_holding_recognised_objects_is_read_as_a_table():
@@ -132,3 +143,126 @@ def testtable_top_is_the_highest_large_surface():
     # One thin layer (a single histogram bin) works too; too few flat points give None.
     assert table_top(xyz[:30] * [1, 1, 0], up[:30])[0] == pytest.approx(0.0, abs=1e-9)
     assert table_top(xyz[:10], up[:10]) is None
+
+
+def _box_points(lo, hi, step: float = 0.02) -> np.ndarray:
+    """Points on a 2 cm lattice filling the box ``lo``-``hi`` (one per voxel of a 2 cm grid)."""
+    axes = [np.arange(a + step / 2, b, step) for a, b in zip(lo, hi)]
+    return np.stack(np.meshgrid(*axes, indexing="ij"), -1).reshape(-1, 3)
+
+
+def _table_points(top_height: float = 0.72) -> list[np.ndarray]:
+    """The points of a 1.2 x 0.8 m table on a 2 cm lattice: its top at ``top_height`` and four legs."""
+    top = _box_points((0.0, 0.0, top_height - 0.04), (1.2, 0.8, top_height))
+    legs = [_box_points((x, y, 0.0), (x + 0.04, y + 0.04, top_height - 0.04)) for x in (0.0, 1.16) for y in (0.0, 0.76)]
+    return [top, *legs]
+
+
+def _table_with(*parts: np.ndarray, top_height: float = 0.72):
+    """A 2.5 cm voxel grid (wider than the lattice: no voxel falls between its points) of a table
+    (:func:`_table_points`) and ``parts``, all one blob, with the top's voxels; and the rows of
+    each piece, table first."""
+    table = _table_points(top_height)
+    pieces = [np.concatenate(table), *parts]
+    grid = voxelize(PointCloud(np.concatenate(pieces)), voxel_size=0.025, attributes=())
+    rows = np.split(grid.point_voxel, np.cumsum([len(p) for p in pieces])[:-1])
+    top = table[0]
+    top_voxels = np.unique(grid.point_voxel[: len(top)][top[:, 2] > top_height - 0.02])
+    return grid, np.arange(len(grid)), top_voxels, rows
+
+
+def _chair(x: float, seat_under: float) -> np.ndarray:
+    """A chair facing the table's long side at y = 0, its seat ``seat_under`` under the top and its
+    back rising outside to 0.9 m."""
+    seat = _box_points((x, -0.45 + seat_under, 0.41), (x + 0.44, seat_under, 0.45))
+    back = _box_points((x, -0.45 + seat_under, 0.45), (x + 0.44, -0.41 + seat_under, 0.9))
+    legs = [
+        _box_points((x + dx, -0.45 + seat_under + dy, 0.0), (x + dx + 0.04, -0.41 + seat_under + dy, 0.45))
+        for dx in (0.0, 0.4)
+        for dy in (0.0, 0.4)
+    ]
+    return np.concatenate([seat, back, *legs])
+
+
+def test_a_chair_drawn_up_to_a_table_is_cut_from_it():
+    grid, blob, top_voxels, (table, chair) = _table_with(_chair(0.3, seat_under=0.1))
+    pieces = cut_at_top(grid, blob, top_voxels, 0.72, tolerance=0.02, min_voxels=15)
+    assert len(pieces) == 2
+    # The chair goes whole, its seat under the top with it; the table keeps its top and legs.
+    assert set(pieces[1]) == set(chair) - set(table)
+    assert set(pieces[0]) == set(table)
+
+
+def test_what_is_not_drawn_up_stays_with_the_table():
+    box = _box_points((0.5, -0.06, 0.72), (0.7, 0.2, 0.9))  # on the top, over its edge
+    pieces = cut_at_top(*_table_with(box)[:3], 0.72, tolerance=0.02, min_voxels=15)
+    assert len(pieces) == 1
+    # A seat is never a table's top: a sofa's back stays with its seat.
+    grid, blob, top_voxels, _ = _table_with(_chair(0.3, seat_under=0.1), top_height=0.45)
+    assert len(cut_at_top(grid, blob, top_voxels, 0.45, tolerance=0.02, min_voxels=15)) == 1
+    # Nor is the top of a sofa's back, narrower than a table's.
+    back = _box_points((0.0, 0.0, 0.0), (1.6, 0.2, 0.84))
+    seat = _box_points((0.0, 0.2, 0.0), (1.6, 0.9, 0.45))
+    grid = voxelize(PointCloud(np.concatenate([back, seat])), voxel_size=0.025, attributes=())
+    top = np.unique(grid.point_voxel[: len(back)][back[:, 2] > 0.82])
+    assert len(cut_at_top(grid, np.arange(len(grid)), top, 0.84, tolerance=0.02, min_voxels=15)) == 1
+
+
+def test_a_sofa_against_a_table_is_cut_from_it():
+    sofa = np.concatenate(
+        [_box_points((-0.2, -1.0, 0.0), (1.6, -0.1, 0.45)), _box_points((-0.2, -1.0, 0.4), (1.6, -0.8, 0.85))]
+    )
+    touching = _box_points((0.5, -0.1, 0.3), (0.6, 0.1, 0.45))  # a cushion pushed under the top
+    grid, blob, top_voxels, (table, *_) = _table_with(sofa, touching)
+    pieces = cut_at_top(grid, blob, top_voxels, 0.72, tolerance=0.02, min_voxels=15)
+    assert len(pieces) == 2 and set(pieces[0]) == set(table)
+
+
+def test_the_scenes_blobs_have_what_is_drawn_up_to_a_table_cut_from_it():
+    # An arm's post under the top touches it: the chair and the table are one blob.
+    chair = np.concatenate([_chair(0.3, seat_under=0.1), _box_points((0.3, 0.06, 0.45), (0.34, 0.1, 0.68))])
+    other_chair = chair * [1, -1, 1] + [0, 0.8, 0]  # at the far side, facing the table
+    top, *legs = _table_points()
+    table = np.concatenate([top, *legs])
+    xyz = np.concatenate([table, chair, other_chair])
+    xyz[:, 2] += np.random.default_rng(0).normal(0, 0.002, len(xyz))  # a scan's noise
+    # The top's normals are up, the rest's across (the seats' flat points are lower than the top).
+    normals = np.tile(np.float32([1, 0, 0]), (len(xyz), 1))
+    normals[: len(top)] = [0, 0, 1]
+    scene = LevelledScene(np.ones(len(xyz), bool), xyz, None, np.eye(4), None)
+    # Voxels wider than the lattice: none falls between its points.
+    grid = voxelize_scene(scene, normals, 0.025)
+    found = blobs(grid.voxels, min_voxels=15, mask=grid.standing)
+    assert len(found) == 1
+    cut = cut_drawn_up(grid, xyz, found, tolerance=0.02, min_blob_voxels=15)
+    assert len(cut) == 3
+    rows = [set(r) for r in np.split(grid.voxels.point_voxel, np.cumsum([len(table), len(chair)]))]
+    # Each chair is cut away but for the top of its post, in the top's layer.
+    chairs = [(own - rows[0]) & set(found[0]) for own in rows[1:]]
+    for piece in cut[1:]:
+        (own,) = [own for own in chairs if set(piece) <= own]
+        assert len(piece) >= 0.95 * len(own)
+
+
+def test_sofas_touching_a_tables_legs_are_cut_at_the_tops_edge():
+    # Without the top's layer the sofas still hold all four legs: the cut runs along its edge.
+    sofa = np.concatenate(
+        [_box_points((-0.3, -0.9, 0.0), (1.5, 0.0, 0.45)), _box_points((-0.3, -0.9, 0.4), (1.5, -0.7, 0.85))]
+    )
+    facing = sofa * [1, -1, 1] + [0, 0.8, 0]
+    grid, blob, top_voxels, (table, *sofas) = _table_with(sofa, facing)
+    pieces = cut_at_top(grid, blob, top_voxels, 0.72, tolerance=0.02, min_voxels=15)
+    assert len(pieces) == 3 and set(table) <= set(pieces[0])
+    for piece in pieces[1:]:
+        (own,) = [set(rows) for rows in sofas if set(piece) <= set(rows)]
+        assert len(piece) >= 0.9 * len(own)
+
+
+def test_the_flat_voxels_of_one_height_part_into_the_surfaces_they_make():
+    top = _box_points((0.0, 0.0, 0.7), (1.2, 0.8, 0.72))
+    arm = _box_points((1.4, 0.0, 0.7), (1.6, 0.8, 0.72))
+    grid = voxelize(PointCloud(np.concatenate([arm, top])), voxel_size=0.025, attributes=())
+    tops = tops_at_level(grid, np.arange(len(grid)), min_columns=15)
+    rows = np.split(grid.point_voxel, [len(arm)])
+    assert [set(t) for t in tops] == [set(rows[1]), set(rows[0])]
+    assert len(tops_at_level(grid, np.arange(len(grid)), min_columns=500)) == 1

@@ -20,6 +20,10 @@ _LOCAL_NEIGHBOURS = 64
 _REFITS = 5
 # Stop early once a better plane would have been drawn with this probability (Fischler-Bolles).
 _CONFIDENCE = 0.999
+# Cells (metres) of a plane's footprint, in which what lies under it is counted (_held_up), and
+# how many inlier distances under it that is: a noisy floor's points lie within two.
+_FOOTPRINT_CELL = 0.05
+_HELD_DEPTH = 3.0
 
 
 class NoPlaneFoundError(InvalidInputError):
@@ -222,6 +226,7 @@ def find_ground_plane(
     min_fraction: float = 0.05,
     max_planes: int = 4,
     max_below: float = 0.05,
+    max_held: float = 0.01,
     max_iterations: int = 1000,
     random_state: int | np.random.Generator | None = None,
 ) -> tuple[Plane, np.ndarray]:
@@ -246,6 +251,10 @@ def find_ground_plane(
         ``distance_threshold`` under it is not the ground: a floor has nothing under it but its
         noise, where the seats and table tops of a scan without its floor have chairs' and
         tables' legs.
+    max_held : float, default 0.01
+        Nor is a candidate with more points under it (three ``distance_threshold`` or more), within
+        its own footprint, than this fraction of its inliers: a table top, with its legs under it, in a
+        scan without the floor, where the top and its legs are most of the points.
     max_iterations, random_state
         As in :func:`fit_plane_ransac`.
 
@@ -262,7 +271,7 @@ def find_ground_plane(
     cloud one after another by constrained RANSAC (removing each one's points within twice the
     threshold, so a noisy floor does not come back as a parallel twin), while they hold at
     least ``min_fraction`` of the points; of these candidates, those with little under them
-    (``max_below``), the one whose inliers have the lowest median height along ``up_hint`` is
+    (``max_below``, ``max_held``), the one whose inliers have the lowest median height along ``up_hint`` is
     the ground. In a room this is the floor below table tops; in a table-top scan with no floor
     in view it is the table; a room scanned without its floor has none.
     """
@@ -291,19 +300,39 @@ def find_ground_plane(
             )
         except NoPlaneFoundError:
             break
-        under = float((plane.distance(finite_xyz) < -5 * distance_threshold).mean())
-        if under <= max_below:
-            candidates.append((float(np.median(xyz[remaining[inliers]] @ up)), plane))
+        depth = plane.distance(finite_xyz)
+        on = xyz[remaining[inliers]]
+        held = _held_up(on, finite_xyz[depth < -_HELD_DEPTH * distance_threshold], plane)
+        if (depth < -5 * distance_threshold).mean() <= max_below and held <= max_held * len(on):
+            candidates.append((float(np.median(on @ up)), plane))
         remaining = remaining[np.abs(plane.distance(xyz[remaining])) > 2 * distance_threshold]
     if not candidates:
         raise NoPlaneFoundError(
             f"no plane within {max_angle_deg} degrees of up {up.round(3).tolist()} holds "
-            f"{min_fraction:.0%} of the points with at most {max_below:.0%} of them under it"
+            f"{min_fraction:.0%} of the points with at most {max_below:.0%} of them under it "
+            f"and at most {max_held:.0%} of its own under its footprint"
         )
     ground = min(candidates, key=lambda c: c[0])[1]
     with np.errstate(invalid="ignore"):
         mask = np.abs(ground.distance(xyz)) <= distance_threshold
     return ground, mask
+
+
+def _held_up(on: np.ndarray, under: np.ndarray, plane: Plane) -> int:
+    """How many of the points ``under`` a plane lie within the footprint of its points ``on``: in
+    the :data:`_FOOTPRINT_CELL` cells of the plane that they occupy."""
+    if len(under) == 0:
+        return 0
+    normal = plane.normal
+    u = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    basis = np.stack([u / np.linalg.norm(u), np.cross(normal, u / np.linalg.norm(u))], axis=1)
+    cells_on = np.floor(on @ basis / _FOOTPRINT_CELL).astype(np.int64)
+    cells_under = np.floor(under @ basis / _FOOTPRINT_CELL).astype(np.int64)
+    lo = np.minimum(cells_on.min(axis=0), cells_under.min(axis=0))
+    shape = np.maximum(cells_on.max(axis=0), cells_under.max(axis=0)) - lo + 1
+    occupied = np.zeros(int(np.prod(shape)), dtype=bool)
+    occupied[np.ravel_multi_index((cells_on - lo).T, shape)] = True
+    return int(occupied[np.ravel_multi_index((cells_under - lo).T, shape)].sum())
 
 
 def level_transform(plane: Plane, *, up_hint: Sequence[float] = (0.0, 0.0, 1.0)) -> np.ndarray:

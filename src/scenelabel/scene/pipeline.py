@@ -5,7 +5,9 @@ HMP3D section V.A.1, as a function of a cloud and a trained :class:`~scenelabel.
 1. surface normals where the cloud has none;
 2. level the scene: the ground plane (RANSAC, or given) becomes z = 0, up is +z;
 3. remove the ground and cut what stands on it into isolated blobs of voxels (26-connected
-   components of the occupied voxels of a ``voxel_size`` grid);
+   components of the occupied voxels of a ``voxel_size`` grid); in floor mode a blob whose top
+   stands higher than seats do has the furniture drawn up to it (chairs at a table) cut away
+   (:func:`cut_drawn_up`);
 4. evaluate every furniture classifier on each blob: a window of the class's size, centred on
    the blob in x/y and at its mid-height (as the training windows are centred on objects),
    turned along the blob's principal axis and across it (the better response counts); the
@@ -61,15 +63,19 @@ from scenelabel.scene.fusion import image_evidence
 from scenelabel.scene.mrf import PAPER_ALPHA, PAPER_EPSILON, data_term, label_voxels_mrf
 from scenelabel.scene.tables import (
     CLUSTER_SIZE,
+    SEAT_HEIGHT,
     above_top,
+    cut_at_top,
     favour,
     fits,
+    flat_levels,
     has_back,
     is_object,
     leg_of_table,
     piece_radius,
     surrounded,
     table_top,
+    tops_at_level,
 )
 from scenelabel.types import LabelSet, PointCloud, RGBDFrame, VoxelGrid, as_point_cloud
 
@@ -629,6 +635,8 @@ def label_scene(
     grid = voxelize_scene(scene, normals, voxel_size, tolerance=ground_tolerance)
     timer.lap("voxelize")
     found = segment_blobs(grid.voxels, min_voxels=min_blob_voxels, mask=grid.standing)
+    if mode == "floor":
+        found = cut_drawn_up(grid, scene.xyz, found, tolerance=ground_tolerance, min_blob_voxels=min_blob_voxels)
     timer.lap("segment")
     labels = with_object_label(model.label_set) if other_objects else model.label_set
     image = None
@@ -1082,6 +1090,35 @@ def _check_extent(xyz: np.ndarray, voxel_size: float) -> None:
         )
     if span < voxel_size:
         raise InvalidInputError(f"all {len(xyz)} finite points lie within one {voxel_size} m voxel; nothing to label")
+
+
+def cut_drawn_up(
+    grid: SceneGrid, xyz: np.ndarray, found: Sequence[np.ndarray], *, tolerance: float, min_blob_voxels: int
+) -> list[np.ndarray]:
+    """The blobs of ``found`` with the furniture drawn up to a table cut from it, each in its blob's
+    place; ``xyz`` are the levelled points.
+
+    The blob's large horizontal surfaces higher than seats are tried from the highest down
+    (:func:`~scenelabel.scene.tables.flat_levels`), and those of one height from the largest
+    (:func:`~scenelabel.scene.tables.tops_at_level`); the first one a cut holds at is the
+    table's top (:func:`~scenelabel.scene.tables.cut_at_top`).
+    """
+    index = _PointIndex(xyz, grid.voxels.point_voxel, len(grid.voxels))
+    out = []
+    for voxels in found:
+        points = index.points_of(voxels)
+        pieces = [voxels]
+        for level in flat_levels(xyz[points], grid.cloud.normals[points], above=SEAT_HEIGHT):
+            height = float(np.median(xyz[points[level], 2]))
+            level_voxels = np.unique(grid.voxels.point_voxel[points[level]])
+            for top in tops_at_level(grid.voxels, level_voxels, min_blob_voxels):
+                pieces = cut_at_top(grid.voxels, voxels, top, height, tolerance, min_blob_voxels)
+                if len(pieces) > 1:
+                    break
+            if len(pieces) > 1:
+                break
+        out += pieces
+    return out
 
 
 def _levelling(

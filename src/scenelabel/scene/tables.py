@@ -6,6 +6,7 @@ how far apart their points part), an object the size of its class (:func:`is_obj
 top all around it (:func:`surrounded`) makes the blob a table, a back rising along the top's
 edge (:func:`has_back`) makes it a seat (both :func:`favour`), and blobs under a top that a
 furniture class claims, or that reach up to it, are what holds it up (:func:`leg_of_table`).
+Before any of this, the chairs drawn up to a table are cut from it (:func:`cut_at_top`).
 """
 
 from __future__ import annotations
@@ -14,7 +15,11 @@ from dataclasses import replace
 from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
+from scipy import ndimage
 from scipy.spatial import cKDTree
+
+from scenelabel.geometry.segment import voxel_components
+from scenelabel.types import VoxelGrid
 
 if TYPE_CHECKING:
     from scenelabel.scene.pipeline import BlobResult
@@ -36,6 +41,13 @@ _PIECE_RADIUS = (0.004, 0.012)
 CLUSTER_SIZE = np.array([2.0, 2.0, 1.5])
 # An object on a table's top has the top around it within this (metres).
 _SURROUND = 0.1
+# A top higher than this (metres) is a table's or a counter's: seats, sofas' and chairs', are
+# lower. Furniture drawn up to such a top is cut from it (cut_at_top).
+SEAT_HEIGHT = 0.6
+# A table's top is at least this wide (metres): the tops of a sofa's back and arms are narrower.
+_NARROWEST = 0.4
+# What is drawn up to a table is furniture: at least this share of the table's voxels.
+_PART_SHARE = 0.1
 # Height bins (metres) of the search for a table's top.
 _TOP_BIN = 0.01
 # A seat's back (and arms) rise from the edge of its top along most of its length: at least this
@@ -165,23 +177,119 @@ def leg_of_table(
     return result
 
 
-def table_top(xyz: np.ndarray, normals: np.ndarray):
-    """Height and x/y extent of a table blob's top: its highest large horizontal surface.
+def flat_levels(xyz: np.ndarray, normals: np.ndarray, above: float = -np.inf) -> list[np.ndarray]:
+    """Masks of the points of a blob's large horizontal surfaces higher than ``above``, highest first.
 
     Horizontal points (normal within 20 degrees of vertical) are histogrammed by height in
-    1 cm bins; the top is the highest bin holding at least a third of the fullest bin (so the
-    top of a cereal box on the table, or a shelf under it, does not win). Returns
-    ``(height, lo (2,), hi (2,))`` or None when the blob has too few horizontal points.
+    1 cm bins, smoothed over three; a surface is a run of bins holding at least a third of the
+    fullest bin (so the top of a cereal box on a table, or a shelf under it, is none), taken at
+    the run's highest bin with the points within 1.5 bins of it. None without 20 horizontal
+    points.
     """
-    flat = np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))
+    flat = np.flatnonzero((np.abs(normals[:, 2]) >= np.cos(np.radians(_HORIZONTAL_DEG))) & (xyz[:, 2] > above))
     z = xyz[flat, 2]
     if len(z) < 20:
-        return None
+        return []
     bins = np.floor(z / _TOP_BIN).astype(np.int64)
-    counts = np.bincount(bins - bins.min())
-    padded = np.pad(counts, 1)
+    padded = np.pad(np.bincount(bins - bins.min()), 1)
     smooth = padded[:-2] + padded[1:-1] + padded[2:]
-    level = bins.min() + int(np.flatnonzero(smooth >= smooth.max() / 3)[-1])
-    near = np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN
-    top = xyz[flat][near]
+    large = np.r_[smooth >= smooth.max() / 3, False]
+    levels = bins.min() + np.flatnonzero(large[:-1] & ~large[1:])[::-1]
+    masks = []
+    for level in levels:
+        mask = np.zeros(len(xyz), dtype=bool)
+        mask[flat[np.abs(z - (level + 0.5) * _TOP_BIN) <= 1.5 * _TOP_BIN]] = True
+        masks.append(mask)
+    return masks
+
+
+def top_points(xyz: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
+    """Mask of the points of a blob's top: its highest large horizontal surface (:func:`flat_levels`),
+    or None when the blob has too few horizontal points."""
+    levels = flat_levels(xyz, normals)
+    return levels[0] if levels else None
+
+
+def table_top(xyz: np.ndarray, normals: np.ndarray):
+    """Height and x/y extent of a table blob's top (:func:`top_points`): ``(height, lo (2,), hi (2,))``,
+    or None when the blob has too few horizontal points."""
+    mask = top_points(xyz, normals)
+    if mask is None:
+        return None
+    top = xyz[mask]
     return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
+
+
+def tops_at_level(grid: VoxelGrid, level_voxels: np.ndarray, min_columns: int) -> list[np.ndarray]:
+    """The voxels of one height's flat points (``level_voxels``), in the surfaces they make apart:
+    groups of 8-connected columns of at least ``min_columns``, largest first (a table's top, a
+    sofa's arms beside it at the same height)."""
+    columns = grid.coords[level_voxels, :2]
+    origin = columns.min(axis=0)
+    plan = np.zeros(columns.max(axis=0) - origin + 1, dtype=bool)
+    plan[tuple((columns - origin).T)] = True
+    ids, _ = ndimage.label(plan, structure=np.ones((3, 3), dtype=bool))
+    sizes = np.bincount(ids.ravel())
+    of_voxel = ids[tuple((columns - origin).T)]
+    return [
+        level_voxels[of_voxel == top] for top in np.argsort(-sizes[1:], kind="stable") + 1 if sizes[top] >= min_columns
+    ]
+
+
+def cut_at_top(
+    grid: VoxelGrid, blob: np.ndarray, top_voxels: np.ndarray, height: float, tolerance: float, min_voxels: int
+) -> list[np.ndarray]:
+    """A blob with a table's top (``top_voxels``, at ``height``), cut into the table and what stands
+    drawn up to it: chairs at a table touch its top or reach under it, and their voxels join the
+    table's in one blob that the chair's windows, sliding over it, then take for chairs; so does
+    a sofa against the table.
+
+    Without the top's layer (its voxels' columns and a voxel around them, within ``tolerance`` and
+    a voxel of its height) the blob falls apart. A part of at least ``min_voxels`` and
+    :data:`_PART_SHARE` of the table that reaches out of the top's footprint and down below its
+    layer stands drawn up to it: a chair's seat pushed under the top goes with its back. Where
+    the blob does not fall apart so (what is drawn up touches the table's legs), it is cut at the
+    footprint's edge as well, and what stands under the top is the table's. Everything else (the
+    top, the legs, what stands on the top) is the table's, and a cut holds only where that still
+    stands on the floor (reaches below half the top's height): the top of a chair's back, whose
+    seat holds it up, is no table's. Nor is a top lower than :data:`SEAT_HEIGHT`, or narrower
+    than :data:`_NARROWEST` (a sofa's back or arm).
+
+    Returns
+    -------
+    list of ndarray
+        The table's voxels first, then each part cut away (rows of ``grid``), or ``[blob]``.
+    """
+    if height < SEAT_HEIGHT or len(top_voxels) == 0:
+        return [blob]
+    coords = grid.coords
+    origin = coords[blob, :2].min(axis=0) - 1
+    footprint = np.zeros(coords[blob, :2].max(axis=0) - origin + 2, dtype=bool)
+    columns = coords[top_voxels, :2] - origin
+    footprint[columns[:, 0], columns[:, 1]] = True
+    # Is it as wide as a table's? (What stands on a top hides some of it from the sensor.)
+    reach = int(round((_NARROWEST / grid.voxel_size - 1) / 2))
+    if not ndimage.binary_erosion(ndimage.binary_fill_holes(footprint), iterations=reach).any():
+        return [blob]
+    local = coords[blob, :2] - origin
+    inside = ndimage.binary_dilation(footprint, np.ones((3, 3), dtype=bool))[local[:, 0], local[:, 1]]
+    z = grid.centers()[blob, 2]
+    low = height - tolerance - grid.voxel_size
+    layer = inside & (z >= low) & (z <= height + tolerance + grid.voxel_size)
+    for cut in (layer, inside):
+        mask = np.zeros(len(grid), dtype=bool)
+        mask[blob[~cut]] = True
+        ids = voxel_components(grid, mask=mask)[blob]
+        sizes = np.bincount(ids[~cut])
+        reaching = [ids == part for part in np.flatnonzero(sizes >= min_voxels)]
+        reaching = [member for member in reaching if not inside[member].all() and z[member].min() < low]
+        # Specks of the table's own legs' noise poke out of its footprint too: what is drawn up to
+        # a table is furniture, a share of the table's size.
+        share = _PART_SHARE * (len(blob) - sum(int(member.sum()) for member in reaching))
+        drawn_up = [member for member in reaching if member.sum() >= share]
+        if not drawn_up:
+            continue
+        table = ~np.any(drawn_up, axis=0)
+        if z[table].min() <= height / 2:
+            return [blob[table], *(blob[member] for member in drawn_up)]
+    return [blob]
