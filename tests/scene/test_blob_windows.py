@@ -1,6 +1,6 @@
 """Class windows on blobs, with a stand-in model whose every window answers 0.1: when the centred
-window counts among the sliding ones, and when a window is not needed (far too small, under
-something much taller)."""
+window counts among the sliding ones, and when a window is not needed (far too small or low,
+under something much taller)."""
 
 from __future__ import annotations
 
@@ -55,6 +55,19 @@ def test_a_blob_much_shorter_than_the_class_s_smaller_objects_is_none_of_them():
     can_face = np.c_[rng.uniform(-0.01, 0.01, 400), rng.uniform(-0.005, 0.005, 400), rng.uniform(0, 0.12, 400)]
     windows = BlobWindows(_FlatModel(), PointCloud(can_face), ["can"])
     assert windows.probabilities(can_face, 0.0)["can"] == pytest.approx(0.1)
+
+
+def test_a_blob_on_the_ground_much_lower_than_the_class_s_window_is_none_of_its_objects():
+    rng = np.random.default_rng(1)
+    for width, height, expected in ((0.4, 0.04, 0.0), (1.5, 0.04, 0.0), (0.4, 0.3, 0.1)):
+        # A bump of the floor's noise 4 cm high, however wide, is no stool (its window is 50 cm
+        # high), where a stool's seat seen alone is, centred or slid over.
+        xyz = np.c_[rng.uniform(-width / 2, width / 2, (800, 2)), rng.uniform(height - 0.02, height, 800)]
+        windows = BlobWindows(_FlatModel(), PointCloud(xyz), ["stool"])
+        centred = windows.probabilities(xyz, 0.0)
+        assert centred["stool"] == pytest.approx(expected)
+        slid = windows.slide(xyz, xyz[:, :2], 0.0, centred=centred)
+        assert ("stool" in slid) == (width > 0.6 and expected > 0)
 
 
 def test_a_sliding_window_under_something_much_taller_than_the_class_does_not_count():

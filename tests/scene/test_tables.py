@@ -193,6 +193,16 @@ def test_a_chair_drawn_up_to_a_table_is_cut_from_it():
     assert set(pieces[0]) == set(table)
 
 
+def test_a_top_seen_in_patches_is_cut_at_as_a_whole():
+    # A sparse scan's top: flat points in one column of every three along each side, and its rim.
+    grid, blob, top_voxels, (table, chair) = _table_with(_chair(0.3, seat_under=0.1))
+    columns = grid.coords[top_voxels, :2]
+    lo, hi = columns.min(axis=0), columns.max(axis=0)
+    patches = top_voxels[(((columns - lo) % 3 == 0) | (columns == hi)).all(axis=1)]
+    pieces = cut_at_top(grid, blob, patches, 0.72, tolerance=0.02, min_voxels=15)
+    assert len(pieces) == 2 and set(pieces[0]) == set(table)
+
+
 def test_what_is_not_drawn_up_stays_with_the_table():
     box = _box_points((0.5, -0.06, 0.72), (0.7, 0.2, 0.9))  # on the top, over its edge
     pieces = cut_at_top(*_table_with(box)[:3], 0.72, tolerance=0.02, min_voxels=15)

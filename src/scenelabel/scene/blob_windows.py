@@ -36,6 +36,10 @@ _SPECK = 0.2
 # their own; so are the tabletop classes, whose objects are cut apart by their points and may
 # come as a box's face.
 _SHORTER = 0.6
+# Nor is a blob on the ground lower than this share of its furniture class's window (tables
+# exempt, as above): the floor's noise in bumps a few centimetres high, a rug, which windows
+# centred on them, seeing the chairs around them, would take for chairs.
+_FLAT = 0.1
 
 
 def blob_placement(xy: np.ndarray) -> tuple[np.ndarray, list[float]]:
@@ -81,6 +85,7 @@ class BlobWindows:
         self.reach = {c: float(np.linalg.norm(model.window_sizes[c][:2])) / 2 for c in self.classes}
         bounded = {c for c in self.classes if model.groups[c] == "furniture" and c not in SUPPORT_CLASSES}
         self.shortest = {c: _SHORTER * model.object_lengths.get(c, 0.0) if c in bounded else 0.0 for c in self.classes}
+        self.lowest = {c: _FLAT * float(model.window_sizes[c][2]) if c in bounded else 0.0 for c in self.classes}
 
     def _standing_windows(
         self,
@@ -137,7 +142,8 @@ class BlobWindows:
         out = {}
         for name in classes:
             size = self.model.window_sizes[name]
-            if length < self.shortest[name] or (height < _SPECK * size[2] and diagonal < _SPECK * size[0]):
+            low = height < _SPECK * size[2]
+            if length < self.shortest[name] or height < self.lowest[name] or (low and diagonal < _SPECK * size[0]):
                 out[name] = 0.0  # far smaller than the objects of the class: no window needed
                 continue
             if under_something_taller(heights, float(size[2])):
@@ -194,7 +200,7 @@ class BlobWindows:
         for name in self.classes:
             size = self.model.window_sizes[name]
             side = float(size[0])
-            if ((hi - lo) <= side).all():
+            if ((hi - lo) <= side).all() or blob_height < self.lowest[name]:
                 continue
             step = side * _SLIDE_STEP
             u = np.arange(lo[0], hi[0] + step / 2, step)

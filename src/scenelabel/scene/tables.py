@@ -44,6 +44,8 @@ _SURROUND = 0.1
 # A top higher than this (metres) is a table's or a counter's: seats, sofas' and chairs', are
 # lower. Furniture drawn up to such a top is cut from it (cut_at_top).
 SEAT_HEIGHT = 0.6
+# Flat stretches of one height this close (metres) are one top (tops_at_level).
+_TOP_GAP = 0.1
 # A table's top is at least this wide (metres): the tops of a sofa's back and arms are narrower.
 _NARROWEST = 0.4
 # What is drawn up to a table is furniture: at least this share of the table's voxels.
@@ -222,18 +224,20 @@ def table_top(xyz: np.ndarray, normals: np.ndarray):
 
 def tops_at_level(grid: VoxelGrid, level_voxels: np.ndarray, min_columns: int) -> list[np.ndarray]:
     """The voxels of one height's flat points (``level_voxels``), in the surfaces they make apart:
-    groups of 8-connected columns of at least ``min_columns``, largest first (a table's top, a
-    sofa's arms beside it at the same height)."""
+    groups of columns at most :data:`_TOP_GAP` apart, of at least ``min_columns`` columns, largest
+    first (a table's top, a sofa's arms beside it at the same height; the chairs and what stands
+    on a top hide stretches of it from the sensor)."""
     columns = grid.coords[level_voxels, :2]
     origin = columns.min(axis=0)
-    plan = np.zeros(columns.max(axis=0) - origin + 1, dtype=bool)
-    plan[tuple((columns - origin).T)] = True
-    ids, _ = ndimage.label(plan, structure=np.ones((3, 3), dtype=bool))
-    sizes = np.bincount(ids.ravel())
-    of_voxel = ids[tuple((columns - origin).T)]
-    return [
-        level_voxels[of_voxel == top] for top in np.argsort(-sizes[1:], kind="stable") + 1 if sizes[top] >= min_columns
-    ]
+    reach = _gap_reach(grid.voxel_size)
+    plan = np.zeros(columns.max(axis=0) - origin + 1 + 2 * reach, dtype=bool)
+    cells = tuple((columns - origin + reach).T)
+    plan[cells] = True
+    ids, _ = ndimage.label(ndimage.binary_dilation(plan, np.ones((3, 3), dtype=bool), iterations=reach))
+    sizes = np.bincount(ids[plan])
+    of_voxel = ids[cells]
+    order = np.argsort(-sizes[1:], kind="stable") + 1
+    return [level_voxels[of_voxel == top] for top in order if sizes[top] >= min_columns]
 
 
 def cut_at_top(
@@ -244,16 +248,17 @@ def cut_at_top(
     table's in one blob that the chair's windows, sliding over it, then take for chairs; so does
     a sofa against the table.
 
-    Without the top's layer (its voxels' columns and a voxel around them, within ``tolerance`` and
-    a voxel of its height) the blob falls apart. A part of at least ``min_voxels`` and
-    :data:`_PART_SHARE` of the table that reaches out of the top's footprint and down below its
-    layer stands drawn up to it: a chair's seat pushed under the top goes with its back. Where
-    the blob does not fall apart so (what is drawn up touches the table's legs), it is cut at the
-    footprint's edge as well, and what stands under the top is the table's. Everything else (the
-    top, the legs, what stands on the top) is the table's, and a cut holds only where that still
-    stands on the floor (reaches below half the top's height): the top of a chair's back, whose
-    seat holds it up, is no table's. Nor is a top lower than :data:`SEAT_HEIGHT`, or narrower
-    than :data:`_NARROWEST` (a sofa's back or arm).
+    Without the top's layer (its voxels' columns, with its patches :data:`_TOP_GAP` apart closed
+    up, and a voxel around them, within ``tolerance`` and a voxel of its height) the blob falls
+    apart. A part of at least ``min_voxels`` and :data:`_PART_SHARE` of the table that reaches
+    out of the top's footprint and down below its layer stands drawn up to it: a chair's seat
+    pushed under the top goes with its back. Where the blob does not fall apart so (what is drawn
+    up touches the table's legs), it is cut at the footprint's edge as well, and what stands
+    under the top is the table's. Everything else (the top, the legs, what stands on the top) is
+    the table's, and a cut holds only where that still stands on the floor (reaches below half
+    the top's height): the top of a chair's back, whose seat holds it up, is no table's. Nor is
+    a top lower than :data:`SEAT_HEIGHT`, or narrower than :data:`_NARROWEST` (a sofa's back or
+    arm).
 
     Returns
     -------
@@ -267,10 +272,10 @@ def cut_at_top(
     footprint = np.zeros(coords[blob, :2].max(axis=0) - origin + 2, dtype=bool)
     columns = coords[top_voxels, :2] - origin
     footprint[columns[:, 0], columns[:, 1]] = True
-    # Is it as wide as a table's? (What stands on a top hides some of it from the sensor.)
-    reach = int(round((_NARROWEST / grid.voxel_size - 1) / 2))
-    if not ndimage.binary_erosion(ndimage.binary_fill_holes(footprint), iterations=reach).any():
-        return [blob]
+    # A sparse scan's top, or one that what stands on it hides in places, is seen in patches.
+    footprint = _closed(footprint, _gap_reach(grid.voxel_size))
+    if not ndimage.binary_erosion(footprint, iterations=int(round((_NARROWEST / grid.voxel_size - 1) / 2))).any():
+        return [blob]  # narrower than a table's top
     local = coords[blob, :2] - origin
     inside = ndimage.binary_dilation(footprint, np.ones((3, 3), dtype=bool))[local[:, 0], local[:, 1]]
     z = grid.centers()[blob, 2]
@@ -293,3 +298,17 @@ def cut_at_top(
         if z[table].min() <= height / 2:
             return [blob[table], *(blob[member] for member in drawn_up)]
     return [blob]
+
+
+def _gap_reach(voxel_size: float) -> int:
+    """How many voxels a top's patches grow by to meet across :data:`_TOP_GAP`."""
+    return max(1, int(round(_TOP_GAP / 2 / voxel_size)))
+
+
+def _closed(plan: np.ndarray, reach: int) -> np.ndarray:
+    """``plan`` with its gaps up to ``2 * reach`` cells wide and its holes filled (a morphological
+    closing, padded so that its edges do not erode)."""
+    square = np.ones((3, 3), dtype=bool)
+    grown = ndimage.binary_dilation(np.pad(plan, reach), square, iterations=reach)
+    shrunk = ndimage.binary_erosion(grown, square, iterations=reach, border_value=1)
+    return ndimage.binary_fill_holes(shrunk[reach:-reach, reach:-reach]) | plan
