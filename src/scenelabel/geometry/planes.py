@@ -252,9 +252,9 @@ def find_ground_plane(
         noise, where the seats and table tops of a scan without its floor have chairs' and
         tables' legs.
     max_held : float, default 0.01
-        Nor is a candidate with more points under it (three ``distance_threshold`` or more), within
-        its own footprint, than this fraction of its inliers: a table top, with its legs under it, in a
-        scan without the floor, where the top and its legs are most of the points.
+        Nor is a candidate with more points under it (three ``distance_threshold`` or more),
+        within its own footprint, than this fraction of its inliers: a table top, with its legs
+        under it, in a scan without the floor, where the top and its legs are most of the points.
     max_iterations, random_state
         As in :func:`fit_plane_ransac`.
 
@@ -271,8 +271,8 @@ def find_ground_plane(
     cloud one after another by constrained RANSAC (removing each one's points within twice the
     threshold, so a noisy floor does not come back as a parallel twin), while they hold at
     least ``min_fraction`` of the points; of these candidates, those with little under them
-    (``max_below``, ``max_held``), the one whose inliers have the lowest median height along ``up_hint`` is
-    the ground. In a room this is the floor below table tops; in a table-top scan with no floor
+    (``max_below``, ``max_held``), the one whose inliers have the lowest median height along
+    ``up_hint`` is the ground. In a room this is the floor below table tops; in a table-top scan with no floor
     in view it is the table; a room scanned without its floor has none.
     """
     xyz = cloud.xyz if isinstance(cloud, PointCloud) else np.asarray(cloud)

@@ -205,20 +205,14 @@ def flat_levels(xyz: np.ndarray, normals: np.ndarray, above: float = -np.inf) ->
     return masks
 
 
-def top_points(xyz: np.ndarray, normals: np.ndarray) -> np.ndarray | None:
-    """Mask of the points of a blob's top: its highest large horizontal surface (:func:`flat_levels`),
-    or None when the blob has too few horizontal points."""
-    levels = flat_levels(xyz, normals)
-    return levels[0] if levels else None
-
-
 def table_top(xyz: np.ndarray, normals: np.ndarray):
-    """Height and x/y extent of a table blob's top (:func:`top_points`): ``(height, lo (2,), hi (2,))``,
-    or None when the blob has too few horizontal points."""
-    mask = top_points(xyz, normals)
-    if mask is None:
+    """Height and x/y extent of a table blob's top, its highest large horizontal surface
+    (:func:`flat_levels`): ``(height, lo (2,), hi (2,))``, or None when the blob has too few
+    horizontal points."""
+    levels = flat_levels(xyz, normals)
+    if not levels:
         return None
-    top = xyz[mask]
+    top = xyz[levels[0]]
     return float(np.median(top[:, 2])), top[:, :2].min(axis=0), top[:, :2].max(axis=0)
 
 
@@ -274,7 +268,9 @@ def cut_at_top(
     footprint[columns[:, 0], columns[:, 1]] = True
     # A sparse scan's top, or one that what stands on it hides in places, is seen in patches.
     footprint = _closed(footprint, _gap_reach(grid.voxel_size))
-    if not ndimage.binary_erosion(footprint, iterations=int(round((_NARROWEST / grid.voxel_size - 1) / 2))).any():
+    # At least _NARROWEST wide where it survives this erosion (0 iterations would erode it away).
+    reach = max(1, int(round((_NARROWEST / grid.voxel_size - 1) / 2)))
+    if not ndimage.binary_erosion(footprint, iterations=reach).any():
         return [blob]  # narrower than a table's top
     local = coords[blob, :2] - origin
     inside = ndimage.binary_dilation(footprint, np.ones((3, 3), dtype=bool))[local[:, 0], local[:, 1]]
