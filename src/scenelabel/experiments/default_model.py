@@ -25,7 +25,8 @@ CONFIG_VARIABLE = "SCENELABEL_DEFAULT_MODEL"
 # Bumped when the default model's training changes (2: image detectors and alpha; 3: drawn
 # sensor noise in the training captures, detectors trained a frame at a time; 4: the gray level
 # coded beside the normal, with shape classifiers for clouds without colour; 5: swivel office
-# chairs among the training library's chairs).
+# chairs among the training library's chairs, chairs drawn up to tables and floorless captures
+# in the furniture scenes, no other-object negatives under something taller).
 MODEL_REVISION = 5
 
 

@@ -144,7 +144,7 @@ class BlobWindows:
             size = self.model.window_sizes[name]
             low = height < _SPECK * size[2]
             if length < self.shortest[name] or height < self.lowest[name] or (low and diagonal < _SPECK * size[0]):
-                out[name] = 0.0  # far smaller than the objects of the class: no window needed
+                out[name] = 0.0  # far smaller or lower than the objects of the class: no window needed
                 continue
             if under_something_taller(heights, float(size[2])):
                 out[name] = 0.0  # the bottom of something much taller than the class

@@ -45,8 +45,9 @@ import os
 import re
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable, Iterator, Sequence
 
 import numpy as np
 
@@ -860,6 +861,11 @@ class SceneGrid:
     above: np.ndarray
     on_support: np.ndarray
 
+    @cached_property
+    def point_index(self) -> "_PointIndex":
+        """The points of each voxel, built once for the stages that gather blobs' points."""
+        return _PointIndex(self.voxels.point_voxel, len(self.voxels))
+
     @property
     def standing(self) -> np.ndarray:
         """Mask of the voxels that stand on the ground or support (mostly above it), shape (V,)."""
@@ -930,7 +936,7 @@ def classify_blobs(
     rest = labels.id_of(OBJECT_LABEL) if OBJECT_LABEL in labels.names else background
     probs = _one_hot(n_vox, len(labels), background)
     group = "furniture" if mode == "floor" else "tabletop"
-    index = _PointIndex(xyz, grid.voxels.point_voxel, n_vox)
+    index = grid.point_index
     results: list[BlobResult] = []
     sampler = BlobWindows(model, grid.cloud, model.classes_of(group))
     tabletop = model.classes_of("tabletop")
@@ -1103,22 +1109,26 @@ def cut_drawn_up(
     (:func:`~scenelabel.scene.tables.tops_at_level`); the first one a cut holds at is the
     table's top (:func:`~scenelabel.scene.tables.cut_at_top`).
     """
-    index = _PointIndex(xyz, grid.voxels.point_voxel, len(grid.voxels))
     out = []
     for voxels in found:
-        points = index.points_of(voxels)
-        pieces = [voxels]
-        for level in flat_levels(xyz[points], grid.cloud.normals[points], above=SEAT_HEIGHT):
-            height = float(np.median(xyz[points[level], 2]))
-            level_voxels = np.unique(grid.voxels.point_voxel[points[level]])
-            for top in tops_at_level(grid.voxels, level_voxels, min_blob_voxels):
-                pieces = cut_at_top(grid.voxels, voxels, top, height, tolerance, min_blob_voxels)
-                if len(pieces) > 1:
-                    break
-            if len(pieces) > 1:
-                break
-        out += pieces
+        cuts = (
+            cut_at_top(grid.voxels, voxels, top, height, tolerance, min_blob_voxels)
+            for height, top in _tops_above_seats(grid, xyz, voxels, min_blob_voxels)
+        )
+        out += next((pieces for pieces in cuts if len(pieces) > 1), [voxels])
     return out
+
+
+def _tops_above_seats(
+    grid: SceneGrid, xyz: np.ndarray, voxels: np.ndarray, min_columns: int
+) -> Iterator[tuple[float, np.ndarray]]:
+    """A blob's candidate table tops, in the order :func:`cut_drawn_up` tries them: each one's
+    height and voxels."""
+    points = grid.point_index.points_of(voxels)
+    for level in flat_levels(xyz[points], grid.cloud.normals[points], above=SEAT_HEIGHT):
+        height = float(np.median(xyz[points[level], 2]))
+        for top in tops_at_level(grid.voxels, np.unique(grid.voxels.point_voxel[points[level]]), min_columns):
+            yield height, top
 
 
 def _levelling(
@@ -1171,8 +1181,7 @@ def _lowest_points_plane(xyz: np.ndarray, up: np.ndarray) -> Plane:
 class _PointIndex:
     """The points of each voxel, for gathering a blob's points without scanning the cloud."""
 
-    def __init__(self, xyz: np.ndarray, point_voxel: np.ndarray, n_voxels: int) -> None:
-        self.xyz = xyz
+    def __init__(self, point_voxel: np.ndarray, n_voxels: int) -> None:
         self.order = np.argsort(point_voxel, kind="stable")
         self.starts = np.searchsorted(point_voxel[self.order], np.arange(n_voxels + 1))
 
